@@ -1,0 +1,57 @@
+"""The one differentiable kinematic bicycle model (SPEC §6), used by planner, losses, metrics, features.
+
+Semi-implicit Euler with cumulative sums, dt = 0.1 s, wheelbase 3.089 m:
+    a = clip(a, ±5 m/s²), δ = clip(δ, ±0.6 rad)
+    v_t = max(0, v0 + Σ_{k≤t} a_k·dt)
+    θ_t = wrap(θ0 + Σ_{k≤t} v_k·tan(δ_k)/L·dt)
+    x_t = x0 + Σ_{k≤t} v_k cos θ_k·dt,  y_t = y0 + Σ_{k≤t} v_k sin θ_k·dt
+with v0 = hypot(vx, vy) of the current state. Pure tensor code: vmap-safe, no in-place writes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+DT = 0.1  # s
+WHEELBASE = 3.089  # m
+MAX_ACCELERATION = 5.0  # m/s²
+MAX_STEERING = 0.6  # rad
+
+
+def wrap_angle(theta: torch.Tensor) -> torch.Tensor:
+    """Wrap angles to [-π, π)."""
+    return torch.remainder(theta + math.pi, 2.0 * math.pi) - math.pi
+
+
+def clip_controls(controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """controls (..., T, 2) [a m/s², δ rad] → clipped (a, δ), each (..., T)."""
+    a = controls[..., 0].clamp(-MAX_ACCELERATION, MAX_ACCELERATION)
+    delta = controls[..., 1].clamp(-MAX_STEERING, MAX_STEERING)
+    return a, delta
+
+
+def bicycle_rollout(controls: torch.Tensor, current_state: torch.Tensor) -> torch.Tensor:
+    """Roll out controls from the current state.
+
+    controls: (..., T, 2) [a m/s², δ rad]; current_state: (..., ≥5) [x, y, θ, vx, vy, ...]
+    (an ego row of `current_state`). Returns (..., T, 4) [x m, y m, θ rad (wrapped), v m/s].
+    """
+    a, delta = clip_controls(controls)
+    x0 = current_state[..., 0:1]
+    y0 = current_state[..., 1:2]
+    theta0 = current_state[..., 2:3]
+    v0 = torch.hypot(current_state[..., 3:4], current_state[..., 4:5])
+    v = (v0 + torch.cumsum(a * DT, dim=-1)).clamp(min=0.0)
+    theta = theta0 + torch.cumsum(v * torch.tan(delta) / WHEELBASE * DT, dim=-1)
+    x = x0 + torch.cumsum(v * torch.cos(theta) * DT, dim=-1)
+    y = y0 + torch.cumsum(v * torch.sin(theta) * DT, dim=-1)
+    return torch.stack([x, y, wrap_angle(theta), v], dim=-1)
+
+
+def rollout_to_states(traj: torch.Tensor) -> torch.Tensor:
+    """(..., T, 4) [x, y, θ, v] → (..., T, 5) [x, y, θ, vx, vy] (the ground-truth column layout)."""
+    v = traj[..., 3]
+    theta = traj[..., 2]
+    return torch.stack([traj[..., 0], traj[..., 1], theta, v * torch.cos(theta), v * torch.sin(theta)], dim=-1)

@@ -1,0 +1,86 @@
+"""Reference-line helpers: info-column decoding, nearest points, Frenet projection.
+
+`ref_line`: (..., R, 5) [x, y, yaw, curvature, info] at 0.1 m spacing (types.RefCol). The `info`
+column multiplexes three things (upstream_reference §2.2): 0 = red-light stop point, 1 = inside a
+crosswalk, otherwise the lane speed limit in m/s. Everything here is pure tensor code (vmap-safe:
+no data-dependent Python control flow, no `.item()`).
+
+Deviation from upstream (SPEC §15): upstream assumes the ego sits at row 200 of the cropped line,
+which is false when the crop starts at row 0; here arc length is measured from the ego's own
+nearest row (`ego_index`).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dipp_til.types import REF_LINE_SPACING, RefCol
+
+RED_LIGHT = 0.0
+CROSSWALK = 1.0
+
+
+def speed_limit(ref_line: torch.Tensor) -> torch.Tensor:
+    """v_lim = max of the info column: (..., R, 5) → (...) m/s."""
+    return ref_line[..., RefCol.INFO].amax(dim=-1)
+
+
+def pairwise_sq_dist(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
+    """Squared distances (..., T, R) between points (..., T, 2) and ref-line rows (..., R, 5)."""
+    diff = points[..., :, None, :2] - ref_line[..., None, :, :2]
+    return (diff * diff).sum(dim=-1)
+
+
+def nearest_index(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
+    """Index (..., T) of the nearest ref-line row for each point (..., T, 2)."""
+    return pairwise_sq_dist(points, ref_line).argmin(dim=-1)
+
+
+def nearest_distance(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
+    """Euclidean distance (..., T) from each point to the nearest ref-line row (differentiable)."""
+    d2 = pairwise_sq_dist(points, ref_line).amin(dim=-1)
+    return torch.sqrt(d2 + 1e-12)
+
+
+def gather_rows(ref_line: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """Rows (..., T, 5) of ref_line (..., R, 5) at index (..., T)."""
+    idx = index[..., None].expand(*index.shape, ref_line.shape[-1])
+    return torch.gather(ref_line, -2, idx)
+
+
+def ego_index(ref_line: torch.Tensor) -> torch.Tensor:
+    """Row (...) of the ref line nearest to the ego at the origin of the ego frame."""
+    origin = torch.zeros_like(ref_line[..., :1, :2])
+    return nearest_index(origin, ref_line)[..., 0]
+
+
+def red_light_stop(ref_line: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Arc length from the ego to the first red-light stop row ahead of it.
+
+    Returns (distance (...) m, has_stop (...) bool). distance is 0 where has_stop is False.
+    """
+    rows = ref_line.shape[-2]
+    idx = torch.arange(rows, device=ref_line.device)
+    start = ego_index(ref_line)[..., None]
+    is_red = (ref_line[..., RefCol.INFO] == RED_LIGHT) & (idx >= start)
+    first = torch.where(is_red, idx, torch.full_like(idx, rows)).amin(dim=-1)
+    has_stop = first < rows
+    dist = torch.where(has_stop, (first - start[..., 0]).to(ref_line.dtype) * REF_LINE_SPACING,
+                       torch.zeros_like(first, dtype=ref_line.dtype))
+    return dist, has_stop
+
+
+def frenet(points: torch.Tensor, ref_line: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project points (..., T, 2) onto the ref line: (s, l), each (..., T).
+
+    s = 0.1·(k − ego_index) along the line (m); l = signed lateral offset (left positive, m).
+    """
+    k = nearest_index(points, ref_line)
+    ref = gather_rows(ref_line, k)
+    dx = points[..., 0] - ref[..., RefCol.X]
+    dy = points[..., 1] - ref[..., RefCol.Y]
+    yaw = ref[..., RefCol.YAW]
+    side = torch.sign(dy * torch.cos(yaw) - dx * torch.sin(yaw))
+    l = side * torch.sqrt(dx * dx + dy * dy + 1e-12)
+    s = (k - ego_index(ref_line)[..., None]).to(points.dtype) * REF_LINE_SPACING
+    return s, l
