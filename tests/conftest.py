@@ -1,0 +1,24 @@
+"""Shared pytest fixtures. Engineers add fixtures here with small edits (one section each)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+WOMD_DIR = SHARED / "data" / "womd"
+
+# Keep the suite stable on the 2-core CI machine.
+torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+
+
+@pytest.fixture(scope="session")
+def womd_dir() -> Path:
+    """Folder of the two real WOMD scenarios (../shared/data/womd); skips when absent."""
+    if not WOMD_DIR.is_dir() or not any(WOMD_DIR.glob("*.tfrecord")):
+        pytest.skip("real WOMD samples not available (../shared/data/womd)")
+    return WOMD_DIR
