@@ -71,9 +71,15 @@ class DataConfig(ConfigBase):
     dfs_min_points: int = 200  # DFS stops once more than this many points are accumulated
     max_lane_points: int = 300  # points concatenated per lane sequence before resampling
     crosswalk_fan_length: float = 50.0  # m
+    lane_search_max_tries: int = 20  # threshold growth steps before "no lane" (upstream: unbounded)
+    stop_point_radius: float = 1.0  # m, lane point flagged as a signal's stop point
+    red_light_radius: float = 0.2  # m, ref-line row marked red-light stop (info 0)
+    route_heading: float = 10.0  # degrees, max heading difference of a route map waypoint
+    auto_ego_min_path: float = 5.0  # m, ego="auto": SDC paths shorter than this count as parked
 
     def __post_init__(self) -> None:
-        for name in ("hist_len", "future_len", "stride", "num_neighbors", "num_lanes", "ref_line_len"):
+        for name in ("hist_len", "future_len", "stride", "num_neighbors", "num_lanes", "ref_line_len",
+                     "lane_search_max_tries"):
             _positive(name, getattr(self, name))
         if self.first_step < self.hist_len - 1:
             raise ValueError("first_step must leave a full history (first_step >= hist_len - 1)")
@@ -94,12 +100,20 @@ class ModelConfig(ConfigBase):
     num_neighbors: int = 10
     future_len: int = 50
     dropout: float = 0.1
+    # Cost-weight head: softmax over len(cost_scale) + len(cost_constants) logits; the first
+    # len(cost_scale) are multiplied by cost_scale, then the constants are appended (DIPP's order).
+    cost_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0)
+    cost_constants: tuple[float, ...] = (10.0, 10.0)
 
     def __post_init__(self) -> None:
         for name in ("width", "heads", "mode_heads", "ffn", "modes", "future_len"):
             _positive(name, getattr(self, name))
         if self.width % self.heads or self.width % self.mode_heads:
             raise ValueError("width must be divisible by heads and mode_heads")
+        if self.width % 4:
+            raise ValueError("width must be divisible by 4 (lane/crosswalk encoder sub-widths)")
+        if not self.cost_scale:
+            raise ValueError("cost_scale must name at least one learnable cost weight")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError("dropout must be in [0, 1)")
 
@@ -154,6 +168,7 @@ class TrainConfig(ConfigBase):
     max_bad_steps: int = 10  # consecutive NaN/inf steps before aborting
     log_dir: str = "training_log"
     max_steps_per_epoch: int = 0  # 0 = full epoch (tests cap it)
+    debug_state_dir: str = ""  # test-only: each rank writes its final weights to {dir}/rank{r}.pt
     model: ModelConfig = field(default_factory=ModelConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
@@ -162,6 +177,8 @@ class TrainConfig(ConfigBase):
         _positive("learning_rate", self.learning_rate)
         if self.train_epochs < 1 or self.pretrain_epochs < 0:
             raise ValueError("train_epochs must be >= 1 and pretrain_epochs >= 0")
+        if self.max_bad_steps < 1 or self.max_steps_per_epoch < 0 or self.num_workers < 0:
+            raise ValueError("max_bad_steps must be >= 1, max_steps_per_epoch and num_workers >= 0")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
@@ -183,3 +200,79 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[s
             parser.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, default=default)
         else:
             parser.add_argument(f"--{f.name}", type=type(default) if default is not None else str, default=default)
+
+
+FINETUNE_USERS = ("1", "2", "3", "all")
+FINETUNE_STRUCTURES = ("nn", "nn_cf")
+FINETUNE_UPDATES = ("none", "nn", "cf", "nn_cf")
+FINETUNE_METHODS = ("il", "irl", "til")
+FINETUNE_COST_INITS = ("equal", "human", "pretrained")
+FINETUNE_IRL_LOSSES = ("l1", "smooth_l1")
+
+
+@dataclass(frozen=True)
+class FinetuneConfig(ConfigBase):
+    """PP-TIL fine-tuning (finetune_til.py, SPEC §9.4, paper Algorithm 1). Defaults are the paper's.
+
+    Per step and per class (straight, turn): floor(batch_size·proportion) expert frames + the rest
+    user frames → one optimiser step. The learning rates are halved every `lr_step` steps.
+    """
+
+    pretrained: str = ""  # pretrained predictor checkpoint (.pth)
+    train_set: str = ""  # folder of training-split frames (the expert / source data)
+    users: str = ""  # folder written by `python -m dipp_til.data users`
+    user: str = "all"  # "1".."3" or "all"
+    structure: str = "nn"  # nn (network plan) | nn_cf (network + Theseus planner in the loop)
+    update: str = "nn"  # none | nn | cf | nn_cf: which part is trained
+    method: str = "til"  # il | irl | til
+    alpha: float = 100.0  # L_TIL = L_IL + alpha·L_IRL
+    proportion: float = 0.5  # P: expert share of each per-class batch, in [0, 1]
+    steps: int = 100  # S
+    batch_size: int = 64  # N per class step
+    lr: float = 1e-5  # network learning rate
+    cf_lr: float = 1e-3  # cost-weight learning rate (on log-weights)
+    lr_step: int = 200  # steps between halvings
+    lr_gamma: float = 0.5
+    cost_weights: str = "equal"  # equal | human | pretrained
+    irl_loss: str = "l1"  # l1 (paper) | smooth_l1 (upstream code)
+    repeats: int = 1
+    seed: int = 25
+    device: str = "cpu"
+    out: str = ""  # run folder
+    model_config: str = ""  # ModelConfig JSON when the checkpoint does not carry one
+    num_users: int = 3  # users per class in the user folder
+    grad_clip: float = 5.0  # ≤ 0 disables (upstream fine-tuning does not clip)
+    plan_cost_weight: float = 1e-3
+    max_bad_steps: int = 10
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def __post_init__(self) -> None:
+        checks = (("user", FINETUNE_USERS), ("structure", FINETUNE_STRUCTURES), ("update", FINETUNE_UPDATES),
+                  ("method", FINETUNE_METHODS), ("cost_weights", FINETUNE_COST_INITS),
+                  ("irl_loss", FINETUNE_IRL_LOSSES))
+        for name, choices in checks:
+            if getattr(self, name) not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
+        if self.user != "all" and int(self.user) > self.num_users:
+            raise ValueError(f"user {self.user} does not exist (num_users = {self.num_users})")
+        if not 0.0 <= self.proportion <= 1.0:
+            raise ValueError(f"proportion P must be in [0, 1], got {self.proportion}")
+        if self.alpha < 0:
+            raise ValueError(f"alpha must be >= 0, got {self.alpha}")
+        if self.structure == "nn" and self.update in ("cf", "nn_cf"):
+            raise ValueError(f"--update {self.update} needs --structure nn_cf (no planner in 'nn')")
+        if self.steps < 0 or self.repeats < 1 or self.lr_step < 1:
+            raise ValueError("steps must be >= 0, repeats >= 1 and lr_step >= 1")
+        for name in ("batch_size", "lr", "cf_lr", "lr_gamma"):
+            _positive(name, getattr(self, name))
+
+    def user_ids(self) -> list[int]:
+        """The users to fine-tune, 1-based."""
+        return list(range(1, self.num_users + 1)) if self.user == "all" else [int(self.user)]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> FinetuneConfig:
+        data = dict(data)
+        if isinstance(data.get("planner"), dict):
+            data["planner"] = PlannerConfig.from_dict(data["planner"])
+        return super().from_dict.__func__(cls, data)  # type: ignore[attr-defined]

@@ -1,0 +1,20 @@
+"""DIPP prediction network (SPEC §5) and the DIPP checkpoint key map."""
+
+from dipp_til.model.checkpoint_keys import (
+    DIPPStateDictError,
+    convert_dipp_state_dict,
+    load_dipp_state_dict,
+    to_dipp_state_dict,
+)
+from dipp_til.model.predictor import DIPPPredictor, actor_mask, map_mask, num_parameters
+
+__all__ = [
+    "DIPPPredictor",
+    "DIPPStateDictError",
+    "actor_mask",
+    "convert_dipp_state_dict",
+    "load_dipp_state_dict",
+    "map_mask",
+    "num_parameters",
+    "to_dipp_state_dict",
+]

@@ -1,0 +1,255 @@
+"""Open-loop evaluation runner (SPEC §10): in-domain on user frames, out-of-domain on the test split.
+
+For each model (one checkpoint, or every user's checkpoint of a fine-tuning run):
+1. in domain: each of its user's sets (all users' for a model without a user) → plan error @1s/@3s,
+   style error against that user's class expectation;
+2. out of domain: the test split → red light %, off route %, collision %, prediction ADE/FDE @5s and
+   the style error against the user's (or every user's) class expectations;
+3. write `frames.csv` (one row per frame), `summary.json`, `results.md` / `results.csv` (paper layout)
+   and, with `render > 0`, PNG scenes under `scenes/`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader, Subset
+from tqdm import tqdm
+
+from dipp_til.config import ConfigBase, PlannerConfig
+from dipp_til.data.dataset import FrameDataset, collate_frames
+from dipp_til.data.users import EXPECTATIONS_JSON, class_name, load_user_set
+from dipp_til.evaluation import metrics, summary
+from dipp_til.evaluation.inference import CLASSIFY_BY, EvalModel, run_batch
+from dipp_til.evaluation.models import load_eval_model
+from dipp_til.evaluation.tables import write_table
+from dipp_til.style import FEATURE_NAMES, STYLE_CLASSES
+from dipp_til.types import ScenarioBatch
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class OpenLoopConfig(ConfigBase):
+    """checkpoints: .pth files; test_set: test-split frame folder; users: user-set folder (SPEC §9.3);
+    out: output folder; structure / cost_weights: overrides ("" = from the checkpoint); label /
+    structure_label: the table row; max_frames: cap on test frames (0 = all); render: scenes to draw."""
+
+    checkpoints: tuple[str, ...] = ()
+    test_set: str = ""
+    users: str = ""
+    out: str = "testing_log/open_loop"
+    classify_by: str = "gt"
+    batch_size: int = 32
+    device: str = "cpu"
+    max_frames: int = 0
+    render: int = 0
+    structure: str = ""
+    cost_weights: str = ""
+    label: str = ""
+    structure_label: str = ""
+    num_workers: int = 0
+    planner_iterations: int = 0  # test-mode Gauss-Newton iterations (0 = PlannerConfig's 50)
+
+    def __post_init__(self) -> None:
+        if self.classify_by not in CLASSIFY_BY:
+            raise ValueError(f"classify_by must be one of {CLASSIFY_BY}")
+        if self.batch_size < 1 or self.max_frames < 0 or self.render < 0:
+            raise ValueError("batch_size must be >= 1; max_frames and render >= 0")
+        if self.structure not in ("", "nn", "nn_cf"):
+            raise ValueError("structure must be nn or nn_cf")
+
+
+def load_expectations(users_dir: str | Path) -> dict[tuple[int, str], list[float]]:
+    """{(user, class name): 7-feature expectation} from `user_expectations.json` ({} without users)."""
+    path = Path(users_dir) / EXPECTATIONS_JSON if users_dir else None
+    if path is None or not path.is_file():
+        return {}
+    data = json.loads(path.read_text())["expectations"]
+    return {(int(u), cls): list(v) for cls, per in data.items() for u, v in per.items()}
+
+
+def test_batches(cfg: OpenLoopConfig) -> Iterable[ScenarioBatch]:
+    """Batches of the test split (first `max_frames` frames in file order when capped)."""
+    dataset = FrameDataset(cfg.test_set)
+    if cfg.max_frames:
+        dataset = Subset(dataset, range(min(cfg.max_frames, len(dataset))))
+    return DataLoader(
+        dataset,
+        batch_size=cfg.batch_size,
+        shuffle=False,
+        num_workers=cfg.num_workers,
+        collate_fn=collate_frames,
+    )
+
+
+def user_batches(users_dir: str, user: int, batch_size: int) -> Iterable[ScenarioBatch]:
+    """Batches of a user's sets (straight then turn frames, missing sets skipped)."""
+    sets = []
+    for c in STYLE_CLASSES:
+        try:
+            arrays = load_user_set(users_dir, c, user)
+        except FileNotFoundError:
+            continue
+        sets.append(ScenarioBatch.from_arrays(arrays, [str(i) for i in arrays["frame_ids"]]))
+    if not sets:
+        return
+    frames = ScenarioBatch.concat(sets)
+    for start in range(0, len(frames), batch_size):
+        yield frames.index(list(range(start, min(start + batch_size, len(frames)))))
+
+
+def batch_records(
+    model: EvalModel,
+    batch: ScenarioBatch,
+    planner,
+    classify_by: str,
+    domain: str,
+    user: int,
+    expectations: dict,
+) -> tuple[list[dict], object]:
+    """Per-frame records of one batch (stationary frames left out) and the raw BatchOutput."""
+    res = run_batch(model, batch.to(_device(model)), planner, classify_by)
+    sub = batch.index(res.kept)
+    values = metrics.open_loop_metrics(
+        res.traj, res.predictions, sub.ref_line, sub.current_state, sub.ground_truth
+    )
+    rows = []
+    for i in range(len(res.kept)):
+        cls = class_name(int(res.classes[i]))
+        feats = res.features[i].tolist()
+        row = {
+            "model": model.name,
+            "domain": domain,
+            "user": user,
+            "class": cls,
+            "frame_id": sub.frame_ids[i],
+        }
+        row.update({k: float(v.value[i]) if bool(v.valid[i]) else math.nan for k, v in values.items()})
+        row.update({f"f_{n}": f for n, f in zip(FEATURE_NAMES, feats)})
+        target = expectations.get((user, cls))
+        row["style_error_frame"] = (
+            sum(abs(a - b) for a, b in zip(feats, target)) / len(feats) if target is not None else math.nan
+        )
+        rows.append(row)
+    return rows, res
+
+
+def _device(model: EvalModel) -> torch.device:
+    return next(model.predictor.parameters()).device
+
+
+def evaluate_model(
+    model: EvalModel, cfg: OpenLoopConfig, planner, expectations: dict, render_dir: Path | None = None
+) -> tuple[list[dict], int]:
+    """Records of one model over both domains, and the number of stationary frames left out."""
+    users = [model.user] if model.user is not None else sorted({u for u, _ in expectations})
+    records, stationary = [], 0
+    for u in users if cfg.users else []:
+        for batch in user_batches(cfg.users, u, cfg.batch_size):
+            rows, res = batch_records(model, batch, planner, cfg.classify_by, "in", u, expectations)
+            records += rows
+            stationary += res.stationary
+    drawn = 0
+    for batch in tqdm(test_batches(cfg), desc=f"test {model.name}", leave=False):
+        rows, res = batch_records(
+            model, batch, planner, cfg.classify_by, "out", model.user or 0, expectations
+        )
+        records += rows
+        stationary += res.stationary
+        if render_dir is not None and drawn < cfg.render:
+            drawn += _render(render_dir, model, batch, res, cfg.render - drawn)
+    return records, stationary
+
+
+def _render(out_dir: Path, model: EvalModel, batch: ScenarioBatch, res, limit: int) -> int:
+    from dipp_til.viz import render_scene
+
+    n = min(limit, len(res.kept))
+    for i in range(n):
+        j = int(res.kept[i])
+        frame = {
+            "ego": batch.ego[j],
+            "neighbors": batch.neighbors[j],
+            "map_lanes": batch.map_lanes[j],
+            "map_crosswalks": batch.map_crosswalks[j],
+            "ref_line": batch.ref_line[j],
+            "gt_future_states": batch.ground_truth[j],
+        }
+        frame = {k: v.cpu().numpy() for k, v in frame.items()}
+        render_scene(
+            out_dir / f"{model.name}_{batch.frame_ids[j]}.png",
+            frame,
+            res.traj[i].numpy(),
+            res.predictions[i].numpy(),
+            title=f"{model.name} · {batch.frame_ids[j]}",
+        )
+    return n
+
+
+def write_records(path: Path, records: Sequence[dict]) -> None:
+    """Per-frame CSV (columns: identity, metric keys, features, frame style error)."""
+    fields = [
+        "model",
+        "domain",
+        "user",
+        "class",
+        "frame_id",
+        *metrics.METRIC_KEYS,
+        *summary.FEATURE_KEYS,
+        "style_error_frame",
+    ]
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(records)
+
+
+def make_planner(device: str, iterations: int = 0):
+    """The test-mode MotionPlanner (SPEC §7; `iterations` > 0 overrides the 50 GN iterations)."""
+    from dipp_til.planning import MotionPlanner
+
+    config = PlannerConfig(test_iterations=iterations) if iterations else PlannerConfig()
+    return MotionPlanner(config=config, mode="test").to(device)
+
+
+def run_open_loop(cfg: OpenLoopConfig) -> dict:
+    """Evaluate every checkpoint of `cfg`; write the outputs; return the JSON summary."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    expectations = load_expectations(cfg.users)
+    planner = make_planner(cfg.device, cfg.planner_iterations) if cfg.structure != "nn" else None
+    models = [
+        load_eval_model(p, cfg.structure or None, cfg.cost_weights or None, planner, cfg.device)
+        for p in cfg.checkpoints
+    ]
+    render_dir = out / "scenes" if cfg.render else None
+    records, stationary = [], 0
+    for model in models:
+        rows, skipped = evaluate_model(model, cfg, planner, expectations, render_dir)
+        records += rows
+        stationary += skipped
+    write_records(out / "frames.csv", records)
+    result = summary.summarise(records, expectations)
+    structure = cfg.structure_label or ("NN&CF" if models and models[0].structure == "nn_cf" else "NN")
+    row = summary.table_row(result, structure, cfg.label or "None")
+    write_table([row], out / "results")
+    report = {
+        "config": cfg.to_dict(),
+        "models": [m.name for m in models],
+        "stationary_frames": stationary,
+        "summary": result,
+        "row": row,
+    }
+    (out / "summary.json").write_text(json.dumps(summary.json_safe(report), indent=2, default=str))
+    log.info(
+        "open-loop results in %s: %s", out, {k: round(v, 4) for k, v in row.items() if isinstance(v, float)}
+    )
+    return report

@@ -1,0 +1,361 @@
+"""The paper's open-loop table layout, its reference numbers (SPEC §10) and the table writers.
+
+A result row is a dict keyed by `COLUMNS` (plus `structure` and `label`); rates are percentages.
+`write_table` writes Markdown + CSV with, for each row, our numbers and the paper's next to them.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+# Stable column keys, in the paper's order, with the paper's headers.
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("plan_error_1s", "@1s (m)"),
+    ("plan_error_3s", "@3s (m)"),
+    ("style_error_in", "style in"),
+    ("red_light", "red light %"),
+    ("off_route", "off route %"),
+    ("collision", "collision %"),
+    ("prediction_ade", "ADE@5s (m)"),
+    ("prediction_fde", "FDE@5s (m)"),
+    ("style_error_out", "style out"),
+)
+COLUMN_KEYS = tuple(k for k, _ in COLUMNS)
+RATE_KEYS = ("red_light", "off_route", "collision")
+
+
+@dataclass(frozen=True)
+class PaperRow:
+    """One row of the paper's table and the finetune_til.py options that produce it."""
+
+    structure: str  # "NN" | "NN&CF" (paper label)
+    label: str  # "update / method" as printed in the paper
+    options: dict[str, str] = field(default_factory=dict)  # finetune_til.py option values
+    paper: tuple[float, ...] = ()  # the paper's numbers in COLUMN_KEYS order (nan = "–")
+
+    @property
+    def key(self) -> str:
+        """Stable id, e.g. "nn_cf-nn-til-human"."""
+        o = self.options
+        return "-".join(
+            [o["structure"], o["update"], o.get("method", "none"), o.get("cost_weights", "equal")]
+        )
+
+
+def _row(structure: str, label: str, update: str, method: str, weights: str, *paper: float) -> PaperRow:
+    options = {
+        "structure": "nn" if structure == "NN" else "nn_cf",
+        "update": update,
+        "method": method,
+        "cost_weights": weights,
+    }
+    return PaperRow(structure, label, options, tuple(paper))
+
+
+_NA = math.nan
+PAPER_ROWS: tuple[PaperRow, ...] = (
+    _row(
+        "NN",
+        "None",
+        "none",
+        "none",
+        "equal",
+        0.2044,
+        0.5994,
+        0.08321,
+        0.12,
+        0.42,
+        3.14,
+        0.6857,
+        1.7015,
+        0.06892,
+    ),
+    _row(
+        "NN",
+        "NN / IL",
+        "nn",
+        "il",
+        "equal",
+        0.1991,
+        0.4637,
+        0.06793,
+        0.78,
+        0.42,
+        3.80,
+        0.7086,
+        1.7273,
+        0.06545,
+    ),
+    _row(
+        "NN",
+        "NN / IRL",
+        "nn",
+        "irl",
+        "equal",
+        0.2124,
+        0.7064,
+        0.02050,
+        0.22,
+        0.42,
+        3.86,
+        0.7000,
+        1.7154,
+        0.05255,
+    ),
+    _row(
+        "NN",
+        "NN / TIL",
+        "nn",
+        "til",
+        "equal",
+        0.2038,
+        0.5076,
+        0.03950,
+        0.19,
+        0.42,
+        2.87,
+        0.6753,
+        1.6579,
+        0.04448,
+    ),
+    _row(
+        "NN&CF",
+        "None",
+        "none",
+        "none",
+        "equal",
+        0.5861,
+        4.0462,
+        0.07570,
+        0.01,
+        0.27,
+        9.05,
+        0.6857,
+        1.7015,
+        0.05911,
+    ),
+    _row(
+        "NN&CF",
+        "CF / Human",
+        "none",
+        "none",
+        "human",
+        0.2136,
+        0.8657,
+        0.01748,
+        0.02,
+        0.39,
+        1.94,
+        _NA,
+        _NA,
+        0.03389,
+    ),
+    _row(
+        "NN&CF", "CF / IL", "cf", "il", "equal", 0.2162, 0.8579, 0.03073, 0.02, 0.40, 3.90, _NA, _NA, 0.04329
+    ),
+    _row(
+        "NN&CF",
+        "CF / IRL (LfD)",
+        "cf",
+        "irl",
+        "equal",
+        0.4131,
+        1.4857,
+        0.04460,
+        0.01,
+        0.42,
+        6.06,
+        _NA,
+        _NA,
+        0.04070,
+    ),
+    _row(
+        "NN&CF",
+        "CF / TIL",
+        "cf",
+        "til",
+        "equal",
+        0.2725,
+        0.9494,
+        0.01695,
+        0.02,
+        0.39,
+        2.82,
+        _NA,
+        _NA,
+        0.04247,
+    ),
+    _row(
+        "NN&CF",
+        "NN / IL + CF / Human",
+        "nn",
+        "il",
+        "human",
+        0.2284,
+        0.8787,
+        0.01724,
+        0.01,
+        0.37,
+        1.95,
+        0.7158,
+        1.7255,
+        0.03355,
+    ),
+    _row(
+        "NN&CF",
+        "NN / IRL + CF / Human",
+        "nn",
+        "irl",
+        "human",
+        0.2135,
+        0.8843,
+        0.01522,
+        0.02,
+        0.38,
+        1.92,
+        0.7573,
+        1.7725,
+        0.03312,
+    ),
+    _row(
+        "NN&CF",
+        "NN / TIL + CF / Human",
+        "nn",
+        "til",
+        "human",
+        0.2224,
+        0.8455,
+        0.01675,
+        0.02,
+        0.38,
+        1.77,
+        0.6865,
+        1.6682,
+        0.03342,
+    ),
+    _row(
+        "NN&CF",
+        "NN&CF / IL (DIPP)",
+        "nn_cf",
+        "il",
+        "equal",
+        0.2458,
+        0.8199,
+        0.02173,
+        0.03,
+        0.35,
+        4.69,
+        0.7173,
+        1.7359,
+        0.03796,
+    ),
+    _row(
+        "NN&CF",
+        "NN&CF / IRL",
+        "nn_cf",
+        "irl",
+        "equal",
+        0.5738,
+        1.7309,
+        0.04342,
+        0.01,
+        0.42,
+        8.69,
+        0.6919,
+        1.6929,
+        0.05499,
+    ),
+    _row(
+        "NN&CF",
+        "NN&CF / TIL",
+        "nn_cf",
+        "til",
+        "equal",
+        0.2568,
+        0.7813,
+        0.02063,
+        0.02,
+        0.36,
+        3.58,
+        0.6837,
+        1.6756,
+        0.03585,
+    ),
+)
+
+# The configurations the demo fine-tunes (SPEC §1 / issue 6).
+DEMO_ROW_LABELS: tuple[tuple[str, str], ...] = (
+    ("NN", "None"),
+    ("NN", "NN / TIL"),
+    ("NN&CF", "None"),
+    ("NN&CF", "CF / Human"),
+    ("NN&CF", "NN&CF / IL (DIPP)"),
+    ("NN&CF", "NN&CF / TIL"),
+)
+
+
+def find_row(structure: str, label: str) -> PaperRow:
+    """The paper row with this structure and label (ValueError listing the valid ones on a miss)."""
+    for row in PAPER_ROWS:
+        if row.structure == structure and row.label == label:
+            return row
+    valid = ", ".join(f"{r.structure}: {r.label}" for r in PAPER_ROWS)
+    raise ValueError(f"no paper row {structure!r} / {label!r}; valid: {valid}")
+
+
+def _fmt(key: str, value: float | None) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if key in RATE_KEYS:
+        return f"{value:.2f}"
+    return f"{value:.5f}" if key.startswith("style") else f"{value:.4f}"
+
+
+def _paper_values(structure: str, label: str) -> dict[str, float] | None:
+    try:
+        row = find_row(structure, label)
+    except ValueError:
+        return None
+    return dict(zip(COLUMN_KEYS, row.paper))
+
+
+def write_table(
+    rows: Sequence[dict], path_stem: str | Path, with_paper: bool = True, title: str = "Open-loop results"
+) -> tuple[Path, Path]:
+    """Write rows (dicts with `structure`, `label`, COLUMN_KEYS; extra keys kept in the CSV) as
+    `{path_stem}.md` and `{path_stem}.csv`. With `with_paper`, each row known to the paper is
+    followed by the paper's row (Markdown) / `paper_*` columns (CSV). Returns both paths."""
+    stem = Path(path_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    header = ["structure", "update / method", "source"] + [h for _, h in COLUMNS]
+    lines = [f"### {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        ours = [r["structure"], r["label"], "ours"] + [_fmt(k, r.get(k)) for k in COLUMN_KEYS]
+        lines.append("| " + " | ".join(ours) + " |")
+        paper = _paper_values(r["structure"], r["label"]) if with_paper else None
+        if paper is not None:
+            lines.append(
+                "| " + " | ".join(["", "", "paper"] + [_fmt(k, paper[k]) for k in COLUMN_KEYS]) + " |"
+            )
+    lines += ["", "Rates in %, errors in m; `–` = not applicable. Paper: PP-TIL (IROS 2024), WOMD."]
+    md = stem.with_suffix(".md")
+    md.write_text("\n".join(lines) + "\n")
+    csv_path = stem.with_suffix(".csv")
+    extra = sorted({k for r in rows for k in r} - set(COLUMN_KEYS) - {"structure", "label"})
+    fields = ["structure", "label", *COLUMN_KEYS, *extra] + (
+        [f"paper_{k}" for k in COLUMN_KEYS] if with_paper else []
+    )
+    with csv_path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        for r in rows:
+            out = {k: r.get(k, "") for k in fields if not k.startswith("paper_")}
+            paper = _paper_values(r["structure"], r["label"]) if with_paper else None
+            if paper is not None:
+                out.update({f"paper_{k}": v for k, v in paper.items()})
+            writer.writerow(out)
+    return md, csv_path

@@ -1,0 +1,137 @@
+"""`python -m dipp_til.experiments {table,ablation-loss,ablation-proportion,steps}`: the paper's grids.
+
+    python -m dipp_til.experiments table --pretrained PRE.pth --train_set F/train --test_set F/test \
+        --users USERS --out runs/experiments [--repeats 3 --steps 100] [--quick] [--rows "NN: NN / TIL"]
+
+Runs every (configuration, user) cell not yet recorded in {out}/{experiment}/cells.jsonl, averages over
+users × repeats and writes {out}/{experiment}/table.md / .csv (the paper's numbers next to ours for
+`table`), or steps.png / steps.csv for `steps`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from dipp_til.evaluation.tables import write_table
+from dipp_til.experiments.figures import write_step_curves
+from dipp_til.experiments.grid import EXPERIMENTS, QUICK_STEP_GRID, STEP_GRID, build_cells
+from dipp_til.experiments.runner import ExperimentSettings, averaged_rows, run_cells
+
+log = logging.getLogger("dipp_til.experiments")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = ExperimentSettings()
+    p = argparse.ArgumentParser(
+        prog="python -m dipp_til.experiments",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("experiment", choices=EXPERIMENTS)
+    for name in ("pretrained", "train_set", "test_set", "users"):
+        p.add_argument(f"--{name}", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path(d.out))
+    for name, kind in (
+        ("num_users", int),
+        ("repeats", int),
+        ("steps", int),
+        ("batch_size", int),
+        ("max_frames", int),
+        ("eval_batch_size", int),
+        ("planner_iterations", int),
+        ("seed", int),
+    ):
+        p.add_argument(
+            f"--{name}", type=kind, default=None, help=f"default {getattr(d, name)} (smaller with --quick)"
+        )
+    p.add_argument(
+        "--step_grid", type=int, nargs="+", default=None, help=f"steps curve points (default {STEP_GRID})"
+    )
+    p.add_argument(
+        "--rows", nargs="+", default=(), help='table rows to run, e.g. "NN: NN / TIL" (default all)'
+    )
+    p.add_argument(
+        "--quick",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="1 repeat, 2 steps, N = 8, 16 test frames, 5 GN iterations, step grid (0, 2, 4)",
+    )
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
+    return p
+
+
+def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, ExperimentSettings]:
+    p = build_parser()
+    a = p.parse_args(argv)
+    for name in ("train_set", "test_set", "users"):
+        if not getattr(a, name).is_dir():
+            p.error(f"--{name} {getattr(a, name)} is not a folder")
+    if not a.pretrained.is_file():
+        p.error(f"--pretrained {a.pretrained} not found")
+    s = ExperimentSettings(
+        pretrained=str(a.pretrained),
+        train_set=str(a.train_set),
+        test_set=str(a.test_set),
+        users=str(a.users),
+        out=str(a.out / a.experiment),
+        device=a.device,
+        progress=a.progress,
+    )
+    s = s.quick() if a.quick else s
+    overrides = {
+        k: getattr(a, k)
+        for k in (
+            "num_users",
+            "repeats",
+            "steps",
+            "batch_size",
+            "max_frames",
+            "eval_batch_size",
+            "planner_iterations",
+            "seed",
+        )
+        if getattr(a, k) is not None
+    }
+    if any(v < 0 for v in overrides.values()):
+        p.error("sizes must be >= 0")
+    a.step_grid = tuple(a.step_grid or (QUICK_STEP_GRID if a.quick else STEP_GRID))
+    s = s.replace(**overrides)
+    try:
+        build_cells(a.experiment, s.num_users, s.steps, tuple(a.rows), a.step_grid)
+    except ValueError as exc:  # e.g. an unknown --rows entry
+        p.error(str(exc))
+    return a, s
+
+
+def run_experiment(
+    experiment: str, s: ExperimentSettings, rows: tuple[str, ...] = (), step_grid: tuple[int, ...] = STEP_GRID
+) -> list[Path]:
+    """Run one grid; returns the written table / figure paths."""
+    cells = build_cells(experiment, s.num_users, s.steps, tuple(rows), step_grid)
+    records = run_cells(cells, s)
+    averaged = averaged_rows(cells, records)
+    out = Path(s.out)
+    if experiment == "steps":
+        return list(write_step_curves(averaged, out / "steps"))
+    title = {
+        "table": "Compare fine-tuning methods in open-loop testing",
+        "ablation-loss": "Loss ablation (α)",
+        "ablation-proportion": "Expert proportion ablation (P)",
+    }[experiment]
+    return list(write_table(averaged, out / "table", with_paper=experiment == "table", title=title))
+
+
+def main(argv: list[str] | None = None) -> int:
+    a, s = parse_settings(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    paths = run_experiment(a.experiment, s, tuple(a.rows), a.step_grid)
+    log.info("wrote %s", ", ".join(map(str, paths)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

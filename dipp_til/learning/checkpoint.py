@@ -1,0 +1,138 @@
+"""Training checkpoints: atomic save, validated load, RNG-state capture and restore.
+
+A checkpoint is a dict saved with `torch.save` (loadable with `weights_only=True`):
+  format, version (package), model, optimizer, scheduler, config (nested dicts), epoch, step,
+  metrics, cost_terms (planner term names in weight order), rng (python / numpy / torch states),
+  plus any extra keys a caller adds. Writes go to a temp file in the same folder, then `os.replace`,
+  so a crash never leaves a half-written checkpoint under the final name.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import random
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import dipp_til
+
+log = logging.getLogger(__name__)
+
+FORMAT = "dipp_til.checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is unreadable, of an unknown format, or incompatible with the current setup."""
+
+
+def rng_state() -> dict[str, Any]:
+    """Current Python, NumPy (legacy global) and torch CPU RNG states, in weights-only-loadable types."""
+    np_state = np.random.get_state(legacy=False)
+    return {
+        "python": random.getstate(),
+        "numpy": {"key": np_state["state"]["key"].tolist(), "pos": int(np_state["state"]["pos"]),
+                  "has_gauss": int(np_state["has_gauss"]), "gauss": float(np_state["gauss"])},
+        "torch": torch.get_rng_state(),
+    }
+
+
+def restore_rng_state(state: dict[str, Any]) -> None:
+    """Inverse of `rng_state`."""
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    n = state["numpy"]
+    np.random.set_state({"bit_generator": "MT19937", "state": {"key": np.asarray(n["key"], dtype=np.uint32),
+                                                                "pos": n["pos"]},
+                         "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
+    torch.set_rng_state(state["torch"])
+
+
+def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:
+    """The underlying module of a DDP/DataParallel wrapper (or the model itself)."""
+    return getattr(model, "module", model)
+
+
+def build_state(model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
+                scheduler: Any = None, config: dict[str, Any] | None = None, epoch: int = 0,
+                step: int = 0, metrics: dict[str, float] | None = None,
+                cost_terms: Sequence[str] = (), **extra: Any) -> dict[str, Any]:
+    """Assemble a checkpoint dict. `epoch` = number of completed epochs; `step` = optimiser steps."""
+    state = {
+        "format": FORMAT,
+        "version": dipp_til.__version__,
+        "model": unwrap_model(model).state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "scheduler": scheduler.state_dict() if scheduler is not None else None,
+        "config": dict(config or {}),
+        "epoch": int(epoch),
+        "step": int(step),
+        "metrics": {k: float(v) for k, v in (metrics or {}).items()},
+        "cost_terms": list(cost_terms),
+        "rng": rng_state(),
+    }
+    state.update(extra)
+    return state
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
+    """Write `state` to `path` atomically (temp file in the same folder + fsync + os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(state, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    log.info("saved checkpoint %s", path)
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, cost_terms: Sequence[str] | None = None,
+                    map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load and validate a checkpoint written by `save_checkpoint`.
+
+    cost_terms: when given, the checkpoint's term names must match them exactly (same names, same
+    order), otherwise `CheckpointError` (or the planner's own error) explains the difference.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unpickling/zip error means an unusable file
+        raise CheckpointError(f"cannot read checkpoint {path}: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a dipp_til checkpoint (format {state.get('format')!r}, "
+                              f"expected {FORMAT!r})" if isinstance(state, dict) else f"{path}: not a dict")
+    if cost_terms is not None:
+        _check_terms(list(state.get("cost_terms", [])), list(cost_terms), path)
+    return state
+
+
+def _check_terms(saved: list[str], current: list[str], path: Path) -> None:
+    try:
+        from dipp_til.planning import check_term_names  # the planner's own rule, when available
+    except ImportError:
+        check_term_names = None
+    if check_term_names is not None:
+        try:
+            check_term_names(saved, current)
+        except ValueError as exc:
+            raise CheckpointError(f"{path}: {exc}") from exc
+        return
+    if saved != current:
+        raise CheckpointError(
+            f"{path} was saved with cost terms {saved} but the planner has {current}; "
+            f"missing {sorted(set(saved) - set(current))}, new {sorted(set(current) - set(saved))}. "
+            "Build the planner with the checkpoint's term list or retrain.")

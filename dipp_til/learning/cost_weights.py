@@ -1,0 +1,94 @@
+"""Per-class learnable planner cost weights ("CF", SPEC §9.4).
+
+One positive weight vector per style class (straight, turn) over the planner terms: the style terms
+are learnable (parameterised as log-weights, so they stay positive), the constraint terms keep their
+initial value. Initialisations (by term name, default term order shown):
+    equal      [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 5, 10, 10]   (the paper's NN&CF "None" baseline)
+    human      [0.1, 0.5, 0.1, 0.01, 0.5, 0.5, 5, 10, 10]  (the paper's hand-tuned weights)
+    pretrained the pretrained predictor's cost head output (1, K), the same for both classes.
+The planner squares scaled residuals (objective Σ ||w_k r_k||²), so these are the w_k it receives.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from dipp_til.style.classify import STYLE_CLASSES
+from dipp_til.types import FrameClass
+
+EQUAL_WEIGHTS: dict[str, float] = {
+    "speed": 0.5, "acceleration": 0.5, "jerk": 0.5, "steering": 0.5, "steering_change": 0.5,
+    "lane_xy": 0.5, "lane_theta": 5.0, "red_light": 10.0, "safety": 10.0,
+}
+HUMAN_WEIGHTS: dict[str, float] = {
+    "speed": 0.1, "acceleration": 0.5, "jerk": 0.1, "steering": 0.01, "steering_change": 0.5,
+    "lane_xy": 0.5, "lane_theta": 5.0, "red_light": 10.0, "safety": 10.0,
+}
+INITS = ("equal", "human", "pretrained")
+
+
+def initial_weights(init: str, term_names: Sequence[str],
+                    pretrained: torch.Tensor | None = None) -> torch.Tensor:
+    """Initial weight vector (K,) for `init` in {equal, human, pretrained}, in `term_names` order."""
+    if init == "pretrained":
+        if pretrained is None:
+            raise ValueError("cost_weights='pretrained' needs the predictor's cost-head output")
+        w = pretrained.detach().reshape(-1).to(torch.float32).clone()
+        if w.numel() != len(term_names):
+            raise ValueError(f"pretrained cost weights have {w.numel()} entries for {len(term_names)} terms")
+        return w
+    table = {"equal": EQUAL_WEIGHTS, "human": HUMAN_WEIGHTS}.get(init)
+    if table is None:
+        raise ValueError(f"unknown cost-weight init {init!r}; choose from {INITS}")
+    missing = [n for n in term_names if n not in table]
+    if missing:
+        raise ValueError(f"no {init!r} weight for terms {missing}; use cost_weights='pretrained'")
+    return torch.tensor([table[n] for n in term_names], dtype=torch.float32)
+
+
+class ClassCostWeights(nn.Module):
+    """Per-class weights (C, K): learnable positive style weights, fixed constraint weights.
+
+    init: (K,) initial weights (> 0 on style terms); style_mask: (K,) bool, True = learnable style
+    term; classes: the frame classes with a row, in row order (default straight, turn).
+    """
+
+    def __init__(self, init: torch.Tensor, style_mask: torch.Tensor | Sequence[bool],
+                 term_names: Sequence[str], classes: Sequence[FrameClass] = STYLE_CLASSES) -> None:
+        super().__init__()
+        init = torch.as_tensor(init, dtype=torch.float32).reshape(-1)
+        mask = torch.as_tensor(style_mask, dtype=torch.bool).reshape(-1)
+        if init.numel() != mask.numel() or init.numel() != len(term_names):
+            raise ValueError("init, style_mask and term_names must have the same length")
+        if not bool((init[mask] > 0).all()):
+            raise ValueError("style-term weights must be positive")
+        self.term_names = tuple(term_names)
+        self.classes = tuple(FrameClass(int(c)) for c in classes)
+        self.register_buffer("style_mask", mask)
+        self.register_buffer("fixed", init.clone().expand(len(self.classes), -1).clone())
+        self.log_style = nn.Parameter(init[mask].log().expand(len(self.classes), -1).clone())
+
+    def row(self, frame_class: FrameClass | int) -> int:
+        """Row index of a frame class (raises for classes without weights, e.g. stationary)."""
+        try:
+            return self.classes.index(FrameClass(int(frame_class)))
+        except ValueError as exc:
+            raise KeyError(f"no cost weights for class {FrameClass(int(frame_class)).name}") from exc
+
+    def all_weights(self) -> torch.Tensor:
+        """(C, K) positive weights in term order."""
+        full = self.fixed.clone()
+        full[:, self.style_mask] = self.log_style.exp()
+        return full
+
+    def forward(self, frame_class: FrameClass | int) -> torch.Tensor:
+        """(1, K) weights of one class, as the planner takes them."""
+        return self.all_weights()[self.row(frame_class)][None]
+
+    def as_dict(self) -> dict[str, list[float]]:
+        """{class name (lower case): [K weights]} for logs and checkpoints."""
+        w = self.all_weights().detach().cpu()
+        return {c.name.lower(): w[i].tolist() for i, c in enumerate(self.classes)}

@@ -1,0 +1,200 @@
+"""PP-TIL fine-tuning (paper Algorithm 1, SPEC §9.4).
+
+    initialise the network (and per-class cost weights) from the pretrained checkpoint
+    for step in 1..S:
+        for class k in (straight, turn):
+            batch = ⌊N·P⌋ expert frames of class k  +  N − ⌊N·P⌋ frames of user u's class-k set
+            plan  = score-argmax mode's controls → (nn) bicycle rollout | (nn_cf) Theseus planner with w_k
+            loss  = L_IL | L_IRL | L_TIL on the mixed batch; one guarded optimiser step (`loop.OptimStep`)
+        learning rates × γ every `lr_step` steps
+
+Only the parts named by `--update` are trainable (none | nn | cf | nn_cf). The planner uses its
+training settings (2 GN iterations, step 0.4). Outputs per (user, repeat): a checkpoint and a CSV log.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from dipp_til.config import FinetuneConfig
+from dipp_til.learning.cost_weights import ClassCostWeights
+from dipp_til.learning.finetune_data import (
+    MixedBatchSampler,
+    UserClassData,
+    expert_classes,
+    load_user,
+    mixed_batch,
+)
+from dipp_til.learning.finetune_model import (
+    final_plan,
+    load_pretrained,
+    make_cost_weights,
+    make_planner,
+    save_finetuned,
+)
+from dipp_til.learning.loop import OptimStep, derive_seed, seed_everything
+from dipp_til.learning.losses import planner_ade_fde
+from dipp_til.learning.til import combine, il_loss, irl_loss
+from dipp_til.planning.kinematics import rollout_to_states
+from dipp_til.style.classify import STYLE_CLASSES
+from dipp_til.style.error import style_error
+from dipp_til.style.features import trajectory_features
+from dipp_til.types import FrameClass, ScenarioBatch
+
+log = logging.getLogger(__name__)
+LOG_COLUMNS = ("step", "class", "lr", "cf_lr", "ok", "loss", "l_il", "l_irl", "style_error_user",
+               "style_error_batch", "plan_ade_expert", "plan_ade_user")
+
+
+@dataclass
+class Trainables:
+    """What `--update` trains: the optimiser (None for 'none'), its guarded step and the scheduler."""
+
+    optimizer: torch.optim.Optimizer | None
+    step: OptimStep | None
+    scheduler: torch.optim.lr_scheduler.StepLR | None
+
+
+def set_trainable(cfg: FinetuneConfig, model: torch.nn.Module, cf: ClassCostWeights) -> Trainables:
+    """Freeze everything but the parts in `cfg.update`; build Adam with one group per part."""
+    train_nn = cfg.update in ("nn", "nn_cf")
+    train_cf = cfg.update in ("cf", "nn_cf")
+    model.requires_grad_(train_nn)
+    model.train(train_nn)
+    cf.requires_grad_(train_cf)
+    groups = []
+    if train_nn:
+        groups.append({"params": [p for p in model.parameters()], "lr": cfg.lr, "name": "nn"})
+    if train_cf:
+        groups.append({"params": list(cf.parameters()), "lr": cfg.cf_lr, "name": "cf"})
+    if not groups:
+        return Trainables(None, None, None)
+    opt = torch.optim.Adam(groups)
+    params = [p for g in groups for p in g["params"]]
+    return Trainables(opt, OptimStep(opt, params, cfg.grad_clip, cfg.max_bad_steps),
+                      torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma))
+
+
+class FineTuner:
+    """Algorithm 1 for one user and one repeat (see the module docstring)."""
+
+    def __init__(self, cfg: FinetuneConfig, model: torch.nn.Module, cf: ClassCostWeights,
+                 planner: torch.nn.Module | None, user: dict[FrameClass, UserClassData],
+                 expert_files: list[Path], expert_cls: np.ndarray, seed: int) -> None:
+        self.cfg, self.model, self.cf, self.planner, self.user = cfg, model, cf, planner, user
+        self.device = torch.device(cfg.device)
+        self.expert_files = expert_files
+        index = {c: np.flatnonzero(expert_cls == int(c)) for c in STYLE_CLASSES}
+        sizes = {c: len(user[c].batch) for c in STYLE_CLASSES}
+        self.sampler = MixedBatchSampler(index, sizes, cfg.batch_size, cfg.proportion, seed)
+        self.train = set_trainable(cfg, model, cf)
+
+    def losses(self, batch: ScenarioBatch, frame_class: FrameClass) -> dict[str, torch.Tensor]:
+        """Forward the mixed batch → {loss, l_il, l_irl, features (B, 7), traj (B, T, 4)}."""
+        weights = self.cf(frame_class) if self.planner is not None else None
+        out, traj, cost = final_plan(self.model, batch, self.planner, weights)
+        feats = trajectory_features(rollout_to_states(traj), batch.ref_line, batch.ground_truth[:, 1:],
+                                    batch.current_state)
+        l_irl = irl_loss(feats, self.user[frame_class].expectation.to(feats), self.cfg.irl_loss)
+        l_il = None
+        if self.cfg.method in ("il", "til"):
+            dim = getattr(self.planner, "objective_dim", 383)
+            l_il = il_loss(out, batch, traj, cost, dim, self.cfg.plan_cost_weight)
+        return {"loss": combine(self.cfg.method, l_il, l_irl, self.cfg.alpha), "l_il": l_il, "l_irl": l_irl,
+                "features": feats, "traj": traj}
+
+    def class_step(self, frame_class: FrameClass) -> dict[str, float]:
+        """One per-class optimiser step on a fresh mixed batch; returns the logged scalars."""
+        e_rows, u_rows = self.sampler.sample(frame_class)
+        batch = mixed_batch(self.expert_files, e_rows, self.user[frame_class], u_rows).to(self.device)
+        with torch.set_grad_enabled(self.train.step is not None):
+            try:
+                parts = self.losses(batch, frame_class)
+            except RuntimeError as exc:  # solver failure (e.g. singular system): skip and count
+                log.warning("forward failed: %s", exc)
+                parts = None
+        ok = True
+        if self.train.step is not None:
+            ok = self.train.step(None if parts is None else parts["loss"]).ok
+        if parts is None:
+            return {"ok": 0.0}
+        return {"ok": float(ok), **self._metrics(parts, batch, len(e_rows), frame_class)}
+
+    def _metrics(self, parts: dict[str, torch.Tensor], batch: ScenarioBatch, n_expert: int,
+                 frame_class: FrameClass) -> dict[str, float]:
+        feats, traj = parts["features"].detach(), parts["traj"].detach()
+        expect = self.user[frame_class].expectation.to(feats)
+        gt = batch.ground_truth[:, 0]
+        nan = float("nan")
+        has_user = len(feats) > n_expert
+        e, u = slice(0, n_expert), slice(n_expert, None)
+        return {"loss": float(parts["loss"].detach()), "l_irl": float(parts["l_irl"].detach()),
+                "l_il": float(parts["l_il"].detach()) if parts["l_il"] is not None else nan,
+                "style_error_batch": float(style_error(feats, expect)),
+                "style_error_user": float(style_error(feats[u], expect)) if has_user else nan,
+                "plan_ade_expert": float(planner_ade_fde(traj[e], gt[e])[0]) if n_expert else nan,
+                "plan_ade_user": float(planner_ade_fde(traj[u], gt[u])[0]) if has_user else nan}
+
+    def run(self, log_path: Path | None = None, progress: bool = True) -> list[dict[str, float]]:
+        """All S steps; returns the log rows (one per step and class), also written to `log_path`."""
+        rows: list[dict[str, float]] = []
+        writer = None
+        fh = open(log_path, "w", newline="") if log_path else None
+        try:
+            if fh:
+                writer = csv.DictWriter(fh, fieldnames=LOG_COLUMNS, extrasaction="ignore")
+                writer.writeheader()
+            for step in tqdm(range(1, self.cfg.steps + 1), desc="fine-tune", disable=not progress):
+                lrs = self.learning_rates()
+                for c in STYLE_CLASSES:
+                    row = {"step": step, "class": c.name.lower(), **lrs, **self.class_step(c)}
+                    rows.append(row)
+                    if writer:
+                        writer.writerow(row)
+                if self.train.scheduler is not None:
+                    self.train.scheduler.step()
+                if fh:
+                    fh.flush()
+        finally:
+            if fh:
+                fh.close()
+        return rows
+
+    def learning_rates(self) -> dict[str, float]:
+        lrs = {"lr": 0.0, "cf_lr": 0.0}
+        if self.train.optimizer is not None:
+            for g in self.train.optimizer.param_groups:
+                lrs["lr" if g["name"] == "nn" else "cf_lr"] = g["lr"]
+        return lrs
+
+
+def run_finetuning(cfg: FinetuneConfig, progress: bool = True) -> list[Path]:
+    """Fine-tune every requested user × repeat; returns the checkpoint paths written under `cfg.out`."""
+    out = Path(cfg.out)
+    users = {u: load_user(cfg.users, u) for u in cfg.user_ids()}  # fails before anything is written
+    pretrained = load_pretrained(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg.to_json(out / "config.json")
+    files, classes = expert_classes(cfg.train_set, cache_dir=out)
+    written = []
+    for u, user in users.items():
+        for r in range(cfg.repeats):
+            seed = derive_seed(cfg.seed, u, r)
+            seed_everything(seed)
+            model = pretrained.build_model().to(cfg.device)
+            planner = make_planner(cfg) if cfg.structure == "nn_cf" else None
+            cf = make_cost_weights(cfg, model, planner, pretrained).to(cfg.device)
+            tuner = FineTuner(cfg, model, cf, planner, user, files, classes, seed)
+            name = f"user{u}_rep{r}"
+            log.info("fine-tuning %s (%s / %s / %s)", name, cfg.structure, cfg.update, cfg.method)
+            rows = tuner.run(out / f"{name}_log.csv", progress)
+            written.append(save_finetuned(out / f"{name}.pth", cfg, pretrained, model, cf, user, u, r, seed,
+                                          rows, tuner.train))
+    return written

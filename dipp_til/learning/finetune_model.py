@@ -1,0 +1,165 @@
+"""Model side of PP-TIL fine-tuning: pretrained initialisation, final plan, fine-tuned checkpoints.
+
+A fine-tuned checkpoint (`learning.checkpoint` format, `kind = "finetune"`) holds: `model` (network
+state dict), `model_config`, `cost_weights` (C, K) per-class weights (rows `cost_weight_classes`,
+columns `cost_terms`), `user_expectations` {class: (7,)}, `feature_names`, `config` (FinetuneConfig),
+`user`, `repeat`, `seed`, `step`, `metrics`, optimizer/scheduler states. `load_finetuned` reads it back.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dipp_til.config import FinetuneConfig, ModelConfig
+from dipp_til.learning.checkpoint import CheckpointError, build_state, load_checkpoint, save_checkpoint
+from dipp_til.learning.cost_weights import ClassCostWeights, initial_weights
+from dipp_til.learning.losses import score_mode, select_mode
+from dipp_til.model.predictor import DIPPPredictor
+from dipp_til.planning import MotionPlanner
+from dipp_til.planning.costs import default_terms
+from dipp_til.planning.kinematics import bicycle_rollout
+from dipp_til.style.features import FEATURE_NAMES
+from dipp_til.types import FrameClass, PredictorOutput, ScenarioBatch
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Pretrained:
+    """A pretrained network: its state dict and config (from the checkpoint or `--model_config`)."""
+
+    path: str
+    state_dict: dict[str, torch.Tensor]
+    model_config: ModelConfig
+
+    def build_model(self) -> DIPPPredictor:
+        model = DIPPPredictor(self.model_config)
+        model.load_state_dict(self.state_dict)
+        return model
+
+
+def load_pretrained(cfg: FinetuneConfig) -> Pretrained:
+    """Read `cfg.pretrained` (a dipp_til checkpoint); the model config comes from `cfg.model_config`
+    when given, else from the checkpoint (`model_config` or `config.model`); CheckpointError otherwise."""
+    state = load_checkpoint(cfg.pretrained)
+    if cfg.model_config:
+        model_cfg = ModelConfig.from_json(cfg.model_config)
+    else:
+        data = state.get("model_config") or (state.get("config") or {}).get("model")
+        if not isinstance(data, dict):
+            raise CheckpointError(f"{cfg.pretrained} carries no model config; pass --model_config JSON")
+        model_cfg = ModelConfig.from_dict(data)
+    return Pretrained(str(cfg.pretrained), state["model"], model_cfg)
+
+
+def make_planner(cfg: FinetuneConfig) -> torch.nn.Module:
+    """The Theseus planner with its training settings (2 GN iterations, step 0.4)."""
+    return MotionPlanner(config=cfg.planner, mode="train").to(cfg.device)
+
+
+def term_info(planner: torch.nn.Module | None) -> tuple[tuple[str, ...], torch.Tensor]:
+    """(term names, style mask) of the planner, or of the default term list without a planner."""
+    if planner is not None:
+        return tuple(planner.term_names), torch.as_tensor(planner.style_mask, dtype=torch.bool)
+    terms = default_terms()
+    return tuple(t.name for t in terms), torch.tensor([t.group == "style" for t in terms])
+
+
+def make_cost_weights(cfg: FinetuneConfig, model: DIPPPredictor, planner: torch.nn.Module | None,
+                      pretrained: Pretrained | None = None) -> ClassCostWeights:
+    """Per-class CF initialised by `cfg.cost_weights` (pretrained = the network's cost head)."""
+    names, mask = term_info(planner)
+    with torch.no_grad():
+        head = model.av_decoder.cost_weights().cpu()
+    return ClassCostWeights(initial_weights(cfg.cost_weights, names, head), mask, names)
+
+
+def final_plan(
+    model: torch.nn.Module, batch: ScenarioBatch, planner: torch.nn.Module | None = None,
+    weights: torch.Tensor | None = None,
+) -> tuple[PredictorOutput, torch.Tensor, torch.Tensor | None]:
+    """Network → score-argmax mode → planner (if any) with weights (1|B, K).
+
+    Returns (out, trajectory (B, T, 4) [x, y, θ, v], planner cost (B,) or None).
+    """
+    out = model(batch.ego, batch.neighbors, batch.map_lanes, batch.map_crosswalks)
+    controls, predictions = select_mode(out, score_mode(out))
+    if planner is None:
+        return out, bicycle_rollout(controls, batch.current_state[:, 0]), None
+    res = planner(controls, predictions, batch.ref_line, batch.current_state, weights)
+    return out, res.trajectory, res.cost
+
+
+def _mean_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
+    """Means over the last step's rows of the numeric log columns (NaNs dropped)."""
+    if not rows:
+        return {}
+    last = [r for r in rows if r["step"] == rows[-1]["step"]]
+    keys = [k for k, v in last[0].items() if isinstance(v, float)]
+    out = {}
+    for k in keys:
+        vals = [r[k] for r in last if isinstance(r.get(k), float) and not math.isnan(r[k])]
+        if vals:
+            out[k] = sum(vals) / len(vals)
+    return out
+
+
+def save_finetuned(path: Path, cfg: FinetuneConfig, pretrained: Pretrained, model: DIPPPredictor,
+                   cf: ClassCostWeights, user: dict[FrameClass, Any], user_id: int, repeat: int, seed: int,
+                   rows: list[dict[str, float]], train: Any) -> Path:
+    """Write one fine-tuned checkpoint (see the module docstring)."""
+    state = build_state(
+        model, train.optimizer, train.scheduler, config=cfg.to_dict(), step=cfg.steps,
+        metrics=_mean_metrics(rows), cost_terms=cf.term_names, kind="finetune",
+        model_config=pretrained.model_config.to_dict(), pretrained=pretrained.path,
+        cost_weights=cf.all_weights().detach().cpu(), cost_style_mask=cf.style_mask.tolist(),
+        cost_weight_classes=[c.name.lower() for c in cf.classes],
+        user_expectations={c.name.lower(): d.expectation.detach().cpu() for c, d in user.items()},
+        feature_names=list(FEATURE_NAMES), user=int(user_id), repeat=int(repeat), seed=int(seed))
+    return save_checkpoint(path, state)
+
+
+@dataclass
+class FinetunedModel:
+    """A loaded fine-tuned checkpoint: network (eval mode), per-class weights, user expectations."""
+
+    model: DIPPPredictor
+    cost_weights: ClassCostWeights
+    expectations: dict[FrameClass, torch.Tensor]  # {STRAIGHT, TURN: (7,)}
+    config: FinetuneConfig
+    user: int
+    term_names: tuple[str, ...]
+
+    def weights(self, frame_class: FrameClass | int) -> torch.Tensor:
+        """(1, K) planner weights of a class."""
+        with torch.no_grad():
+            return self.cost_weights(frame_class)
+
+
+def load_finetuned(path: str | Path, device: str | torch.device = "cpu",
+                   term_names: tuple[str, ...] | None = None) -> FinetunedModel:
+    """Load a checkpoint written by `save_finetuned`; `term_names` (the planner's) must match if given."""
+    state = load_checkpoint(path, cost_terms=term_names, map_location=device)
+    if state.get("kind") != "finetune":
+        raise CheckpointError(f"{path} is not a fine-tuned checkpoint (kind {state.get('kind')!r})")
+    model = DIPPPredictor(ModelConfig.from_dict(state["model_config"]))
+    model.load_state_dict(state["model"])
+    model.to(device).eval()
+    names = tuple(state["cost_terms"])
+    classes = [FrameClass[c.upper()] for c in state["cost_weight_classes"]]
+    weights = state["cost_weights"]
+    mask = torch.tensor([bool(m) for m in state["cost_style_mask"]])
+    cf = ClassCostWeights(weights[0], mask, names, classes)
+    with torch.no_grad():
+        cf.log_style.copy_(weights[:, mask].log())
+        cf.fixed.copy_(weights)
+    cf.to(device).requires_grad_(False)
+    expect = {FrameClass[c.upper()]: v.to(device) for c, v in state["user_expectations"].items()}
+    config = FinetuneConfig.from_dict(state["config"])
+    return FinetunedModel(model, cf, expect, config, int(state["user"]), names)

@@ -1,0 +1,223 @@
+"""DIPP pretraining (SPEC §8): two stages, validation, CSV/log/config outputs, checkpoints, resume, DDP.
+
+Stage 1 (epochs < pretrain_epochs, or always without --use_planning): MFMA loss only.
+Stage 2 (--use_planning): the Theseus planner (train settings) starts from the GT-best mode's
+controls and predictions; loss = MFMA + plan imitation + 1e-3·plan cost.
+Validation (no_grad) chooses the mode by score (SPEC §15.6) and runs the planner in stage 2.
+Outputs under `{log_dir}/{name}/`: train_log.csv, train.log, config.json, model_{epoch}_{valADE:.4f}.pth.
+Data order and dropout depend only on (seed, epoch, rank), so `resume` reproduces an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from dipp_til.config import ModelConfig, TrainConfig
+from dipp_til.data.dataset import FrameDataset, collate_frames
+from dipp_til.learning import losses
+from dipp_til.learning.checkpoint import build_state, load_checkpoint, restore_rng_state, save_checkpoint
+from dipp_til.learning.distributed import (
+    DistInfo,
+    make_sampler,
+    reduce_sums,
+    setup_distributed,
+    teardown_distributed,
+    wrap_model,
+)
+from dipp_til.learning.loop import OptimStep, RunningMeans, derive_seed, seed_everything
+from dipp_til.model import DIPPPredictor
+from dipp_til.planning import MotionPlanner, term_signature
+from dipp_til.planning.costs import default_terms
+from dipp_til.types import ScenarioBatch
+
+log = logging.getLogger(__name__)
+
+CSV_COLUMNS = ("epoch", "loss", "lr", "val-loss", "train-planningADE", "train-planningFDE",
+               "train-predictionADE", "train-predictionFDE", "val-planningADE", "val-planningFDE",
+               "val-predictionADE", "val-predictionFDE")
+_METRICS = ("loss", "planningADE", "planningFDE", "predictionADE", "predictionFDE")
+
+
+def forward_losses(model: torch.nn.Module, planner: MotionPlanner | None, batch: ScenarioBatch,
+                   train: bool, plan_cost_weight: float = 1e-3) -> tuple[torch.Tensor, dict[str, float]]:
+    """One forward pass: (loss, metrics). Training starts the planner from the GT-best mode,
+    validation from the score-best mode; without `planner` the plan is the mode's own rollout."""
+    out = model(batch.ego, batch.neighbors, batch.map_lanes, batch.map_crosswalks)
+    traj = losses.rollout_plans(out.plans, batch.current_state)
+    loss, best = losses.mfma_loss(out, batch, traj)
+    mode = best if train else losses.score_mode(out)
+    controls, predictions = losses.select_mode(out, mode)
+    gt = batch.ground_truth
+    if planner is not None:
+        result = planner(controls, predictions, batch.ref_line, batch.current_state, out.cost_weights)
+        plan = result.trajectory
+        loss = (loss + losses.imitation_loss(plan, gt[:, 0])
+                + plan_cost_weight * losses.plan_cost_term(result.cost, planner.objective_dim))
+    else:
+        plan = losses.pick_mode(traj, mode)
+        # Zero-weight use of the cost head keeps every parameter in the graph (DDP needs all grads).
+        loss = loss + 0.0 * out.cost_weights.sum()
+    p_ade, p_fde = losses.planner_ade_fde(plan.detach(), gt[:, 0])
+    n_ade, n_fde = losses.predictor_ade_fde(predictions.detach(), gt[:, 1:])
+    metrics = {"loss": float(loss.detach()), "planningADE": float(p_ade), "planningFDE": float(p_fde),
+               "predictionADE": float(n_ade), "predictionFDE": float(n_fde)}
+    return loss, metrics
+
+
+class Pretrainer:
+    """State of one pretraining run (model, planner, optimiser, scheduler, loaders, outputs)."""
+
+    def __init__(self, config: TrainConfig, info: DistInfo) -> None:
+        self.config, self.info = config, info
+        self.run_dir = Path(config.log_dir) / config.name
+        seed_everything(config.seed)
+        self.net = DIPPPredictor(config.model).to(info.device)
+        self.model = wrap_model(self.net, info)
+        self.planner = (MotionPlanner(config=config.planner, mode="train").to(info.device)
+                        if config.use_planning else None)
+        self.term_names = term_signature(self.planner.terms if self.planner is not None else default_terms())
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
+        self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, config.scheduler_step,
+                                                         config.scheduler_gamma)
+        self.step = OptimStep(self.optimizer, self.net.parameters(), config.grad_clip, config.max_bad_steps)
+        self.train_loader = self._loader(config.train_set, shuffle=True)
+        self.valid_loader = self._loader(config.valid_set, shuffle=False)
+        self.start_epoch = 0
+        self.history: list[dict[str, float]] = []
+        self.last_checkpoint: Path | None = None
+
+    def _loader(self, folder: str, shuffle: bool) -> DataLoader:
+        dataset = FrameDataset(folder)
+        if len(dataset) == 0:
+            raise FileNotFoundError(f"no frame .npz files in {folder}")
+        sampler = make_sampler(dataset, self.info, self.config.seed, shuffle)
+        return DataLoader(dataset, batch_size=self.config.batch_size, sampler=sampler,
+                          num_workers=self.config.num_workers, collate_fn=collate_frames)
+
+    def resume(self, path: str | Path) -> None:
+        """Continue from a checkpoint written by this trainer (weights, optimiser, scheduler, epoch)."""
+        state = load_checkpoint(path, cost_terms=self.term_names, map_location=self.info.device)
+        self.net.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.step.load_state_dict(state.get("optim_step", {}))
+        restore_rng_state(state["rng"])
+        self.start_epoch = int(state["epoch"])
+        rows = _read_csv(self.run_dir / "train_log.csv")
+        self.history = [row for row in rows if row["epoch"] <= self.start_epoch]
+        log.info("resumed from %s at epoch %d", path, self.start_epoch)
+
+    def run_epoch(self, epoch: int, train: bool) -> dict[str, float]:
+        """Train (or validate) for one epoch; returns metric means over all ranks."""
+        planning = self.config.use_planning and epoch >= self.config.pretrain_epochs
+        planner = self.planner if planning else None
+        loader = self.train_loader if train else self.valid_loader
+        loader.sampler.set_epoch(epoch)
+        torch.manual_seed(derive_seed(self.config.seed, epoch, self.info.rank, int(train)))
+        self.model.train(train)
+        means = RunningMeans()
+        limit = self.config.max_steps_per_epoch if train else 0
+        desc = f"epoch {epoch + 1} {'train' if train else 'valid'}{' +planner' if planning else ''}"
+        for i, batch in enumerate(tqdm(loader, desc=desc, disable=not self.info.is_main, leave=False)):
+            if limit and i >= limit:
+                break
+            batch = batch.to(self.info.device)
+            if train:
+                loss, metrics = forward_losses(self.model, planner, batch, True, self.config.plan_cost_weight)
+                if not self.step(loss).ok:
+                    continue
+            else:
+                with torch.no_grad():
+                    _, metrics = forward_losses(self.net, planner, batch, False, self.config.plan_cost_weight)
+            means.add(metrics, weight=len(batch))
+        return reduce_sums(means.sums, means.counts, self.info)
+
+    def fit(self) -> dict[str, Any]:
+        """Run epochs start_epoch … train_epochs − 1; returns run folder, last checkpoint and history."""
+        for epoch in range(self.start_epoch, self.config.train_epochs):
+            lr = self.optimizer.param_groups[0]["lr"]
+            train = self.run_epoch(epoch, train=True)
+            valid = self.run_epoch(epoch, train=False)
+            self.scheduler.step()
+            row = {"epoch": epoch + 1, "loss": train.get("loss", float("nan")), "lr": lr,
+                   "val-loss": valid.get("loss", float("nan"))}
+            row.update({f"train-{k}": train.get(k, float("nan")) for k in _METRICS[1:]})
+            row.update({f"val-{k}": valid.get(k, float("nan")) for k in _METRICS[1:]})
+            self.history.append(row)
+            log.info("epoch %d: %s (skipped steps so far: %d)", epoch + 1,
+                     ", ".join(f"{k}={v:.4f}" for k, v in row.items() if k != "epoch"), self.step.skipped)
+            if self.info.is_main:
+                self._write_outputs(epoch, row)
+        if self.config.debug_state_dir:
+            out = Path(self.config.debug_state_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            torch.save(self.net.state_dict(), out / f"rank{self.info.rank}.pt")
+        return {"run_dir": self.run_dir, "last_checkpoint": self.last_checkpoint, "history": self.history,
+                "skipped_steps": self.step.skipped}
+
+    def _write_outputs(self, epoch: int, row: dict[str, float]) -> None:
+        _write_csv(self.run_dir / "train_log.csv", self.history)
+        state = build_state(self.net, self.optimizer, self.scheduler, self.config.to_dict(), epoch=epoch + 1,
+                            step=self.step.steps, metrics=row, cost_terms=self.term_names,
+                            optim_step=self.step.state_dict())
+        name = f"model_{epoch + 1}_{row['val-planningADE']:.4f}.pth"
+        self.last_checkpoint = save_checkpoint(self.run_dir / name, state)
+
+
+def _write_csv(path: Path, rows: list[dict[str, float]]) -> None:
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+
+
+def _read_csv(path: Path) -> list[dict[str, float]]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as fh:
+        return [{k: (int(v) if k == "epoch" else float(v)) for k, v in r.items()} for r in csv.DictReader(fh)]
+
+
+def _attach_log_file(run_dir: Path) -> logging.Handler:
+    handler = logging.FileHandler(run_dir / "train.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger("dipp_til")
+    root.addHandler(handler)
+    if root.getEffectiveLevel() > logging.INFO:
+        root.setLevel(logging.INFO)
+    return handler
+
+
+def pretrain(config: TrainConfig, resume: str | Path | None = None) -> dict[str, Any]:
+    """Run DIPP pretraining (single process, or one DDP rank under torchrun). See module docstring."""
+    info = setup_distributed(config.device)
+    handler = None
+    try:
+        if resume is not None:
+            saved = load_checkpoint(resume)["config"].get("model")
+            if saved is not None and ModelConfig.from_dict(saved) != config.model:
+                log.info("resume: using the checkpoint's model config %s", saved)
+                config = config.replace(model=ModelConfig.from_dict(saved))
+        trainer = Pretrainer(config, info)
+        if info.is_main:
+            trainer.run_dir.mkdir(parents=True, exist_ok=True)
+            handler = _attach_log_file(trainer.run_dir)
+            config.to_json(trainer.run_dir / "config.json")
+            log.info("pretraining %s on %s (world size %d)", config.name, info.device, info.world_size)
+        if resume is not None:
+            trainer.resume(resume)
+        return trainer.fit()
+    finally:
+        if handler is not None:
+            logging.getLogger("dipp_til").removeHandler(handler)
+            handler.close()
+        teardown_distributed()

@@ -1,0 +1,45 @@
+"""Linear comfort terms on the raw controls (upstream_reference §2.5, terms 2–5)."""
+
+from __future__ import annotations
+
+from dipp_til.planning.costs.base import LinearControlTerm
+
+
+class AccelerationTerm(LinearControlTerm):
+    """r_t = a_t (m/s²), t = 0…49."""
+
+    name = "acceleration"
+    group = "style"
+    error_dim = 50
+    channel = 0
+    order = 0
+
+
+class JerkTerm(LinearControlTerm):
+    """r_t = (a_{t+1} − a_t)/dt (m/s³), t = 0…48."""
+
+    name = "jerk"
+    group = "style"
+    error_dim = 49
+    channel = 0
+    order = 1
+
+
+class SteeringTerm(LinearControlTerm):
+    """r_t = δ_t (rad), t = 0…49."""
+
+    name = "steering"
+    group = "style"
+    error_dim = 50
+    channel = 1
+    order = 0
+
+
+class SteeringChangeTerm(LinearControlTerm):
+    """r_t = (δ_{t+1} − δ_t)/dt (rad/s), t = 0…48."""
+
+    name = "steering_change"
+    group = "style"
+    error_dim = 49
+    channel = 1
+    order = 1

@@ -1,0 +1,58 @@
+"""Lane-keeping terms at the odd steps 1, 3, …, 49 against the nearest reference-line row.
+
+lane_xy: r = [x_t − x_ref (25), y_t − y_ref (25)] (m); lane_theta: r = wrap(θ_t − yaw_ref) (rad).
+Nearest rows are recomputed inside each term (argmin: no gradient through the index).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dipp_til.planning.costs.base import EXT_THETA, EXT_X, EXT_Y, Aux, RolloutTerm, channel_grad
+from dipp_til.planning.kinematics import wrap_angle
+from dipp_til.planning.reference import gather_rows, nearest_index
+from dipp_til.types import RefCol
+
+
+def _odd_steps(traj: torch.Tensor) -> torch.Tensor:
+    return torch.arange(1, traj.shape[-2], 2, device=traj.device)
+
+
+def _nearest_rows(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
+    """Ref rows (B, S, 5) nearest to points (B, S, ≥2); the search itself is not differentiated."""
+    return gather_rows(ref_line, nearest_index(points[..., :2].detach(), ref_line))
+
+
+class LaneXYTerm(RolloutTerm):
+    name = "lane_xy"
+    group = "style"
+    aux_names = ("ref_line_info", "current_state")
+    error_dim = 50
+
+    def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
+        odd = traj[..., 1::2, :]
+        ref = _nearest_rows(odd, aux["ref_line_info"])
+        return torch.cat([odd[..., 0] - ref[..., RefCol.X], odd[..., 1] - ref[..., RefCol.Y]], dim=-1)
+
+    def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
+        r = self.traj_residual(traj, aux)
+        odd = _odd_steps(traj)
+        half = odd.numel()
+        g = torch.cat([channel_grad(r.shape[0], half, EXT_X, r), channel_grad(r.shape[0], half, EXT_Y, r)], 1)
+        return r, torch.cat([odd, odd]), g
+
+
+class LaneThetaTerm(RolloutTerm):
+    name = "lane_theta"
+    group = "style"
+    aux_names = ("ref_line_info", "current_state")
+    error_dim = 25
+
+    def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
+        odd = traj[..., 1::2, :]
+        ref = _nearest_rows(odd, aux["ref_line_info"])
+        return wrap_angle(odd[..., 2] - ref[..., RefCol.YAW])
+
+    def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
+        r = self.traj_residual(traj, aux)
+        return r, _odd_steps(traj), channel_grad(r.shape[0], r.shape[1], EXT_THETA, r)

@@ -1,0 +1,41 @@
+"""Red-light term: r_t = s_t − (stop − 3 m) where s_t > stop − 3 m and a red stop lies ahead, else 0.
+
+s_t = dt·Σ_{k≤t} v_k is the travelled distance (m); `stop` is the arc length from the ego's own
+nearest ref-line row to the first red-light row at or ahead of it (`reference.red_light_stop`;
+upstream assumes the ego sits at row 200, SPEC §15).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dipp_til.planning.costs.base import EXT_S, Aux, RolloutTerm, channel_grad
+from dipp_til.planning.kinematics import DT
+from dipp_til.planning.reference import red_light_stop
+
+STOP_MARGIN = 3.0  # m before the stop row
+
+
+class RedLightTerm(RolloutTerm):
+    name = "red_light"
+    group = "constraint"
+    aux_names = ("ref_line_info", "current_state")
+    error_dim = 50
+
+    @staticmethod
+    def _parts(traj: torch.Tensor, aux: Aux) -> tuple[torch.Tensor, torch.Tensor]:
+        s = torch.cumsum(traj[..., 3] * DT, dim=-1)
+        stop, has_stop = red_light_stop(aux["ref_line_info"])
+        excess = s - (stop - STOP_MARGIN)[..., None]
+        active = (excess > 0) & has_stop[..., None]
+        return excess, active.to(traj.dtype)
+
+    def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
+        excess, active = self._parts(traj, aux)
+        return excess * active
+
+    def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
+        excess, active = self._parts(traj, aux)
+        steps = torch.arange(traj.shape[-2], device=traj.device)
+        g = channel_grad(active.shape[0], active.shape[1], EXT_S, active) * active[..., None]
+        return excess * active, steps, g

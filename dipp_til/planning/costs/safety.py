@@ -1,0 +1,84 @@
+"""Safety term (upstream_reference §2.5, term 9) and the shared `safety_residual`.
+
+At key steps t: Frenet-project (detached) the ego rollout and the neighbours onto the ref line;
+a neighbour is *interactive* if it is valid (current-state height ≠ 0), ahead in s and within the
+lateral gap (w_ego + w_nbr)/2 + 0.5 m. d = Euclidean distance to the nearest interactive neighbour
+(100 m if none); r_t = s_eps − d where d < s_eps, s_eps = (L_ego + L_nbr)/2 + 5 m, else 0.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dipp_til.planning.costs.base import EXT_CHANNELS, Aux, RolloutTerm
+from dipp_til.planning.reference import frenet
+from dipp_til.types import AgentCol
+
+KEY_STEPS = (0, 2, 5, 9, 14, 19, 24, 29, 39, 49)
+LATERAL_MARGIN = 0.5  # m
+LONGITUDINAL_MARGIN = 5.0  # m
+FAR = 100.0  # m, distance used for non-interactive neighbours
+
+
+def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps):
+    """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S))."""
+    idx = torch.as_tensor(steps, device=traj.device)
+    ego = traj[..., idx, :2]  # (B, S, 2)
+    nbr = neighbors_xy[..., idx, :2]  # (B, N, S, 2)
+    ego_row, nbr_rows = current_state[..., 0, :], current_state[..., 1:, :]
+    valid = nbr_rows[..., AgentCol.HEIGHT] != 0  # (B, N)
+    s_ego, l_ego = frenet(ego.detach(), ref_line.detach())
+    ref_n = ref_line.detach()[..., None, :, :].expand(*nbr.shape[:-2], *ref_line.shape[-2:])
+    s_nbr, l_nbr = frenet(nbr.detach(), ref_n)  # (B, N, S)
+    l_eps = (ego_row[..., None, AgentCol.WIDTH] + nbr_rows[..., AgentCol.WIDTH]) / 2 + LATERAL_MARGIN
+    ahead = s_nbr > s_ego[..., None, :]
+    close = (l_ego[..., None, :] - l_nbr).abs() < l_eps[..., None]
+    interactive = ahead & close & valid[..., None]  # (B, N, S)
+    diff = ego[..., None, :, :] - nbr  # (B, N, S, 2)
+    dist = torch.sqrt((diff * diff).sum(dim=-1) + 1e-12)
+    dist = torch.where(interactive, dist, torch.full_like(dist, FAR))
+    d, which = dist.min(dim=-2)  # (B, S)
+    nbr_len = torch.gather(nbr_rows[..., AgentCol.LENGTH], -1, which)  # (B, S)
+    s_eps = (ego_row[..., None, AgentCol.LENGTH] + nbr_len) / 2 + LONGITUDINAL_MARGIN
+    active = (d < s_eps).to(traj.dtype)
+    residual = (s_eps - d) * active
+    # Gradient bookkeeping for the analytic Jacobian: the selected neighbour's offset, and whether d
+    # is a real distance (interactive) rather than the constant FAR.
+    sel = torch.gather(diff, -3, which[..., None, :, None].expand(*which.shape[:-1], 1, which.shape[-1], 2))
+    sel_inter = torch.gather(interactive, -2, which[..., None, :])[..., 0, :].to(traj.dtype)
+    return residual, sel[..., 0, :, :], d, active * sel_inter
+
+
+def safety_residual(
+    traj: torch.Tensor,
+    neighbors_xy: torch.Tensor,
+    current_state: torch.Tensor,
+    ref_line: torch.Tensor,
+    steps: tuple[int, ...] = KEY_STEPS,
+) -> torch.Tensor:
+    """Safety residual (B, len(steps)) in m.
+
+    traj: (B, T, ≥2) ego x, y; neighbors_xy: (B, N, T, ≥2) neighbours' x, y; current_state:
+    (B, 11, 8) (ego row first); ref_line: (B, 1200, 5); steps: future step indices.
+    """
+    return _safety_parts(traj, neighbors_xy, current_state, ref_line, steps)[0]
+
+
+class SafetyTerm(RolloutTerm):
+    name = "safety"
+    group = "constraint"
+    aux_names = ("predictions", "current_state", "ref_line_info")
+    error_dim = len(KEY_STEPS)
+    steps: tuple[int, ...] = KEY_STEPS
+
+    def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
+        return safety_residual(traj, aux["predictions"], aux["current_state"], aux["ref_line_info"], self.steps)
+
+    def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
+        r, diff, d, active = _safety_parts(
+            traj, aux["predictions"], aux["current_state"], aux["ref_line_info"], self.steps
+        )
+        dr_dxy = -diff / d[..., None] * active[..., None]  # (B, S, 2)
+        zeros = torch.zeros(*dr_dxy.shape[:-1], EXT_CHANNELS - 2, dtype=r.dtype, device=r.device)
+        g = torch.cat([dr_dxy, zeros], dim=-1)  # channels EXT_X, EXT_Y come first
+        return r, torch.as_tensor(self.steps, device=traj.device), g

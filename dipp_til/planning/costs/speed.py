@@ -1,0 +1,23 @@
+"""Speed term: r_t = v_t − v_lim (m/s), v_t from the bicycle rollout, v_lim = max of the info column."""
+
+from __future__ import annotations
+
+import torch
+
+from dipp_til.planning.costs.base import EXT_V, Aux, RolloutTerm, channel_grad
+from dipp_til.planning.reference import speed_limit
+
+
+class SpeedTerm(RolloutTerm):
+    name = "speed"
+    group = "style"
+    aux_names = ("ref_line_info", "current_state")
+    error_dim = 50
+
+    def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
+        return traj[..., 3] - speed_limit(aux["ref_line_info"])[..., None]
+
+    def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
+        r = self.traj_residual(traj, aux)
+        steps = torch.arange(traj.shape[-2], device=traj.device)
+        return r, steps, channel_grad(r.shape[0], r.shape[1], EXT_V, r)

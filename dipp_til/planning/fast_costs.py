@@ -1,0 +1,90 @@
+"""Hand-written Theseus cost functions with exact Jacobians (the fast path, issue 7).
+
+`LinearControlCost`: r = A·u with a constant matrix A (acceleration, jerk, steering, steering change).
+`RolloutCost`: a rollout-based term whose Jacobian is (∂r/∂rollout)·(∂rollout/∂u), the second factor
+shared by all rollout terms through one `RolloutLinearization` per objective.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import theseus as th
+import torch
+
+from dipp_til.planning.costs.base import LinearControlTerm, RolloutTerm
+from dipp_til.planning.jacobians import RolloutLinearization
+
+
+class LinearControlCost(th.CostFunction):
+    """r = u·Aᵀ for controls u (B, 2T) and the term's constant Jacobian A (E, 2T)."""
+
+    def __init__(self, term: LinearControlTerm, controls: th.Vector, weight: th.CostWeight, name: str):
+        super().__init__(weight, name=name)
+        self.term = term
+        self.controls = controls
+        self.register_optim_vars(["controls"])
+        horizon = controls.dof() // 2
+        self._matrix = term.matrix(horizon, controls.dtype, controls.device)
+
+    def error(self) -> torch.Tensor:
+        return self.controls.tensor @ self._matrix.T
+
+    def jacobians(self) -> tuple[list[torch.Tensor], torch.Tensor]:
+        batch = self.controls.tensor.shape[0]
+        return [self._matrix.expand(batch, *self._matrix.shape)], self.error()
+
+    def dim(self) -> int:
+        return self.term.error_dim
+
+    def to(self, *args, **kwargs) -> None:
+        super().to(*args, **kwargs)
+        self._matrix = self._matrix.to(*args, **kwargs)
+
+    def _copy_impl(self, new_name: str | None = None) -> LinearControlCost:
+        return LinearControlCost(self.term, self.controls.copy(), self.weight.copy(), name=new_name or self.name)
+
+
+class RolloutCost(th.CostFunction):
+    """A `RolloutTerm` with the analytic rollout Jacobian from a shared `RolloutLinearization`."""
+
+    def __init__(
+        self,
+        term: RolloutTerm,
+        controls: th.Vector,
+        aux_vars: Mapping[str, th.Variable],
+        weight: th.CostWeight,
+        linearization: RolloutLinearization,
+        name: str,
+    ):
+        super().__init__(weight, name=name)
+        self.term = term
+        self.controls = controls
+        self.register_optim_vars(["controls"])
+        self._aux_names = list(aux_vars)  # keyed by the objective's variable names, not by position
+        for i, var in enumerate(aux_vars.values()):
+            setattr(self, f"aux_{i}", var)
+        self.register_aux_vars([f"aux_{i}" for i in range(len(aux_vars))])
+        self.linearization = linearization
+
+    def _aux(self) -> dict[str, torch.Tensor]:
+        return {n: getattr(self, f"aux_{i}").tensor for i, n in enumerate(self._aux_names)}
+
+    def error(self) -> torch.Tensor:
+        u = self.controls.tensor
+        return self.term.residual(u.view(u.shape[0], -1, 2), self._aux())
+
+    def jacobians(self) -> tuple[list[torch.Tensor], torch.Tensor]:
+        aux = self._aux()
+        traj, jac = self.linearization.get(self.controls.tensor, aux["current_state"])
+        r, steps, grad = self.term.traj_residual_grad(traj, aux)
+        rows = jac[:, steps]  # (B, E, 5, 2T)
+        return [torch.einsum("bec,becn->ben", grad, rows)], r
+
+    def dim(self) -> int:
+        return self.term.error_dim
+
+    def _copy_impl(self, new_name: str | None = None) -> RolloutCost:
+        aux = {n: getattr(self, f"aux_{i}").copy() for i, n in enumerate(self._aux_names)}
+        return RolloutCost(self.term, self.controls.copy(), aux, self.weight.copy(), RolloutLinearization(),
+                           name=new_name or self.name)

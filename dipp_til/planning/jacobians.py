@@ -1,0 +1,86 @@
+"""Analytic Jacobian of the bicycle rollout (kinematics.py) w.r.t. the controls, and a per-linearisation cache.
+
+With clipped controls a_k, δ_k (clip masks m^a_k, m^δ_k), pre-speed p_t = v0 + dt·Σ_{k≤t} a_k,
+v_t = max(0, p_t) (mask m^v_t = [p_t ≥ 0]), ω_t = v_t·tan δ_t / L:
+    ∂v_t/∂a_k = dt·m^v_t·m^a_k·[k ≤ t]                 ∂v_t/∂δ_k = 0
+    ∂θ_t/∂u_k = dt·Σ_{j≤t} (tan δ_j/L)·∂v_j/∂u_k + dt·[k ≤ t]·[u = δ]·v_k·(1 + tan² δ_k)·m^δ_k / L
+    ∂x_t/∂u_k = dt·Σ_{j≤t} (cos θ_j·∂v_j/∂u_k − v_j sin θ_j·∂θ_j/∂u_k)   (y: sin, +cos)
+    ∂s_t/∂u_k = dt·Σ_{j≤t} ∂v_j/∂u_k  (s = travelled distance)
+The masks reproduce autograd's clamp rule (gradient passes where min ≤ x ≤ max), so the result equals
+torch.func.jacrev of `bicycle_rollout` to rounding. Everything stays differentiable (unrolled backward).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE, bicycle_rollout
+
+
+def _in_range(u: torch.Tensor, bound: float) -> torch.Tensor:
+    return ((u >= -bound) & (u <= bound)).to(u.dtype)
+
+
+def rollout_jacobian(controls: torch.Tensor, current_state: torch.Tensor) -> torch.Tensor:
+    """controls (B, T, 2), ego state (B, ≥5) → J (B, T, 5, T, 2): d[x, y, θ, v, s]_t / d[a, δ]_k."""
+    a_raw, d_raw = controls[..., 0], controls[..., 1]
+    a = a_raw.clamp(-MAX_ACCELERATION, MAX_ACCELERATION)
+    delta = d_raw.clamp(-MAX_STEERING, MAX_STEERING)
+    v0 = torch.hypot(current_state[..., 3:4], current_state[..., 4:5])
+    pre = v0 + torch.cumsum(a * DT, dim=-1)
+    v = pre.clamp(min=0.0)
+    tan = torch.tan(delta)
+    theta = current_state[..., 2:3] + torch.cumsum(v * tan / WHEELBASE * DT, dim=-1)
+    horizon = controls.shape[-2]
+    tril = torch.ones(horizon, horizon, dtype=controls.dtype, device=controls.device).tril()
+    # (B, t, k) blocks
+    jv_a = DT * (pre >= 0).to(v.dtype)[..., :, None] * tril * _in_range(a_raw, MAX_ACCELERATION)[..., None, :]
+    jth_a = DT / WHEELBASE * torch.cumsum(tan[..., :, None] * jv_a, dim=-2)
+    dw_dd = v * (1.0 + tan * tan) * _in_range(d_raw, MAX_STEERING) / WHEELBASE
+    jth_d = DT * tril * dw_dd[..., None, :]
+    cos, sin = torch.cos(theta)[..., :, None], torch.sin(theta)[..., :, None]
+    vcol = v[..., :, None]
+    jx_a = DT * torch.cumsum(cos * jv_a - vcol * sin * jth_a, dim=-2)
+    jy_a = DT * torch.cumsum(sin * jv_a + vcol * cos * jth_a, dim=-2)
+    jx_d = DT * torch.cumsum(-vcol * sin * jth_d, dim=-2)
+    jy_d = DT * torch.cumsum(vcol * cos * jth_d, dim=-2)
+    js_a = DT * torch.cumsum(jv_a, dim=-2)
+    zeros = torch.zeros_like(jv_a)
+    j_a = torch.stack([jx_a, jy_a, jth_a, jv_a, js_a], dim=-2)  # (B, t, 5, k)
+    j_d = torch.stack([jx_d, jy_d, jth_d, zeros, zeros], dim=-2)
+    return torch.stack([j_a, j_d], dim=-1)
+
+
+class RolloutLinearization:
+    """Computes (rollout, rollout Jacobian) once per linearisation and shares it between cost functions.
+
+    Keyed on the identity and in-place version of the control and current-state tensors: a Gauss-Newton
+    step produces a new control tensor, so each iteration recomputes exactly once. Holds strong
+    references to the keyed tensors so their ids cannot be reused while cached; `clear()` after a solve.
+    """
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._value: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.computations = 0
+
+    def get(self, controls_flat: torch.Tensor, current_state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """controls (B, 2T), current_state (B, 11, 8) → (traj (B, T, 4), J (B, T, 5, 2T))."""
+        key = (controls_flat, controls_flat._version, current_state, current_state._version,
+               torch.is_grad_enabled())
+        if self._key is None or not _same_key(self._key, key):
+            controls = controls_flat.view(controls_flat.shape[0], -1, 2)
+            ego = current_state[..., 0, :]
+            jac = rollout_jacobian(controls, ego)
+            self._value = (bicycle_rollout(controls, ego), jac.flatten(-2))
+            self._key = key
+            self.computations += 1
+        return self._value  # type: ignore[return-value]
+
+    def clear(self) -> None:
+        self._key = None
+        self._value = None
+
+
+def _same_key(old: tuple, new: tuple) -> bool:
+    return old[0] is new[0] and old[1] == new[1] and old[2] is new[2] and old[3] == new[3] and old[4] == new[4]

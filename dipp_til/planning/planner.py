@@ -1,0 +1,161 @@
+"""`MotionPlanner`: the Theseus Gauss-Newton planner over a list of cost terms (SPEC §7).
+
+Train mode: 2 iterations, step 0.4, dense LU/Cholesky, unrolled backward (gradients reach the cost
+weights, the predictions and the initial controls). Test mode: 50 iterations, step 0.2, Cholesky,
+abs_err_tolerance 1e-2, best solution tracked and returned.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+
+import theseus as th
+import torch
+from torch import nn
+
+from dipp_til.config import PlannerConfig
+from dipp_til.planning.costs import CostTerm, default_terms
+from dipp_til.planning.kinematics import bicycle_rollout
+from dipp_til.planning.objective import (
+    AUX_SHAPES,
+    CONTROLS,
+    CURRENT_STATE,
+    PREDICTIONS,
+    REF_LINE,
+    BuiltObjective,
+    build_objective,
+    check_terms,
+    weight_name,
+)
+from dipp_til.types import FUTURE_LEN, PlannerOutput
+
+log = logging.getLogger(__name__)
+_SOLVERS = {"lu": th.LUDenseSolver, "cholesky": th.CholeskyDenseSolver}
+
+
+def term_signature(terms: Sequence[CostTerm]) -> list[str]:
+    """The term names in order: what checkpoints store to identify a planner objective."""
+    return [t.name for t in terms]
+
+
+def check_term_names(saved: Sequence[str], current: Sequence[str]) -> None:
+    """Raise ValueError if a checkpoint's term list differs from the current one (names and order)."""
+    if list(saved) != list(current):
+        raise ValueError(f"checkpoint was saved with cost terms {list(saved)} but the planner has "
+                         f"{list(current)}; weights are per term and in term order, so they cannot be reused")
+
+
+class MotionPlanner(nn.Module):
+    """Differentiable planner. terms: list of cost-term objects (default: the nine of SPEC §7)."""
+
+    def __init__(self, terms: Sequence[CostTerm] | None = None, config: PlannerConfig = PlannerConfig(),
+                 mode: str = "train"):
+        super().__init__()
+        if mode not in ("train", "test"):
+            raise ValueError(f"mode must be 'train' or 'test', got {mode!r}")
+        self.terms = list(terms) if terms is not None else default_terms()
+        check_terms(self.terms)
+        self.config = config
+        self.mode = mode
+        self._built: dict[tuple[torch.dtype, torch.device], tuple[BuiltObjective, th.TheseusLayer]] = {}
+
+    @property
+    def term_names(self) -> list[str]:
+        return term_signature(self.terms)
+
+    @property
+    def num_terms(self) -> int:
+        return len(self.terms)
+
+    @property
+    def style_mask(self) -> torch.Tensor:
+        """(K,) bool: True for learnable style terms, False for fixed-weight constraints."""
+        return torch.tensor([t.group == "style" for t in self.terms])
+
+    @property
+    def objective_dim(self) -> int:
+        return sum(t.error_dim for t in self.terms)
+
+    def _layer(self, dtype: torch.dtype, device: torch.device) -> tuple[BuiltObjective, th.TheseusLayer]:
+        key = (dtype, device)
+        if key not in self._built:
+            cfg = self.config
+            built = build_objective(self.terms, cfg.jacobians, cfg.autograd_mode, dtype, device)
+            train = self.mode == "train"
+            kwargs = {} if train else {"abs_err_tolerance": cfg.abs_err_tolerance}
+            optimizer = th.GaussNewton(
+                built.objective,
+                _SOLVERS[cfg.train_solver if train else cfg.test_solver],
+                vectorize=False,
+                max_iterations=cfg.train_iterations if train else cfg.test_iterations,
+                step_size=cfg.train_step_size if train else cfg.test_step_size,
+                **kwargs,
+            )
+            layer = th.TheseusLayer(optimizer, vectorize=False).to(device)
+            log.debug("built %s planner (%s) with terms %s, analytic %s", self.mode, cfg.jacobians,
+                      self.term_names, built.analytic)
+            self._built[key] = (built, layer)
+        return self._built[key]
+
+    def forward(self, init_controls: torch.Tensor, predictions: torch.Tensor, ref_line: torch.Tensor,
+                current_state: torch.Tensor, weights: torch.Tensor) -> PlannerOutput:
+        """init_controls (B, 50, 2) [m/s², rad]; predictions (B, 10, 50, 3) neighbour x, y, θ;
+        ref_line (B, 1200, 5); current_state (B, 11, 8); weights (1|B, K) in term order."""
+        if weights.ndim != 2 or weights.shape[-1] != self.num_terms:
+            raise ValueError(f"weights must be (1|B, {self.num_terms}) for terms {self.term_names}, "
+                             f"got {tuple(weights.shape)}")
+        if init_controls.ndim != 3 or init_controls.shape[1:] != (FUTURE_LEN, 2):
+            raise ValueError(f"init_controls must be (B, {FUTURE_LEN}, 2), got {tuple(init_controls.shape)}")
+        inputs = {CONTROLS: init_controls.reshape(init_controls.shape[0], -1),
+                  PREDICTIONS: predictions, REF_LINE: ref_line, CURRENT_STATE: current_state}
+        inputs.update({weight_name(t): weights[:, k:k + 1] for k, t in enumerate(self.terms)})
+        return self.solve(inputs)
+
+    def solve(self, inputs: Mapping[str, torch.Tensor]) -> PlannerOutput:
+        """Solve from name-keyed tensors. Unknown or missing names raise ValueError."""
+        ref = inputs.get(CONTROLS)
+        if ref is None:
+            raise ValueError(f"missing planner input {CONTROLS!r}")
+        built, layer = self._layer(ref.dtype, ref.device)
+        known = {CONTROLS, PREDICTIONS, REF_LINE, CURRENT_STATE} | set(built.input_names)
+        unknown = sorted(set(inputs) - known)
+        missing = sorted(set(built.input_names) - set(inputs))
+        if unknown or missing:
+            raise ValueError(f"planner inputs: unknown {unknown}, missing {missing}; expected {built.input_names}")
+        feed = {n: inputs[n] for n in built.input_names}
+        self._check_shapes(feed)
+        kwargs = {"backward_mode": "unroll", "track_best_solution": self.mode == "test"}
+        try:
+            values, info = layer.forward(feed, optimizer_kwargs=kwargs)
+        finally:
+            built.linearization.clear()
+        controls = values[CONTROLS]
+        if self.mode == "test":
+            controls = info.best_solution[CONTROLS].to(device=controls.device, dtype=controls.dtype)
+        controls = controls.view(controls.shape[0], FUTURE_LEN, 2)
+        aux = {n: feed[n] for n in (PREDICTIONS, REF_LINE, CURRENT_STATE) if n in feed}
+        weights = torch.cat([feed[weight_name(t)] for t in self.terms], dim=-1)
+        traj = bicycle_rollout(controls, feed[CURRENT_STATE][:, 0]) if CURRENT_STATE in feed else None
+        return PlannerOutput(controls=controls, trajectory=traj,
+                             cost=self.objective_cost(controls, aux, weights), info=info)
+
+    def objective_cost(self, controls: torch.Tensor, aux: Mapping[str, torch.Tensor],
+                       weights: torch.Tensor) -> torch.Tensor:
+        """Σ_k ||w_k · r_k(controls)||² → (B,), differentiable w.r.t. controls, weights and aux."""
+        total = 0.0
+        for k, term in enumerate(self.terms):
+            r = term.residual(controls, aux)
+            total = total + ((weights[:, k:k + 1] * r) ** 2).sum(dim=-1)
+        return total  # type: ignore[return-value]
+
+    def plan_cost(self, output: PlannerOutput) -> torch.Tensor:
+        """Training regulariser (upstream): mean over the batch of Σ(w r)² divided by the objective dim."""
+        return output.cost.mean() / self.objective_dim
+
+    @staticmethod
+    def _check_shapes(feed: Mapping[str, torch.Tensor]) -> None:
+        batch = feed[CONTROLS].shape[0]
+        for name, shape in AUX_SHAPES.items():
+            if name in feed and (feed[name].shape[1:] != shape or feed[name].shape[0] not in (1, batch)):
+                raise ValueError(f"{name} must be (B, {', '.join(map(str, shape))}), got {tuple(feed[name].shape)}")

@@ -1,0 +1,102 @@
+"""Open-loop test of a pretrained or fine-tuned model (SPEC §10).
+
+    python open_loop_test.py --checkpoint training_log/DIPP/model_5_0.7052.pth --test_set FRAMES/test \
+        --users USERS --out testing_log/pretrained [--structure nn_cf --cost_weights human]
+    python open_loop_test.py --run_dir finetune_log/nn_til --test_set FRAMES/test --users USERS \
+        --out testing_log/nn_til --label "NN / TIL" --render 4
+
+Writes frames.csv (per frame), summary.json and results.md / results.csv (the paper's table layout,
+our row next to the paper's). In domain: the user's frames; out of domain: the test split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from dipp_til.evaluation.inference import CLASSIFY_BY, STRUCTURES
+from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", action="append", type=Path, help="a .pth checkpoint (repeatable)")
+    src.add_argument("--run_dir", type=Path, help="fine-tuning run folder: evaluate all its user checkpoints")
+    p.add_argument("--test_set", type=Path, required=True, help="folder of test-split frames")
+    p.add_argument("--users", type=Path, default=None, help="user-set folder (python -m dipp_til.data users)")
+    p.add_argument("--out", type=Path, default=Path("testing_log/open_loop"))
+    p.add_argument(
+        "--classify_by",
+        choices=CLASSIFY_BY,
+        default="gt",
+        help="frame class from the ground-truth future (default, as upstream) or the network plan",
+    )
+    p.add_argument(
+        "--structure", choices=STRUCTURES, default=None, help="override the checkpoint's structure"
+    )
+    p.add_argument(
+        "--cost_weights",
+        choices=("equal", "human", "pretrained"),
+        default=None,
+        help="planner weights for nn_cf instead of the checkpoint's",
+    )
+    p.add_argument("--label", default="", help="table row label, e.g. 'NN&CF / TIL' (default 'None')")
+    p.add_argument("--structure_label", choices=("NN", "NN&CF"), default=None)
+    p.add_argument("--batch_size", type=int, default=32)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--max_frames", type=int, default=0, help="cap on test frames (0 = all)")
+    p.add_argument("--render", type=int, nargs="?", const=8, default=0, help="draw N scenes (default 8)")
+    p.add_argument("--num_workers", type=int, default=0)
+    return p
+
+
+def parse_config(argv: list[str] | None = None) -> OpenLoopConfig:
+    """CLI → OpenLoopConfig; bad values exit 2 before anything is written."""
+    p = build_parser()
+    a = p.parse_args(argv)
+    if a.checkpoint:
+        files = list(a.checkpoint)
+    else:
+        files = sorted(a.run_dir.glob("*.pth")) if a.run_dir.is_dir() else []
+    if not files:
+        p.error(f"no checkpoints found ({a.run_dir or a.checkpoint})")
+    missing = [str(f) for f in files if not Path(f).is_file()]
+    if missing:
+        p.error(f"missing checkpoint(s): {missing}")
+    if not a.test_set.is_dir():
+        p.error(f"--test_set {a.test_set} is not a folder")
+    if a.users is not None and not a.users.is_dir():
+        p.error(f"--users {a.users} is not a folder")
+    try:
+        return OpenLoopConfig(
+            checkpoints=tuple(str(f) for f in files),
+            test_set=str(a.test_set),
+            users=str(a.users or ""),
+            out=str(a.out),
+            classify_by=a.classify_by,
+            batch_size=a.batch_size,
+            device=a.device,
+            max_frames=a.max_frames,
+            render=a.render,
+            structure=a.structure or "",
+            cost_weights=a.cost_weights or "",
+            label=a.label,
+            structure_label=a.structure_label or "",
+            num_workers=a.num_workers,
+        )
+    except ValueError as exc:
+        p.error(str(exc))
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = parse_config(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    report = run_open_loop(cfg)
+    return 0 if report["summary"]["out"]["frames"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,193 @@
+"""train_pretrain.main() on tiny synthetic frames: both stages, outputs, resume, learning, bad input."""
+
+from __future__ import annotations
+
+import csv
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from dipp_til.config import TrainConfig
+from dipp_til.learning import checkpoint, pretrain
+from dipp_til.learning.loop import TrainingDivergedError
+from dipp_til.planning import MotionPlanner
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO))
+import train_pretrain  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def four_frames(tiny_frames, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("four_frames")
+    for path in sorted(tiny_frames.glob("*.npz"))[:4]:
+        shutil.copy(path, out / path.name)
+    return out
+
+
+def _args(name: str, log_dir: Path, train: Path, valid: Path, *extra: str) -> list[str]:
+    return [
+        "--name",
+        name,
+        "--log_dir",
+        str(log_dir),
+        "--train_set",
+        str(train),
+        "--valid_set",
+        str(valid),
+        "--model_config",
+        "small",
+        "--num_workers",
+        "0",
+        "--seed",
+        "3",
+        *extra,
+    ]
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_one_epoch_per_stage_writes_dipp_outputs(tiny_frames, four_frames, tmp_path, monkeypatch):
+    calls = []
+    original = MotionPlanner.forward
+
+    def counting_forward(self, *args, **kwargs):
+        calls.append(torch.is_grad_enabled())
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(MotionPlanner, "forward", counting_forward)
+    argv = _args(
+        "run",
+        tmp_path,
+        tiny_frames,
+        four_frames,
+        "--batch_size",
+        "4",
+        "--max_steps_per_epoch",
+        "1",
+        "--pretrain_epochs",
+        "1",
+        "--train_epochs",
+        "2",
+        "--use_planning",
+    )
+    assert train_pretrain.main(argv) == 0
+    run = tmp_path / "run"
+    rows = _rows(run / "train_log.csv")
+    assert list(rows[0]) == list(pretrain.CSV_COLUMNS)
+    assert [r["epoch"] for r in rows] == ["1", "2"]
+    assert all(math.isfinite(float(v)) for r in rows for v in r.values())
+    # stage 1 never calls the planner; stage 2 calls it once in training (grad) and once in validation
+    assert calls == [True, False]
+    for r in rows:
+        ckpt = run / f"model_{r['epoch']}_{float(r['val-planningADE']):.4f}.pth"
+        state = checkpoint.load_checkpoint(ckpt, cost_terms=MotionPlanner().term_names)
+        assert state["epoch"] == int(r["epoch"]) and state["metrics"]["loss"] == pytest.approx(
+            float(r["loss"])
+        )
+    config = TrainConfig.from_json(run / "config.json")
+    assert config.use_planning and config.model.width == 64 and config.batch_size == 4
+    assert "epoch 2:" in (run / "train.log").read_text()
+    assert not list(run.glob(".*.tmp"))
+
+
+def test_resume_reproduces_an_uninterrupted_run(tiny_frames, four_frames, tmp_path):
+    common = ("--batch_size", "4", "--max_steps_per_epoch", "2", "--pretrain_epochs", "1", "--use_planning")
+    assert (
+        train_pretrain.main(
+            _args("straight", tmp_path, tiny_frames, four_frames, *common, "--train_epochs", "2")
+        )
+        == 0
+    )
+    assert (
+        train_pretrain.main(
+            _args("split", tmp_path, tiny_frames, four_frames, *common, "--train_epochs", "1")
+        )
+        == 0
+    )
+    first = next((tmp_path / "split").glob("model_1_*.pth"))
+    assert (
+        train_pretrain.main(
+            _args(
+                "split",
+                tmp_path,
+                tiny_frames,
+                four_frames,
+                *common,
+                "--train_epochs",
+                "2",
+                "--resume",
+                str(first),
+            )
+        )
+        == 0
+    )
+    straight, split = (
+        _rows(tmp_path / "straight" / "train_log.csv"),
+        _rows(tmp_path / "split" / "train_log.csv"),
+    )
+    assert [r["epoch"] for r in split] == ["1", "2"]
+    for a, b in zip(straight, split):
+        for key in ("loss", "val-loss", "val-planningADE", "train-predictionADE"):
+            assert float(b[key]) == pytest.approx(float(a[key]), rel=1e-5, abs=1e-6), key
+
+
+def test_validation_plan_error_decreases_on_a_repeated_set(four_frames, tmp_path):
+    argv = _args(
+        "learn",
+        tmp_path,
+        four_frames,
+        four_frames,
+        "--batch_size",
+        "4",
+        "--learning_rate",
+        "2e-3",
+        "--pretrain_epochs",
+        "4",
+        "--train_epochs",
+        "7",
+        "--use_planning",
+        "--scheduler_step",
+        "100",
+    )
+    assert train_pretrain.main(argv) == 0
+    ade = [float(r["val-planningADE"]) for r in _rows(tmp_path / "learn" / "train_log.csv")]
+    assert ade[3] < 0.7 * ade[0], ade  # the network's own plan improves without the planner
+    assert ade[-1] < 0.7 * ade[0], ade  # and the planner stage keeps a better plan than at the start
+
+
+def test_repeated_nan_losses_abort_with_clear_error(four_frames, tmp_path, monkeypatch):
+    def nan_loss(out, batch, traj=None):
+        return out.plans.sum() * float("nan"), torch.zeros(out.plans.shape[0], dtype=torch.long)
+
+    monkeypatch.setattr(pretrain.losses, "mfma_loss", nan_loss)
+    argv = _args("nan", tmp_path, four_frames, four_frames, "--batch_size", "1", "--max_bad_steps", "3")
+    with pytest.raises(TrainingDivergedError, match="3 consecutive bad steps"):
+        train_pretrain.main(argv)
+    assert not list((tmp_path / "nan").glob("*.pth"))
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ("--train_set", "/nonexistent/frames"),
+        ("--batch_size", "0"),
+        ("--model_config", "huge"),
+        ("--resume", "/nonexistent/model.pth"),
+    ],
+)
+def test_bad_cli_values_exit_2_and_write_nothing(four_frames, tmp_path, bad):
+    argv = _args("bad", tmp_path, four_frames, four_frames)
+    i = argv.index(bad[0]) if bad[0] in argv else len(argv)
+    argv[i : i + 2] = list(bad)
+    with pytest.raises(SystemExit) as exc:
+        train_pretrain.main(argv)
+    assert exc.value.code == 2
+    assert not (tmp_path / "bad").exists()

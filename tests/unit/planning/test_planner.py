@@ -1,0 +1,133 @@
+"""MotionPlanner: solving, gradients, swappable terms, strict names, checkpoint term lists."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+import torch
+from dipp_til.planning.scenes import random_scene
+
+import dipp_til.planning
+from dipp_til.config import PlannerConfig
+from dipp_til.planning import MotionPlanner, check_term_names, term_signature
+from dipp_til.planning.costs import SpeedTerm, default_terms
+from dipp_til.planning.kinematics import DT
+from dipp_til.planning.objective import CONTROLS
+
+WEIGHTS = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0]])
+
+
+def _scene(batch: int = 3, seed: int = 0, dtype: torch.dtype = torch.float32):
+    scene = {k: v.to(dtype) for k, v in random_scene(batch, seed).items()}
+    return scene
+
+
+def _args(scene):
+    return scene["predictions"], scene["ref_line"], scene["current_state"]
+
+
+def test_train_solve_lowers_objective_and_passes_gradients():
+    scene = _scene()
+    planner = MotionPlanner()
+    init = scene["controls"].clone().requires_grad_(True)
+    weights = WEIGHTS.clone().requires_grad_(True)
+    out = planner(init, *_args(scene), weights)
+    assert out.controls.shape == (3, 50, 2) and out.trajectory.shape == (3, 50, 4) and out.cost.shape == (3,)
+    aux = {"predictions": scene["predictions"], "ref_line_info": scene["ref_line"],
+           "current_state": scene["current_state"]}
+    start_cost = planner.objective_cost(scene["controls"], aux, WEIGHTS)
+    assert torch.all(out.cost < start_cost)
+    (out.trajectory[..., :2].square().mean() + planner.plan_cost(out)).backward()
+    for grad in (weights.grad, init.grad):
+        assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+
+
+def test_test_mode_returns_best_solution():
+    scene = _scene(seed=2)
+    planner = MotionPlanner(config=PlannerConfig(test_iterations=20), mode="test")
+    with torch.no_grad():
+        out = planner(scene["controls"], *_args(scene), WEIGHTS)
+    torch.testing.assert_close(out.controls.reshape(3, 100), out.info.best_solution[CONTROLS])
+    # Theseus reports 0.5·Σ(w r)² for the best error; our cost is Σ(w r)².
+    torch.testing.assert_close(out.cost, 2 * out.info.best_err, rtol=1e-4, atol=1e-3)
+    aux = {"predictions": scene["predictions"], "ref_line_info": scene["ref_line"],
+           "current_state": scene["current_state"]}
+    assert torch.all(out.cost <= planner.objective_cost(scene["controls"], aux, WEIGHTS))
+
+
+def test_trajectory_is_the_rollout_of_the_controls():
+    scene = _scene(batch=2)
+    out = MotionPlanner()(scene["controls"], *_args(scene), WEIGHTS)
+    v0 = scene["current_state"][:, 0, 3:5].norm(dim=-1)
+    a = out.controls[..., 0].clamp(-5, 5)
+    torch.testing.assert_close(out.trajectory[..., 3], (v0[:, None] + torch.cumsum(a * DT, -1)).clamp(min=0))
+
+
+def test_swapping_terms_changes_weight_count():
+    class SlowerSpeed(SpeedTerm):
+        """A user-defined speed term: track 80 % of the limit (no analytic Jacobian → autodiff)."""
+
+        def traj_residual(self, traj, aux):
+            return traj[..., 3] - 0.8 * aux["ref_line_info"][..., 4].amax(dim=-1, keepdim=True)
+
+    terms = default_terms()
+    terms[0] = SlowerSpeed()
+    terms = [t for t in terms if t.name != "red_light"]
+    planner = MotionPlanner(terms)
+    assert planner.num_terms == 8 and "red_light" not in planner.term_names
+    assert planner.style_mask.tolist() == [True] * 7 + [False]
+    scene = _scene(batch=2)
+    weights = torch.cat([WEIGHTS[:, :7], WEIGHTS[:, 8:]], dim=1)
+    out = planner(scene["controls"], *_args(scene), weights)
+    assert torch.isfinite(out.cost).all()
+    with pytest.raises(ValueError, match="weights must be"):
+        planner(scene["controls"], *_args(scene), WEIGHTS)
+
+
+def test_strict_input_names():
+    scene = _scene(batch=2)
+    planner = MotionPlanner()
+    inputs = {CONTROLS: scene["controls"].reshape(2, 100), "predictions": scene["predictions"],
+              "ref_line_info": scene["ref_line"], "current_state": scene["current_state"]}
+    inputs.update({f"{n}_weight": WEIGHTS[:, k:k + 1] for k, n in enumerate(planner.term_names)})
+    assert torch.isfinite(planner.solve(inputs).cost).all()
+    with pytest.raises(ValueError, match="unknown \\['ref_line'\\]"):
+        planner.solve({**inputs, "ref_line": scene["ref_line"]})
+    missing = dict(inputs)
+    del missing["safety_weight"]
+    with pytest.raises(ValueError, match="missing \\['safety_weight'\\]"):
+        planner.solve(missing)
+    with pytest.raises(ValueError, match="current_state must be"):
+        planner.solve({**inputs, "current_state": scene["current_state"][:, :5]})
+
+
+def test_duplicate_terms_rejected():
+    with pytest.raises(ValueError, match="unique names"):
+        MotionPlanner([SpeedTerm(), SpeedTerm()])
+
+
+def test_checkpoint_term_names():
+    names = term_signature(default_terms())
+    assert names == MotionPlanner().term_names
+    check_term_names(names, list(names))
+    with pytest.raises(ValueError, match="saved with cost terms .*'safety'.* but the planner has"):
+        check_term_names(names, names[:-1])
+
+
+def test_plan_cost_normalisation():
+    planner = MotionPlanner()
+    assert planner.objective_dim == 383
+    scene = _scene(batch=2)
+    out = planner(scene["controls"], *_args(scene), WEIGHTS)
+    torch.testing.assert_close(planner.plan_cost(out), out.cost.mean() / 383)
+
+
+def test_planning_imports_no_model_or_learning():
+    root = Path(dipp_til.planning.__file__).parent
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom | ast.Import):
+                mods = [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+                assert not any(m.startswith(("dipp_til.model", "dipp_til.learning")) for m in mods), path

@@ -1,0 +1,62 @@
+"""Pretrain the DIPP predictor (+ optional Theseus planner stage): SPEC §8.
+
+    python train_pretrain.py --name DIPP --train_set FRAMES/train --valid_set FRAMES/test \
+        --use_planning --pretrain_epochs 5 --train_epochs 20 --batch_size 32 --learning_rate 2e-4
+    torchrun --nproc_per_node=2 train_pretrain.py ...   # DDP (gloo on CPU, nccl on CUDA)
+
+Outputs under {log_dir}/{name}/: train_log.csv, train.log, config.json, model_{epoch}_{valADE}.pth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from dipp_til.config import ModelConfig, TrainConfig, add_dataclass_args
+
+MODEL_CONFIGS = {"default": ModelConfig, "small": ModelConfig.small}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataclass_args(parser, TrainConfig)
+    parser.add_argument("--model_config", choices=sorted(MODEL_CONFIGS), default="default",
+                        help="network size: DIPP's default (7.7 M parameters) or the small CPU config")
+    parser.add_argument("--resume", type=Path, default=None, help="checkpoint (.pth) to continue from")
+    return parser
+
+
+def parse_config(argv: list[str] | None = None) -> tuple[TrainConfig, Path | None]:
+    """Parse the CLI into a TrainConfig; bad values → argparse error (exit 2), nothing written."""
+    parser = build_parser()
+    args = vars(parser.parse_args(argv))
+    model = MODEL_CONFIGS[args.pop("model_config")]()
+    resume = args.pop("resume")
+    for key in ("train_set", "valid_set"):
+        if not args[key] or not Path(args[key]).is_dir():
+            parser.error(f"--{key} must be an existing folder of frames, got {args[key]!r}")
+    if resume is not None and not resume.is_file():
+        parser.error(f"--resume: no such checkpoint {resume}")
+    try:
+        config = TrainConfig(**args, model=model)
+    except ValueError as exc:
+        parser.error(str(exc))
+    return config, resume
+
+
+def main(argv: list[str] | None = None) -> int:
+    config, resume = parse_config(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from dipp_til.learning.pretrain import pretrain
+
+    result = pretrain(config, resume=resume)
+    logging.getLogger("train_pretrain").info("done: %s (last checkpoint %s)", result["run_dir"],
+                                             result["last_checkpoint"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
