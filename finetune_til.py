@@ -13,8 +13,13 @@ import sys
 from pathlib import Path
 
 from dipp_til.config import (
-    FINETUNE_COST_INITS, FINETUNE_IRL_LOSSES, FINETUNE_METHODS, FINETUNE_STRUCTURES, FINETUNE_UPDATES,
-    FINETUNE_USERS, FinetuneConfig,
+    FINETUNE_COST_INITS,
+    FINETUNE_IRL_LOSSES,
+    FINETUNE_METHODS,
+    FINETUNE_STRUCTURES,
+    FINETUNE_UPDATES,
+    FINETUNE_USERS,
+    FinetuneConfig,
 )
 
 D = FinetuneConfig()
@@ -40,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=D.repeats)
     p.add_argument("--seed", type=int, default=D.seed)
     p.add_argument("--device", default=D.device)
-    p.add_argument("--out", default="", help="run folder (default runs/finetune/{structure}_{update}_{method})")
+    p.add_argument("--out", default="", help="run folder (default runs/finetune/STRUCTURE_UPDATE_METHOD)")
     p.add_argument("--model_config", default="", help="ModelConfig JSON if the checkpoint has none")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
     return p
@@ -68,15 +73,16 @@ def main(argv: list[str] | None = None) -> int:
     args = vars(parser.parse_args(argv))
     progress = args.pop("progress")
     args["out"] = args["out"] or f"runs/finetune/{args['structure']}_{args['update']}_{args['method']}"
+    from dipp_til.learning.finetune import load_inputs, run_finetuning
+
     try:
         cfg = FinetuneConfig(**args)
         check_paths(cfg)
-    except ValueError as exc:
+        inputs = load_inputs(cfg)
+    except (ValueError, FileNotFoundError) as exc:
         parser.error(str(exc))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from dipp_til.learning.finetune import run_finetuning
-
-    for path in run_finetuning(cfg, progress=progress):
+    for path in run_finetuning(cfg, progress=progress, inputs=inputs):
         logging.getLogger("finetune_til").info("wrote %s", path)
     return 0
 

@@ -50,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max_frames", type=int, default=0, help="cap on test frames (0 = all)")
     p.add_argument("--render", type=int, nargs="?", const=8, default=0, help="draw N scenes (default 8)")
     p.add_argument("--num_workers", type=int, default=0)
+    p.add_argument(
+        "--planner_iterations",
+        type=int,
+        default=0,
+        help="test-mode Gauss-Newton iterations (default 0 = SPEC's 50; fewer for quick runs)",
+    )
     return p
 
 
@@ -86,6 +92,7 @@ def parse_config(argv: list[str] | None = None) -> OpenLoopConfig:
             label=a.label,
             structure_label=a.structure_label or "",
             num_workers=a.num_workers,
+            planner_iterations=a.planner_iterations,
         )
     except ValueError as exc:
         p.error(str(exc))

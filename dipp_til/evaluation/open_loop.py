@@ -61,8 +61,8 @@ class OpenLoopConfig(ConfigBase):
     def __post_init__(self) -> None:
         if self.classify_by not in CLASSIFY_BY:
             raise ValueError(f"classify_by must be one of {CLASSIFY_BY}")
-        if self.batch_size < 1 or self.max_frames < 0 or self.render < 0:
-            raise ValueError("batch_size must be >= 1; max_frames and render >= 0")
+        if self.batch_size < 1 or min(self.max_frames, self.render, self.planner_iterations) < 0:
+            raise ValueError("batch_size must be >= 1; max_frames, render and planner_iterations >= 0")
         if self.structure not in ("", "nn", "nn_cf"):
             raise ValueError("structure must be nn or nn_cf")
 

@@ -33,6 +33,7 @@ from dipp_til.learning.finetune_data import (
     mixed_batch,
 )
 from dipp_til.learning.finetune_model import (
+    Pretrained,
     final_plan,
     load_pretrained,
     make_cost_weights,
@@ -175,26 +176,40 @@ class FineTuner:
         return lrs
 
 
-def run_finetuning(cfg: FinetuneConfig, progress: bool = True) -> list[Path]:
+@dataclass
+class FinetuneInputs:
+    """Everything read before a run starts (so that bad inputs fail before anything is written)."""
+
+    pretrained: Pretrained
+    users: dict[int, dict[FrameClass, UserClassData]]
+
+
+def load_inputs(cfg: FinetuneConfig) -> FinetuneInputs:
+    """Load the pretrained network and the requested users' sets (FileNotFoundError / CheckpointError)."""
+    users = {u: load_user(cfg.users, u) for u in cfg.user_ids()}
+    return FinetuneInputs(load_pretrained(cfg), users)
+
+
+def run_finetuning(cfg: FinetuneConfig, progress: bool = True,
+                   inputs: FinetuneInputs | None = None) -> list[Path]:
     """Fine-tune every requested user × repeat; returns the checkpoint paths written under `cfg.out`."""
+    inputs = inputs if inputs is not None else load_inputs(cfg)
     out = Path(cfg.out)
-    users = {u: load_user(cfg.users, u) for u in cfg.user_ids()}  # fails before anything is written
-    pretrained = load_pretrained(cfg)
     out.mkdir(parents=True, exist_ok=True)
     cfg.to_json(out / "config.json")
     files, classes = expert_classes(cfg.train_set, cache_dir=out)
     written = []
-    for u, user in users.items():
+    for u, user in inputs.users.items():
         for r in range(cfg.repeats):
             seed = derive_seed(cfg.seed, u, r)
             seed_everything(seed)
-            model = pretrained.build_model().to(cfg.device)
+            model = inputs.pretrained.build_model().to(cfg.device)
             planner = make_planner(cfg) if cfg.structure == "nn_cf" else None
-            cf = make_cost_weights(cfg, model, planner, pretrained).to(cfg.device)
+            cf = make_cost_weights(cfg, model, planner).to(cfg.device)
             tuner = FineTuner(cfg, model, cf, planner, user, files, classes, seed)
             name = f"user{u}_rep{r}"
             log.info("fine-tuning %s (%s / %s / %s)", name, cfg.structure, cfg.update, cfg.method)
             rows = tuner.run(out / f"{name}_log.csv", progress)
-            written.append(save_finetuned(out / f"{name}.pth", cfg, pretrained, model, cf, user, u, r, seed,
-                                          rows, tuner.train))
+            written.append(save_finetuned(out / f"{name}.pth", cfg, inputs.pretrained, model, cf, user, u, r,
+                                          seed, rows, tuner.train))
     return written

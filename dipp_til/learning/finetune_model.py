@@ -23,8 +23,8 @@ from dipp_til.learning.losses import score_mode, select_mode
 from dipp_til.model.predictor import DIPPPredictor
 from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import default_terms
-from dipp_til.planning.kinematics import bicycle_rollout
-from dipp_til.style.features import FEATURE_NAMES
+from dipp_til.planning.kinematics import bicycle_rollout, rollout_to_states
+from dipp_til.style.features import FEATURE_NAMES, trajectory_features
 from dipp_til.types import FrameClass, PredictorOutput, ScenarioBatch
 
 log = logging.getLogger(__name__)
@@ -71,8 +71,8 @@ def term_info(planner: torch.nn.Module | None) -> tuple[tuple[str, ...], torch.T
     return tuple(t.name for t in terms), torch.tensor([t.group == "style" for t in terms])
 
 
-def make_cost_weights(cfg: FinetuneConfig, model: DIPPPredictor, planner: torch.nn.Module | None,
-                      pretrained: Pretrained | None = None) -> ClassCostWeights:
+def make_cost_weights(cfg: FinetuneConfig, model: DIPPPredictor,
+                      planner: torch.nn.Module | None) -> ClassCostWeights:
     """Per-class CF initialised by `cfg.cost_weights` (pretrained = the network's cost head)."""
     names, mask = term_info(planner)
     with torch.no_grad():
@@ -94,6 +94,19 @@ def final_plan(
         return out, bicycle_rollout(controls, batch.current_state[:, 0]), None
     res = planner(controls, predictions, batch.ref_line, batch.current_state, weights)
     return out, res.trajectory, res.cost
+
+
+def plan_features(model: torch.nn.Module, batch: ScenarioBatch, planner: torch.nn.Module | None = None,
+                  weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """No-grad final plans and their style features: (trajectory (B, T, 4), features (B, 7)).
+
+    The caller sets the model's mode (eval for evaluation); planner / weights as in `final_plan`.
+    """
+    with torch.no_grad():
+        _, traj, _ = final_plan(model, batch, planner, weights)
+        feats = trajectory_features(rollout_to_states(traj), batch.ref_line, batch.ground_truth[:, 1:],
+                                    batch.current_state)
+    return traj, feats
 
 
 def _mean_metrics(rows: list[dict[str, float]]) -> dict[str, float]:

@@ -7,6 +7,7 @@ from dipp_til.model.checkpoint_keys import (
     to_dipp_state_dict,
 )
 from dipp_til.model.predictor import DIPPPredictor, actor_mask, map_mask, num_parameters
+from dipp_til.model.synthetic import random_inputs
 
 __all__ = [
     "DIPPPredictor",
@@ -16,5 +17,6 @@ __all__ = [
     "load_dipp_state_dict",
     "map_mask",
     "num_parameters",
+    "random_inputs",
     "to_dipp_state_dict",
 ]

@@ -23,13 +23,21 @@ class AVDecoder(nn.Module):
     """
 
     def __init__(
-        self, width: int, future_len: int, dropout: float, scale: tuple[float, ...], constants: tuple[float, ...]
+        self,
+        width: int,
+        future_len: int,
+        dropout: float,
+        scale: tuple[float, ...],
+        constants: tuple[float, ...],
     ) -> None:
         super().__init__()
         self.future_len = future_len
         self.control = _mlp_decoder(width, future_len * 2, dropout)
         self.cost = nn.Sequential(
-            nn.Linear(1, width // 2), nn.ReLU(), nn.Linear(width // 2, len(scale) + len(constants)), nn.Softmax(dim=-1)
+            nn.Linear(1, width // 2),
+            nn.ReLU(),
+            nn.Linear(width // 2, len(scale) + len(constants)),
+            nn.Softmax(dim=-1),
         )
         self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32))
         self.register_buffer("constraint", torch.tensor([constants], dtype=torch.float32).reshape(1, -1))
@@ -84,7 +92,9 @@ class Score(nn.Module):
             nn.Dropout(dropout), nn.Linear(2 * width, width // 2), nn.ELU(), nn.Linear(width // 2, 1)
         )
 
-    def forward(self, map_tokens: torch.Tensor, agent_agent: torch.Tensor, agent_map: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, map_tokens: torch.Tensor, agent_agent: torch.Tensor, agent_map: torch.Tensor
+    ) -> torch.Tensor:
         b, e, m = map_tokens.shape[0], map_tokens.shape[-1], agent_map.shape[1]
         scene = torch.cat([map_tokens.reshape(b, -1, e).amax(dim=1), agent_agent.amax(dim=1)], dim=-1)
         scene = self.reduce(scene.detach())

@@ -27,7 +27,7 @@ AGENT_INPUT_FEATURES = 8  # x, y, heading, vx, vy, length, width, height
 
 
 def safe_index(values: torch.Tensor, size: int) -> torch.Tensor:
-    """Embedding indices from float codes: NaN/inf → 0, truncated like DIPP's `.int()`, clamped to [0, size)."""
+    """Indices from float codes: NaN/inf → 0, truncated like DIPP's `.int()`, clamped to [0, size)."""
     return torch.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0).long().clamp_(0, size - 1)
 
 
@@ -103,7 +103,9 @@ class LaneEncoder(nn.Module):
         self.speed_limit = nn.Linear(1, attr)
         for name, _, size, pad in LANE_EMBEDDINGS:
             setattr(self, name, nn.Embedding(size, attr, padding_idx=pad))
-        self.pointnet = nn.Sequential(nn.Linear(2 * width, hidden), nn.ReLU(), nn.Linear(hidden, width), nn.ReLU())
+        self.pointnet = nn.Sequential(
+            nn.Linear(2 * width, hidden), nn.ReLU(), nn.Linear(hidden, width), nn.ReLU()
+        )
 
     def attributes(self, lanes: torch.Tensor) -> torch.Tensor:
         """Sum of the 7 categorical embeddings: (..., 17) → (..., w/4)."""

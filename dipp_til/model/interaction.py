@@ -117,11 +117,16 @@ class Agent2Map(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         b, a, e = agents.shape
         tokens = torch.cat(
-            [self._attend(self.lane_attention, agents, lanes), self._attend(self.crosswalk_attention, agents, crosswalks)],
+            [
+                self._attend(self.lane_attention, agents, lanes),
+                self._attend(self.crosswalk_attention, agents, crosswalks),
+            ],
             dim=2,
         )
         k = tokens.shape[2]
-        modal = self.map_attention(agents.reshape(b * a, e), tokens.reshape(b * a, k, e), map_mask.reshape(b * a, k))
+        modal = self.map_attention(
+            agents.reshape(b * a, e), tokens.reshape(b * a, k, e), map_mask.reshape(b * a, k)
+        )
         return tokens, modal.view(b, a, -1, e).transpose(1, 2)
 
 
@@ -135,7 +140,12 @@ class Agent2Agent(nn.Module):
     def __init__(self, width: int, heads: int, ffn: int, layers: int, dropout: float) -> None:
         super().__init__()
         layer = nn.TransformerEncoderLayer(
-            d_model=width, nhead=heads, dim_feedforward=ffn, dropout=dropout, activation="relu", batch_first=True
+            d_model=width,
+            nhead=heads,
+            dim_feedforward=ffn,
+            dropout=dropout,
+            activation="relu",
+            batch_first=True,
         )
         self.interaction_net = nn.TransformerEncoder(layer, num_layers=layers, enable_nested_tensor=False)
 

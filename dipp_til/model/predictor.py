@@ -78,12 +78,18 @@ class DIPPPredictor(nn.Module):
             "map_crosswalks": (map_crosswalks, (b, n + 1, None, None, 3)),
         }
         for name, (tensor, shape) in expected.items():
-            if tensor.dim() != len(shape) or any(s is not None and s != t for s, t in zip(shape, tensor.shape)):
+            if tensor.dim() != len(shape) or any(
+                s is not None and s != t for s, t in zip(shape, tensor.shape)
+            ):
                 want = tuple("*" if s is None else s for s in shape)
                 raise ValueError(f"{name}: expected shape {want}, got {tuple(tensor.shape)}")
 
     def forward(
-        self, ego: torch.Tensor, neighbors: torch.Tensor, map_lanes: torch.Tensor, map_crosswalks: torch.Tensor
+        self,
+        ego: torch.Tensor,
+        neighbors: torch.Tensor,
+        map_lanes: torch.Tensor,
+        map_crosswalks: torch.Tensor,
     ) -> PredictorOutput:
         self._check_inputs(ego, neighbors, map_lanes, map_crosswalks)
         # 1. agents and map elements
@@ -92,7 +98,9 @@ class DIPPPredictor(nn.Module):
         crosswalks = self.crosswalk_net(map_crosswalks)
         # 2. agent-agent, then each agent with its own map (3 modes)
         agent_agent = self.agent_agent(actors, actor_mask(ego, neighbors))
-        tokens, agent_map = self.agent_map(agent_agent, lanes, crosswalks, map_mask(map_lanes, map_crosswalks))
+        tokens, agent_map = self.agent_map(
+            agent_agent, lanes, crosswalks, map_mask(map_lanes, map_crosswalks)
+        )
         # 3. ego plan + cost weights, neighbour predictions, mode scores
         plans, cost_weights = self.av_decoder(agent_map[:, :, 0], agent_agent[:, 0])
         predictions = self.agent_decoder(agent_map[:, :, 1:], agent_agent[:, 1:], neighbors[:, :, -1])

@@ -27,8 +27,9 @@ def speed_limit(ref_line: torch.Tensor) -> torch.Tensor:
 
 def pairwise_sq_dist(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
     """Squared distances (..., T, R) between points (..., T, 2) and ref-line rows (..., R, 5)."""
-    diff = points[..., :, None, :2] - ref_line[..., None, :, :2]
-    return (diff * diff).sum(dim=-1)
+    dx = points[..., :, None, 0] - ref_line[..., None, :, RefCol.X]
+    dy = points[..., :, None, 1] - ref_line[..., None, :, RefCol.Y]
+    return dx * dx + dy * dy  # per coordinate: no (..., T, R, 2) intermediate
 
 
 def nearest_index(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:

@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from dipp_til.config import TrainConfig
+from dipp_til.config import ModelConfig, TrainConfig
 from dipp_til.learning import checkpoint, pretrain
+from dipp_til.learning.distributed import DistInfo
 from dipp_til.learning.loop import TrainingDivergedError
 from dipp_til.planning import MotionPlanner
 
@@ -140,27 +141,15 @@ def test_resume_reproduces_an_uninterrupted_run(tiny_frames, four_frames, tmp_pa
 
 
 def test_validation_plan_error_decreases_on_a_repeated_set(four_frames, tmp_path):
-    argv = _args(
-        "learn",
-        tmp_path,
-        four_frames,
-        four_frames,
-        "--batch_size",
-        "4",
-        "--learning_rate",
-        "2e-3",
-        "--pretrain_epochs",
-        "4",
-        "--train_epochs",
-        "7",
-        "--use_planning",
-        "--scheduler_step",
-        "100",
-    )
-    assert train_pretrain.main(argv) == 0
-    ade = [float(r["val-planningADE"]) for r in _rows(tmp_path / "learn" / "train_log.csv")]
-    assert ade[3] < 0.7 * ade[0], ade  # the network's own plan improves without the planner
-    assert ade[-1] < 0.7 * ade[0], ade  # and the planner stage keeps a better plan than at the start
+    config = TrainConfig(name="learn", log_dir=str(tmp_path), train_set=str(four_frames),
+                         valid_set=str(four_frames), seed=3, num_workers=0, batch_size=4, learning_rate=3e-4,
+                         pretrain_epochs=3, train_epochs=5, use_planning=True, scheduler_step=100,
+                         model=ModelConfig.small().replace(dropout=0.0))
+    trainer = pretrain.Pretrainer(config, DistInfo())
+    initial = trainer.run_epoch(0, train=False)["planningADE"]  # the untrained network's plan
+    ade = [row["val-planningADE"] for row in trainer.fit()["history"]]
+    assert ade[2] < 0.5 * initial, (initial, ade)  # the network's own plan improves (stage 1)
+    assert ade[-1] < 0.5 * initial, (initial, ade)  # and so does the planner's plan (stage 2)
 
 
 def test_repeated_nan_losses_abort_with_clear_error(four_frames, tmp_path, monkeypatch):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dipp_til.data import process, womd
-from dipp_til.data.dataset import FrameDataset, load_frame
+from dipp_til.data.dataset import FrameDataset, collate_frames, load_frame
 from dipp_til.data.tfrecord import read_records
 
 pytestmark = [pytest.mark.womd, pytest.mark.slow]
@@ -33,7 +33,7 @@ def _frame_steps(frame_ids: list[str], sid: str) -> list[int]:
 
 def test_real_womd_files(womd_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "frames"
-    rc, rep = _main(womd_dir, out, "--ego", "auto")
+    rc, rep = _main(womd_dir, out, "--ego", "auto", "--workers", "2")  # one process per file
     assert rc == 0
     assert rep["files"] == 2 and rep["scenarios"] == 2 and rep["corrupt_records"] == 0 and not rep["errors"]
     ids = FrameDataset(out).frame_ids
@@ -41,8 +41,11 @@ def test_real_womd_files(womd_dir: Path, tmp_path: Path) -> None:
     assert rep["frames_written"] + rep["frames_skipped_total"] == 6  # t = 20, 30, 40 in each 91-step scenario
     for sid in ("637f20cafde22ff8", "ee519cf571686d19"):
         assert set(_frame_steps(ids, sid)) <= {20, 30, 40}
-    frame = load_frame(out / f"{ids[0]}.npz")
-    np.testing.assert_allclose(frame["ego"][-1, :3], 0.0, atol=1e-4)  # ego at the origin, heading 0, at t
+    ds = FrameDataset(out)
+    batch = collate_frames([ds[i] for i in range(len(ds))])
+    assert batch.frame_ids == ids and batch.map_lanes.shape == (len(ids), 11, 6, 100, 17)
+    # ego at the origin with heading 0 at t, in every frame
+    np.testing.assert_allclose(batch.current_state[:, 0, :3].numpy(), 0.0, atol=1e-4)
     assert not list(out.glob(".*.tmp"))
 
 

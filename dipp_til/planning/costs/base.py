@@ -95,6 +95,14 @@ class RolloutTerm(CostTerm):
         """traj (B, T, 4) [x, y, θ, v] → residual (B, error_dim)."""
         raise NotImplementedError
 
+    def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
+        """Optional constants of the auxiliaries alone (no gradient), computed once per solve by the fast path.
+
+        Returned tensors are merged into `aux` (keys must not clash with variable names); `traj_residual`
+        must give the same result with or without them (the reference path never calls `prepare`).
+        """
+        return {}
+
     def traj_residual_grad(
         self, traj: torch.Tensor, aux: Aux
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

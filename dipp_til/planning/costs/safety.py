@@ -18,9 +18,18 @@ KEY_STEPS = (0, 2, 5, 9, 14, 19, 24, 29, 39, 49)
 LATERAL_MARGIN = 0.5  # m
 LONGITUDINAL_MARGIN = 5.0  # m
 FAR = 100.0  # m, distance used for non-interactive neighbours
+_NBR_S, _NBR_L = "safety.neighbor_s", "safety.neighbor_l"  # prepared (aux-only) keys
 
 
-def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps):
+def neighbor_frenet(neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: tuple[int, ...]):
+    """Detached Frenet (s, l) of the neighbours at `steps`: each (B, N, S). Independent of the ego."""
+    idx = torch.as_tensor(steps, device=neighbors_xy.device)
+    nbr = neighbors_xy[..., idx, :2].detach()
+    ref = ref_line.detach()
+    return frenet(nbr, ref[..., None, :, :].expand(*nbr.shape[:-2], *ref.shape[-2:]))
+
+
+def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, nbr_frenet=None):
     """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S))."""
     idx = torch.as_tensor(steps, device=traj.device)
     ego = traj[..., idx, :2]  # (B, S, 2)
@@ -28,8 +37,7 @@ def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps):
     ego_row, nbr_rows = current_state[..., 0, :], current_state[..., 1:, :]
     valid = nbr_rows[..., AgentCol.HEIGHT] != 0  # (B, N)
     s_ego, l_ego = frenet(ego.detach(), ref_line.detach())
-    ref_n = ref_line.detach()[..., None, :, :].expand(*nbr.shape[:-2], *ref_line.shape[-2:])
-    s_nbr, l_nbr = frenet(nbr.detach(), ref_n)  # (B, N, S)
+    s_nbr, l_nbr = nbr_frenet if nbr_frenet is not None else neighbor_frenet(neighbors_xy, ref_line, steps)
     l_eps = (ego_row[..., None, AgentCol.WIDTH] + nbr_rows[..., AgentCol.WIDTH]) / 2 + LATERAL_MARGIN
     ahead = s_nbr > s_ego[..., None, :]
     close = (l_ego[..., None, :] - l_nbr).abs() < l_eps[..., None]
@@ -71,13 +79,19 @@ class SafetyTerm(RolloutTerm):
     error_dim = len(KEY_STEPS)
     steps: tuple[int, ...] = KEY_STEPS
 
+    def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
+        s_nbr, l_nbr = neighbor_frenet(aux["predictions"], aux["ref_line_info"], self.steps)
+        return {_NBR_S: s_nbr, _NBR_L: l_nbr}
+
+    def _parts(self, traj: torch.Tensor, aux: Aux):
+        pre = (aux[_NBR_S], aux[_NBR_L]) if _NBR_S in aux else None
+        return _safety_parts(traj, aux["predictions"], aux["current_state"], aux["ref_line_info"], self.steps, pre)
+
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
-        return safety_residual(traj, aux["predictions"], aux["current_state"], aux["ref_line_info"], self.steps)
+        return self._parts(traj, aux)[0]
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
-        r, diff, d, active = _safety_parts(
-            traj, aux["predictions"], aux["current_state"], aux["ref_line_info"], self.steps
-        )
+        r, diff, d, active = self._parts(traj, aux)
         dr_dxy = -diff / d[..., None] * active[..., None]  # (B, S, 2)
         zeros = torch.zeros(*dr_dxy.shape[:-1], EXT_CHANNELS - 2, dtype=r.dtype, device=r.device)
         g = torch.cat([dr_dxy, zeros], dim=-1)  # channels EXT_X, EXT_Y come first

@@ -15,7 +15,9 @@ from dipp_til.config import ModelConfig
 
 
 def _head(w: int, ffn: int, p: float) -> nn.Sequential:
-    return nn.Sequential(nn.LayerNorm(w), nn.Linear(w, ffn), nn.ReLU(), nn.Dropout(p), nn.Linear(ffn, w), nn.LayerNorm(w))
+    return nn.Sequential(
+        nn.LayerNorm(w), nn.Linear(w, ffn), nn.ReLU(), nn.Dropout(p), nn.Linear(ffn, w), nn.LayerNorm(w)
+    )
 
 
 class _Agent(nn.Module):
@@ -43,7 +45,8 @@ class _Lane(nn.Module):
 
     def forward(self, x):
         attr = (
-            self.self_type(x[..., 10].int()) + self.left_type(x[..., 11].int()) + self.right_type(x[..., 12].int())
+            self.self_type(x[..., 10].int()) + self.left_type(x[..., 11].int())
+            + self.right_type(x[..., 12].int())
             + self.traffic_light_type(x[..., 13].int()) + self.stop_point(x[..., 14].int())
             + self.interpolating(x[..., 15].int()) + self.stop_sign(x[..., 16].int())
         )  # fmt: skip
@@ -55,7 +58,12 @@ class _Crosswalk(nn.Module):
     def __init__(self, w: int) -> None:
         super().__init__()
         self.point_net = nn.Sequential(
-            nn.Linear(3, w // 4), nn.ReLU(), nn.Linear(w // 4, w // 2), nn.ReLU(), nn.Linear(w // 2, w), nn.ReLU()
+            nn.Linear(3, w // 4),
+            nn.ReLU(),
+            nn.Linear(w // 4, w // 2),
+            nn.ReLU(),
+            nn.Linear(w // 2, w),
+            nn.ReLU(),
         )
 
     def forward(self, x):
@@ -75,7 +83,9 @@ class _Cross(nn.Module):
 class _MultiModal(nn.Module):
     def __init__(self, c: ModelConfig) -> None:
         super().__init__()
-        mha = [nn.MultiheadAttention(c.width, c.mode_heads, c.dropout, batch_first=True) for _ in range(c.modes)]
+        mha = [
+            nn.MultiheadAttention(c.width, c.mode_heads, c.dropout, batch_first=True) for _ in range(c.modes)
+        ]
         self.attention = nn.ModuleList(mha)
         self.ffn = _head(c.width, c.ffn, c.dropout)
 
@@ -111,7 +121,9 @@ class _Plan(nn.Module):
     def __init__(self, c: ModelConfig) -> None:
         super().__init__()
         w, self.t = c.width, c.future_len
-        self.control = nn.Sequential(nn.Dropout(c.dropout), nn.Linear(2 * w, w), nn.ELU(), nn.Linear(w, self.t * 2))
+        self.control = nn.Sequential(
+            nn.Dropout(c.dropout), nn.Linear(2 * w, w), nn.ELU(), nn.Linear(w, self.t * 2)
+        )
         self.cost = nn.Sequential(nn.Linear(1, w // 2), nn.ReLU(), nn.Linear(w // 2, 9), nn.Softmax(dim=-1))
         self.register_buffer("scale", torch.tensor([1, 1, 1, 1, 1, 10, 100]))  # int64, as DIPP
         self.register_buffer("constraint", torch.tensor([[10, 10]]))
@@ -126,11 +138,15 @@ class _Predict(nn.Module):
     def __init__(self, c: ModelConfig) -> None:
         super().__init__()
         w, self.t = c.width, c.future_len
-        self.decode = nn.Sequential(nn.Dropout(c.dropout), nn.Linear(2 * w, w), nn.ELU(), nn.Linear(w, self.t * 3))
+        self.decode = nn.Sequential(
+            nn.Dropout(c.dropout), nn.Linear(2 * w, w), nn.ELU(), nn.Linear(w, self.t * 3)
+        )
 
     def forward(self, agent_map, agents, current):
         b, m, n, _ = agent_map.shape
-        out = self.decode(torch.cat([agent_map, agents[:, None].repeat(1, m, 1, 1)], -1)).view(b, m, n, self.t, 3)
+        out = self.decode(torch.cat([agent_map, agents[:, None].repeat(1, m, 1, 1)], -1)).view(
+            b, m, n, self.t, 3
+        )
         trajs = torch.empty_like(out)
         for i in range(m):
             for j in range(n):
@@ -143,7 +159,9 @@ class _Score(nn.Module):
         super().__init__()
         w = c.width
         self.reduce = nn.Sequential(nn.Dropout(c.dropout), nn.Linear(2 * w, w), nn.ELU())
-        self.decode = nn.Sequential(nn.Dropout(c.dropout), nn.Linear(2 * w, w // 2), nn.ELU(), nn.Linear(w // 2, 1))
+        self.decode = nn.Sequential(
+            nn.Dropout(c.dropout), nn.Linear(2 * w, w // 2), nn.ELU(), nn.Linear(w // 2, 1)
+        )
 
     def forward(self, tokens, agent_agent, agent_map):
         pooled = torch.cat([tokens.flatten(1, 2).max(1)[0], agent_agent.max(1)[0]], -1)
@@ -156,7 +174,9 @@ class ReferenceDIPP(nn.Module):
 
     def __init__(self, c: ModelConfig) -> None:
         super().__init__()
-        self.vehicle_net, self.pedestrian_net, self.cyclist_net = (_Agent(c.width, c.lstm_layers) for _ in range(3))
+        self.vehicle_net, self.pedestrian_net, self.cyclist_net = (
+            _Agent(c.width, c.lstm_layers) for _ in range(3)
+        )
         self.lane_net, self.crosswalk_net = _Lane(c.width, c.lane_hidden), _Crosswalk(c.width)
         self.agent_map, self.agent_agent = _Agent2Map(c), _Agent2Agent(c)
         self.plan, self.predict, self.score = _Plan(c), _Predict(c), _Score(c)
@@ -174,7 +194,9 @@ class ReferenceDIPP(nn.Module):
         mask = torch.cat([map_lanes[:, :, :, 0, 0] == 0, map_crosswalks[:, :, :, 0, 0] == 0], 2)
         mask[:, :, 0] = False
         agent_agent = self.agent_agent(actors, actor_mask)
-        outs = [self.agent_map(agent_agent[:, i], lanes[:, i], crosswalks[:, i], mask[:, i]) for i in range(n + 1)]
+        outs = [
+            self.agent_map(agent_agent[:, i], lanes[:, i], crosswalks[:, i], mask[:, i]) for i in range(n + 1)
+        ]
         tokens = torch.stack([o[0] for o in outs], 1)
         agent_map = torch.stack([o[1] for o in outs], 2)
         plans, weights = self.plan(agent_map[:, :, 0], agent_agent[:, 0])

@@ -113,7 +113,9 @@ def test_padded_neighbour_does_not_change_the_ego_plan(small_model):
     out = small_model(ego, changed, lanes2, crosswalks)
     torch.testing.assert_close(out.plans, base.plans, rtol=0, atol=1e-6)
     others = [i for i in range(10) if i != 4]
-    torch.testing.assert_close(out.predictions[:, :, others], base.predictions[:, :, others], rtol=0, atol=1e-5)
+    torch.testing.assert_close(
+        out.predictions[:, :, others], base.predictions[:, :, others], rtol=0, atol=1e-5
+    )
     # the same change to a valid neighbour does move the plan (the check above can fail)
     valid = neighbors.clone()
     valid[:, 2, :, :7] += 5.0
@@ -128,7 +130,9 @@ def test_padded_lanes_do_not_change_the_ego_plan(small_model):
     lanes2, crosswalks2 = lanes.clone(), crosswalks.clone()
     lanes2[:, 0, 3, 1:, :10] += 3.0
     crosswalks2[:, 0, 1, 1:] -= 2.0
-    torch.testing.assert_close(small_model(ego, neighbors, lanes2, crosswalks2).plans, base, rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        small_model(ego, neighbors, lanes2, crosswalks2).plans, base, rtol=0, atol=1e-6
+    )
     lanes3 = lanes.clone()
     lanes3[:, 0, 2, 1:, :10] += 3.0  # a valid lane does matter
     assert (small_model(ego, neighbors, lanes3, crosswalks).plans - base).abs().max() > 1e-4
@@ -156,7 +160,9 @@ def test_predict_batch_equals_forward(small_model):
         ref_line=torch.zeros(2, 1200, 5), current_state=torch.zeros(2, 11, 8),
         ground_truth=torch.zeros(2, 11, 50, 5),
     )  # fmt: skip
-    torch.testing.assert_close(small_model.predict(batch).plans, small_model(ego, neighbors, lanes, crosswalks).plans)
+    torch.testing.assert_close(
+        small_model.predict(batch).plans, small_model(ego, neighbors, lanes, crosswalks).plans
+    )
 
 
 def test_wrong_shapes_raise_clear_errors(small_model):
@@ -172,7 +178,9 @@ def test_odd_inputs_give_finite_outputs(small_model):
     neighbors[0] = 0.0  # no neighbours at all
     neighbors[1, :, :, AgentCol.TYPE] = 4.0  # "other" → vehicle encoder
     neighbors[2, :, :, AgentCol.TYPE] = 7.0  # not a WOMD type
-    lanes[3, ..., LaneCol.LANE_TYPE :] = torch.tensor([-3.0, 99.0, 1e9, float("nan"), 2.7, float("inf"), -1e9])
+    lanes[3, ..., LaneCol.LANE_TYPE :] = torch.tensor(
+        [-3.0, 99.0, 1e9, float("nan"), 2.7, float("inf"), -1e9]
+    )
     lanes[0] = 0.0  # ego of frame 0 without any lane
     crosswalks[0] = 0.0
     out = small_model(ego, neighbors, lanes, crosswalks)

@@ -1,0 +1,46 @@
+"""Per-frame records → summary → table row."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from dipp_til.evaluation import summary
+from dipp_til.evaluation.metrics import METRIC_KEYS
+
+
+def _rec(domain, user, cls, feats, **metrics):
+    r = {"domain": domain, "user": user, "class": cls, "frame_id": "f"}
+    r.update({k: math.nan for k in METRIC_KEYS})
+    r.update(metrics)
+    r.update(dict(zip(summary.FEATURE_KEYS, feats)))
+    return r
+
+
+def test_summary_pools_metrics_and_averages_style_cells():
+    expect = {(1, "straight"): [0.1] * 7, (2, "straight"): [0.3] * 7, (1, "turn"): [0.0] * 7}
+    records = [
+        _rec("in", 1, "straight", [0.2] * 7, plan_error_1s=1.0),
+        _rec("in", 1, "straight", [0.0] * 7, plan_error_1s=3.0),  # cell mean 0.1 → error 0
+        _rec("in", 1, "turn", [0.5] * 7, plan_error_1s=math.nan),  # invalid value ignored
+        _rec("out", 0, "straight", [0.2] * 7, collision=1.0),  # user 0 counts for users 1 and 2
+        _rec("out", 0, "straight", [0.2] * 7, collision=0.0),
+    ]
+    s = summary.summarise(records, expect)
+    assert s["in"]["metrics"]["plan_error_1s"] == pytest.approx(2.0)
+    assert s["in"]["style_cells"] == pytest.approx({"u1/straight": 0.0, "u1/turn": 0.5})
+    assert s["in"]["style_error"] == pytest.approx(0.25)
+    assert s["out"]["style_cells"] == pytest.approx({"u1/straight": 0.1, "u2/straight": 0.1})
+    row = summary.table_row(s, "NN", "None")
+    assert row["collision"] == pytest.approx(50.0)
+    assert row["style_error_in"] == pytest.approx(0.25)
+
+
+def test_average_rows_and_json_safe():
+    rows = [{"structure": "NN", "label": "x", "collision": 1.0, "x": 2.0},
+            {"structure": "NN", "label": "x", "collision": math.nan, "x": 2.0},
+            {"structure": "NN", "label": "x", "collision": 3.0, "x": 2.0}]
+    avg = summary.average_rows(rows)
+    assert avg["collision"] == pytest.approx(2.0) and avg["n"] == 3 and avg["x"] == 2.0
+    assert summary.json_safe({"a": [math.nan, 1.0], "b": math.inf}) == {"a": [None, 1.0], "b": None}
