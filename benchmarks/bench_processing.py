@@ -104,12 +104,29 @@ def bench_loader(
             "batches_per_s_one_process": batches / seconds}  # fmt: skip
 
 
+def bench_cli(load_path: str, ego: str) -> dict[str, Any]:
+    """End to end `process --workers 1` (includes disk writes): frames/s from its own summary."""
+    import json
+
+    from dipp_til.data import process
+
+    with tempfile.TemporaryDirectory() as out:
+        rc = process.main(["--load_path", load_path, "--save_path", out, "--workers", "1", "--ego", ego])
+        rep = json.loads((Path(out) / "process_summary.json").read_text())
+        disk = [p.stat().st_size for p in Path(out).glob("*.npz")]
+    return {"exit_code": rc, "frames_written": rep["frames_written"], "seconds": rep["seconds"],
+            "frames_per_s_one_worker": rep["frames_per_second"],
+            "bytes_per_frame_on_disk": float(np.mean(disk)) if disk else None}  # fmt: skip
+
+
 def _synthetic_files(folder: Path, quick: bool) -> list[Path]:
     """A few synthetic scenarios written by `python -m dipp_til.data synth` (empty if unavailable)."""
     try:
         from dipp_til.data import synth
 
-        synth.main(["--out", str(folder), "--scenarios", "1" if quick else "3", "--seed", "0"])
+        synth.main(
+            ["--out", str(folder), "--scenarios", "1" if quick else "3", "--seed", "0", "--no-progress"]
+        )
     except Exception as exc:  # generator missing or failing: report, do not fail the benchmark
         LOG.warning("synthetic scenarios unavailable: %r", exc)
         return []
@@ -122,12 +139,19 @@ def run(quick: bool = False) -> dict[str, Any]:
     entries: list[dict[str, Any]] = []
     KEPT.clear()
     real = sorted(WOMD_DIR.glob("*.tfrecord")) if WOMD_DIR.is_dir() else []
+    cli: dict[str, Any] = {}
     for path in real:
         entries.append({"source": "womd", **bench_file(path, ego="auto", repeats=repeats)})
+    if real:
+        cli["womd"] = bench_cli(str(WOMD_DIR), ego="auto")
     with tempfile.TemporaryDirectory() as tmp:
-        for path in _synthetic_files(Path(tmp), quick):
+        synthetic = _synthetic_files(Path(tmp), quick)
+        for path in synthetic:
             entries.append({"source": "synthetic", **bench_file(path, ego="sdc", repeats=repeats)})
+        if synthetic:
+            cli["synthetic"] = bench_cli(str(Path(tmp) / "*tfrecord*"), ego="sdc")
     out: dict[str, Any] = {"entries": entries, "dipp_raw_float32_bytes_per_frame": DIPP_UNCOMPRESSED_BYTES}
+    out["process_cli"] = cli
     out["loader"] = bench_loader(KEPT, batches=2 if quick else 8) if KEPT else {"skipped": "no frames"}
     for source in ("womd", "synthetic"):
         sel = [e for e in entries if e["source"] == source and e["frames"]]
@@ -139,10 +163,11 @@ def run(quick: bool = False) -> dict[str, Any]:
         raw = sum(e["bytes_per_frame_uncompressed_npz"] * e["frames"] for e in sel) / frames
         first = float(np.mean([e["first_frame_s"] for e in sel]))
         later = float(np.mean([e["later_frame_s"] for e in sel if e["later_frame_s"] is not None] or [first]))
+        overhead = sum(e["parse_s"] + e["compress_s"] for e in sel) / frames  # per frame
         out[source] = {
             "frames": frames, "seconds": total, "frames_per_s_per_worker": frames / total,
             # a 20-s WOMD training scenario has 13 frames: one set-up frame and 12 incremental ones
-            "projected_frames_per_s_per_worker_13_frame_scenario": 13 / (first + 12 * later),
+            "projected_frames_per_s_per_worker_13_frame_scenario": 13 / (first + 12 * later + 13 * overhead),
             "bytes_per_frame_compressed": comp, "bytes_per_frame_uncompressed_npz": raw,
             "compression_ratio": raw / comp,
         }  # fmt: skip

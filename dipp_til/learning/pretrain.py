@@ -129,14 +129,17 @@ class Pretrainer:
             if limit and i >= limit:
                 break
             batch = batch.to(self.info.device)
-            if train:
-                loss, metrics = forward_losses(self.model, planner, batch, True, self.config.plan_cost_weight)
-                if not self.step(loss).ok:
-                    continue
-            else:
-                with torch.no_grad():
-                    _, metrics = forward_losses(self.net, planner, batch, False, self.config.plan_cost_weight)
-            means.add(metrics, weight=len(batch))
+            with torch.set_grad_enabled(train):
+                try:
+                    loss, metrics = forward_losses(self.model if train else self.net, planner, batch, train,
+                                                   self.config.plan_cost_weight)
+                except torch.linalg.LinAlgError as exc:  # planner solve failed (singular system)
+                    log.warning("planner solve failed on batch %d: %s", i, exc)
+                    loss, metrics = None, None
+            if train and not self.step(loss).ok:
+                continue
+            if metrics is not None:
+                means.add(metrics, weight=len(batch))
         return reduce_sums(means.sums, means.counts, self.info)
 
     def fit(self) -> dict[str, Any]:
@@ -163,6 +166,7 @@ class Pretrainer:
                 "skipped_steps": self.step.skipped}
 
     def _write_outputs(self, epoch: int, row: dict[str, float]) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
         _write_csv(self.run_dir / "train_log.csv", self.history)
         state = build_state(self.net, self.optimizer, self.scheduler, self.config.to_dict(), epoch=epoch + 1,
                             step=self.step.steps, metrics=row, cost_terms=self.term_names,

@@ -14,6 +14,7 @@ import torch
 
 from dipp_til.planning.costs.base import LinearControlTerm, RolloutTerm
 from dipp_til.planning.jacobians import RolloutLinearization
+from dipp_til.planning.kinematics import bicycle_rollout
 
 
 class LinearControlCost(th.CostFunction):
@@ -66,13 +67,29 @@ class RolloutCost(th.CostFunction):
             setattr(self, f"aux_{i}", var)
         self.register_aux_vars([f"aux_{i}" for i in range(len(aux_vars))])
         self.linearization = linearization
+        self._prepared_key: list | None = None
+        self._prepared: dict[str, torch.Tensor] = {}
 
     def _aux(self) -> dict[str, torch.Tensor]:
-        return {n: getattr(self, f"aux_{i}").tensor for i, n in enumerate(self._aux_names)}
+        """Aux tensors by name plus the term's prepared constants (recomputed when an aux tensor changes)."""
+        aux = {n: getattr(self, f"aux_{i}").tensor for i, n in enumerate(self._aux_names)}
+        key = [(t, t._version) for t in aux.values()]
+        if self._prepared_key is None or any(
+            a is not b or va != vb for (a, va), (b, vb) in zip(self._prepared_key, key)
+        ):
+            with torch.no_grad():
+                self._prepared = self.term.prepare(aux)
+            self._prepared_key = key
+        return {**aux, **self._prepared}
+
+    def clear_cache(self) -> None:
+        self._prepared_key, self._prepared = None, {}
 
     def error(self) -> torch.Tensor:
         u = self.controls.tensor
-        return self.term.residual(u.view(u.shape[0], -1, 2), self._aux())
+        aux = self._aux()
+        return self.term.traj_residual(bicycle_rollout(u.view(u.shape[0], -1, 2), aux["current_state"][..., 0, :]),
+                                       aux)
 
     def jacobians(self) -> tuple[list[torch.Tensor], torch.Tensor]:
         aux = self._aux()

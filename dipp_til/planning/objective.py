@@ -52,6 +52,13 @@ class BuiltObjective:
     input_names: tuple[str, ...]  # every name the objective must receive
     analytic: tuple[bool, ...]  # per term: built with an exact hand-written Jacobian
 
+    def clear_caches(self) -> None:
+        """Drop per-solve caches (rollout Jacobian, prepared constants) so no tensors outlive a solve."""
+        self.linearization.clear()
+        for cost in self.objective.cost_functions.values():
+            if isinstance(cost, RolloutCost):
+                cost.clear_cache()
+
 
 def _autodiff_cost(term, controls, aux_vars, weight, mode) -> th.AutoDiffCostFunction:
     aux_names = list(aux_vars)

@@ -129,7 +129,7 @@ class MotionPlanner(nn.Module):
         try:
             values, info = layer.forward(feed, optimizer_kwargs=kwargs)
         finally:
-            built.linearization.clear()
+            built.clear_caches()
         controls = values[CONTROLS]
         if self.mode == "test":
             controls = info.best_solution[CONTROLS].to(device=controls.device, dtype=controls.dtype)

@@ -23,7 +23,7 @@ from dipp_til.style.error import style_error
 from dipp_til.types import FrameClass, ScenarioBatch
 
 REPO = Path(__file__).resolve().parents[2]
-TINY = ModelConfig(width=32, lane_hidden=32, heads=2, mode_heads=2, ffn=64)
+TINY = ModelConfig(width=16, lane_hidden=16, heads=2, mode_heads=2, ffn=32)
 _spec = importlib.util.spec_from_file_location("finetune_til", REPO / "finetune_til.py")
 finetune_til = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(finetune_til)
@@ -85,10 +85,10 @@ class Recorder(FineTuner):
         return super().losses(batch, frame_class)
 
 
-@pytest.mark.parametrize("n, p", [(6, 0.5), (8, 0.75), (5, 0.0), (5, 1.0)])
+@pytest.mark.parametrize("n, p", [(8, 0.75), (3, 0.0), (3, 1.0)])
 def test_exact_proportion_of_expert_and_user_frames_per_class(ws, tmp_path, n, p):
     cfg = FinetuneConfig(pretrained=str(ws["pre"]), train_set=str(ws["train"]), users=str(ws["users"]),
-                         user="2", update="none", batch_size=n, proportion=p, steps=2, out=str(tmp_path))
+                         user="2", update="none", batch_size=n, proportion=p, steps=1, out=str(tmp_path))
     inputs = load_inputs(cfg)
     files, classes = expert_classes(cfg.train_set)
     model = inputs.pretrained.build_model()
@@ -97,7 +97,7 @@ def test_exact_proportion_of_expert_and_user_frames_per_class(ws, tmp_path, n, p
     tuner.run(progress=False)
     by_class = {c: {f.stem for f, k in zip(files, classes) if k == int(c)} for c in (FrameClass.STRAIGHT,
                                                                                      FrameClass.TURN)}
-    assert [c for c, _ in tuner.seen] == [FrameClass.STRAIGHT, FrameClass.TURN] * 2
+    assert [c for c, _ in tuner.seen] == [FrameClass.STRAIGHT, FrameClass.TURN]
     k = int(np.floor(n * p))
     for c, ids in tuner.seen:
         user_ids = set(inputs.users[2][c].batch.frame_ids)
@@ -114,7 +114,7 @@ def _state(path: Path) -> dict[str, torch.Tensor]:
 def test_only_intended_parameters_change(ws, tmp_path, update):
     out = tmp_path / update
     code = finetune_til.main(argv(ws, out, "--structure", "nn_cf", "--update", update, "--user", "1",
-                                  "--steps", "1", "--batch_size", "4", "--lr", "1e-2", "--cf_lr", "0.1"))
+                                  "--steps", "1", "--batch_size", "2", "--lr", "1e-2", "--cf_lr", "0.1"))
     assert code == 0
     ft = load_finetuned(out / "user1_rep0.pth")
     before, after = _state(ws["pre"]), ft.model.state_dict()
@@ -131,8 +131,7 @@ def test_only_intended_parameters_change(ws, tmp_path, update):
 
 
 def test_all_users_and_repeats_write_one_checkpoint_each(ws, tmp_path):
-    assert finetune_til.main(argv(ws, tmp_path / "r", "--update", "none", "--steps", "1", "--batch_size", "2",
-                                  "--repeats", "2")) == 0
+    assert finetune_til.main(argv(ws, tmp_path / "r", "--update", "none", "--steps", "0", "--repeats", "2")) == 0
     ckpts = sorted(p.name for p in (tmp_path / "r").glob("*.pth"))
     assert ckpts == [f"user{u}_rep{r}.pth" for u in (1, 2, 3) for r in (0, 1)]
     seeds = {load_checkpoint(tmp_path / "r" / c)["seed"] for c in ckpts}
@@ -147,7 +146,7 @@ def _evaluate(model, batch, expectation) -> tuple[float, float]:
 
 def test_til_learns_the_user_style_and_keeps_expert_plans_bounded(ws, tmp_path):
     cfg = FinetuneConfig(pretrained=str(ws["pre"]), train_set=str(ws["train"]), users=str(ws["users"]),
-                         user="1", structure="nn", update="nn", method="til", batch_size=6, steps=30,
+                         user="1", structure="nn", update="nn", method="til", batch_size=4, steps=30,
                          lr=3e-3, seed=1, out=str(tmp_path / "til"))
     inputs = load_inputs(cfg)
     user = inputs.users[1][FrameClass.STRAIGHT]

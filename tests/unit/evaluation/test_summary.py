@@ -38,9 +38,11 @@ def test_summary_pools_metrics_and_averages_style_cells():
 
 
 def test_average_rows_and_json_safe():
-    rows = [{"structure": "NN", "label": "x", "collision": 1.0, "x": 2.0},
-            {"structure": "NN", "label": "x", "collision": math.nan, "x": 2.0},
-            {"structure": "NN", "label": "x", "collision": 3.0, "x": 2.0}]
+    rows = [
+        {"structure": "NN", "label": "x", "collision": 1.0, "x": 2.0},
+        {"structure": "NN", "label": "x", "collision": math.nan, "x": 2.0},
+        {"structure": "NN", "label": "x", "collision": 3.0, "x": 2.0},
+    ]
     avg = summary.average_rows(rows)
     assert avg["collision"] == pytest.approx(2.0) and avg["n"] == 3 and avg["x"] == 2.0
     assert summary.json_safe({"a": [math.nan, 1.0], "b": math.inf}) == {"a": [None, 1.0], "b": None}

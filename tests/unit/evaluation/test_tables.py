@@ -26,9 +26,20 @@ def test_paper_rows_match_spec():
 
 
 def test_write_table_puts_paper_next_to_ours(tmp_path):
-    row = {"structure": "NN", "label": "NN / TIL", "plan_error_1s": 0.25, "plan_error_3s": 0.9,
-           "style_error_in": 0.01234, "red_light": 1.5, "off_route": 0.0, "collision": 2.0,
-           "prediction_ade": 0.7, "prediction_fde": 1.8, "style_error_out": 0.04, "n": 3}
+    row = {
+        "structure": "NN",
+        "label": "NN / TIL",
+        "plan_error_1s": 0.25,
+        "plan_error_3s": 0.9,
+        "style_error_in": 0.01234,
+        "red_light": 1.5,
+        "off_route": 0.0,
+        "collision": 2.0,
+        "prediction_ade": 0.7,
+        "prediction_fde": 1.8,
+        "style_error_out": 0.04,
+        "n": 3,
+    }
     other = dict(row, structure="NN", label="custom", collision=float("nan"))
     md, csv_path = tables.write_table([row, other], tmp_path / "t")
     text = md.read_text().splitlines()

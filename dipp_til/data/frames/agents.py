@@ -1,0 +1,141 @@
+"""Agent arrays: track states as numpy, ego choice, neighbour selection, ground truth, imputation.
+
+States use columns [x, y, heading, vx, vy, length, width, height] (types.AgentCol); invalid steps are
+all zeros (which is what WOMD stores for them, and what DIPP reads as "absent").
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from dipp_til.config import DataConfig
+from dipp_til.types import DT, ObjectType
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class Tracks:
+    """states (N, T, 8) float64 (zeros where invalid); valid (N, T) bool; types (N,) int."""
+
+    states: np.ndarray
+    valid: np.ndarray
+    types: np.ndarray
+
+    @classmethod
+    def from_scenario(cls, scenario) -> Tracks:
+        n = len(scenario.tracks)
+        t_max = max((len(tr.states) for tr in scenario.tracks), default=0)
+        states = np.zeros((n, t_max, 8))
+        valid = np.zeros((n, t_max), dtype=bool)
+        for i, tr in enumerate(scenario.tracks):
+            rows = [
+                (
+                    s.center_x,
+                    s.center_y,
+                    s.heading,
+                    s.velocity_x,
+                    s.velocity_y,
+                    s.length,
+                    s.width,
+                    s.height,
+                    s.valid,
+                )
+                for s in tr.states
+            ]
+            if rows:
+                arr = np.array(rows, dtype=np.float64)
+                valid[i, : len(rows)] = arr[:, 8] != 0
+                states[i, : len(rows)] = np.where(valid[i, : len(rows), None], arr[:, :8], 0.0)
+        types = np.array([tr.object_type for tr in scenario.tracks], dtype=np.int64)
+        return cls(states, valid, types)
+
+    @property
+    def num_steps(self) -> int:
+        return self.states.shape[1]
+
+    def path_length(self) -> np.ndarray:
+        """Distance (N,) travelled over consecutive valid steps, m."""
+        both = self.valid[:, 1:] & self.valid[:, :-1]
+        step = np.linalg.norm(np.diff(self.states[:, :, :2], axis=1), axis=-1)
+        return np.where(both, step, 0.0).sum(axis=1)
+
+
+def choose_ego(tracks: Tracks, sdc_index: int, mode: str, cfg: DataConfig) -> int | None:
+    """Track index of the ego: the SDC, or with mode "auto" and a (nearly) parked SDC the vehicle valid at
+    every step with the longest path. None when there is no usable SDC and no substitute."""
+    if mode not in ("sdc", "auto"):
+        raise ValueError(f"ego must be 'sdc' or 'auto', got {mode!r}")
+    n = len(tracks.types)
+    sdc = sdc_index if 0 <= sdc_index < n else None
+    if mode == "sdc":
+        return sdc
+    paths = tracks.path_length()
+    if sdc is not None and paths[sdc] >= cfg.auto_ego_min_path:
+        return sdc
+    ok = (tracks.types == ObjectType.VEHICLE) & tracks.valid.all(axis=1) & (paths >= cfg.auto_ego_min_path)
+    if not ok.any():
+        return sdc
+    choice = int(np.argmax(np.where(ok, paths, -1.0)))
+    logger.info(
+        "ego=auto: SDC %s moves %.1f m; using track %d (path %.1f m)",
+        sdc,
+        paths[sdc] if sdc is not None else float("nan"),
+        choice,
+        paths[choice],
+    )
+    return choice
+
+
+def select_neighbors(tracks: Tracks, ego: int, t: int, k: int) -> np.ndarray:
+    """Indices of the k tracks (≠ ego) valid at t nearest to the ego at t (stable by track order)."""
+    cand = np.flatnonzero(tracks.valid[:, t])
+    cand = cand[cand != ego]
+    d = np.linalg.norm(tracks.states[cand, t, :2] - tracks.states[ego, t, :2], axis=1)
+    return cand[np.argsort(d, kind="stable")][:k]
+
+
+def history(tracks: Tracks, index: int, t: int, cfg: DataConfig) -> np.ndarray:
+    """States (hist_len, 8) of one track for steps t−hist_len+1 … t (zeros where invalid)."""
+    return tracks.states[index, t - cfg.hist_len + 1 : t + 1]
+
+
+def neighbor_history(tracks: Tracks, neighbors: np.ndarray, t: int, cfg: DataConfig) -> np.ndarray:
+    """(num_neighbors, hist_len, 9) raw neighbour rows with the object type column (zeros = absent)."""
+    out = np.zeros((cfg.num_neighbors, cfg.hist_len, 9))
+    if len(neighbors):
+        hist = tracks.states[neighbors, t - cfg.hist_len + 1 : t + 1]
+        valid = tracks.valid[neighbors, t - cfg.hist_len + 1 : t + 1]
+        out[: len(neighbors), :, :8] = hist
+        out[: len(neighbors), :, 8] = np.where(valid, tracks.types[neighbors, None], 0)
+    return out
+
+
+def future(tracks: Tracks, agents: np.ndarray, t: int, cfg: DataConfig) -> np.ndarray:
+    """(len(agents), future_len, 5) raw [x, y, heading, vx, vy] for steps t+1 … t+future_len."""
+    return tracks.states[agents, t + 1 : t + 1 + cfg.future_len, :5]
+
+
+def impute(traj: np.ndarray) -> np.ndarray:
+    """Fill steps with x == 0 (absent) backwards from the next present step (copy of (H, ≥5) rows).
+
+    Velocity and heading are copied from the next present step k; position = x_k − (k − i)·v_k·dt, i.e.
+    DIPP's recursive "next position − velocity·0.1". Steps after the last present step stay zero.
+    """
+    out = np.array(traj, dtype=np.float64)
+    present = out[:, 0] != 0
+    if present.all() or not present.any():
+        return out
+    h = len(out)
+    idx = np.where(present, np.arange(h), h)
+    nxt = np.minimum.accumulate(idx[::-1])[::-1]  # next present step at or after i (h if none)
+    fill = ~present & (nxt < h)
+    k = nxt[fill]
+    lag = (k - np.flatnonzero(fill)) * DT
+    out[fill, 2:5] = out[k, 2:5]
+    out[fill, 0] = out[k, 0] - lag * out[k, 3]
+    out[fill, 1] = out[k, 1] - lag * out[k, 4]
+    return out

@@ -1,0 +1,204 @@
+"""Vectorised 2-D geometry for frame extraction: angles, polylines, polygons, ego-frame normalisation.
+
+Conventions: points are (..., 2) [x, y] in metres, headings in radians, wrapped to [-π, π).
+Ego-frame normalisation (upstream_reference §2.2): translate by −center, rotate by −angle; headings
+minus angle, wrapped; velocities rotated. Entries whose raw value is exactly 0 stay 0 (per coordinate),
+which is how DIPP marks padding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Detection fan in the agent frame (upstream_reference §2.2): (0,−5), (L,−20), (L,20), (0,5).
+FAN_HALF_WIDTH_NEAR = 5.0  # m
+FAN_HALF_WIDTH_FAR = 20.0  # m
+
+
+def wrap_angle(theta: np.ndarray | float) -> np.ndarray:
+    """Wrap angles to [-π, π)."""
+    return np.mod(np.asarray(theta, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
+
+
+def heading_difference(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
+    """Absolute angular difference in [0, π] (broadcasting)."""
+    return np.abs(wrap_angle(np.asarray(a) - np.asarray(b)))
+
+
+def polyline_headings(xy: np.ndarray) -> np.ndarray:
+    """Per-point heading (n,) of a polyline (n, 2): wrapped atan2 of successive points.
+
+    The last point repeats the last segment's heading; a single point gets heading 0.
+    """
+    n = xy.shape[0]
+    if n < 2:
+        return np.zeros(n)
+    d = np.diff(xy, axis=0)
+    h = wrap_angle(np.arctan2(d[:, 1], d[:, 0]))
+    return np.append(h, h[-1])
+
+
+def with_headings(xy: np.ndarray) -> np.ndarray:
+    """(n, 2) → (n, 3) [x, y, heading]."""
+    return np.column_stack([xy, polyline_headings(xy)]) if len(xy) else np.zeros((0, 3))
+
+
+def densify_polygon(vertices: np.ndarray) -> np.ndarray:
+    """Closed polygon (m, 2) → polyline (k, 3) [x, y, heading] at about 0.5 m.
+
+    Each edge (closing edge included) of length d is split into 2·ceil(d)+1 equal segments; the end
+    point of each edge is dropped (it starts the next edge).
+    """
+    m = vertices.shape[0]
+    if m == 0:
+        return np.zeros((0, 3))
+    start = vertices
+    end = np.roll(vertices, -1, axis=0)
+    counts = (2 * np.ceil(np.linalg.norm(end - start, axis=1)) + 1).astype(np.int64)
+    edge = np.repeat(np.arange(m), counts)
+    first = np.repeat(np.cumsum(counts) - counts, counts)
+    frac = (np.arange(edge.size) - first) / counts[edge]
+    xy = start[edge] + frac[:, None] * (end[edge] - start[edge])
+    return with_headings(xy)
+
+
+def resample_indices(n: int, num: int) -> np.ndarray:
+    """DIPP's resampling rule: int(linspace(0, n, num, endpoint=False)) (repeats points when n < num)."""
+    return np.linspace(0, n, num, endpoint=False).astype(np.int64)
+
+
+def point_segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance (k,) from a point (2,) to segments a→b (k, 2)."""
+    ab = b - a
+    denom = np.einsum("ij,ij->i", ab, ab)
+    t = np.einsum("ij,ij->i", point - a, ab) / np.where(denom > 0, denom, 1.0)
+    t = np.clip(np.where(denom > 0, t, 0.0), 0.0, 1.0)
+    closest = a + t[:, None] * ab
+    return np.linalg.norm(closest - point, axis=1)
+
+
+def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Even-odd ray-casting test: bool (P,) for points (P, 2) inside polygon (m, 2)."""
+    if len(polygon) < 3 or len(points) == 0:
+        return np.zeros(len(points), dtype=bool)
+    xi, yi = polygon[:, 0], polygon[:, 1]
+    xj, yj = np.roll(xi, 1), np.roll(yi, 1)
+    px, py = points[:, 0:1], points[:, 1:2]
+    crosses = (yi > py) != (yj > py)
+    dy = np.where(yj - yi == 0, 1e-300, yj - yi)
+    x_cross = xi + (py - yi) * (xj - xi) / dy
+    return (np.count_nonzero(crosses & (px < x_cross), axis=1) % 2) == 1
+
+
+def _orientation(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (
+        r[..., 0] - p[..., 0]
+    )
+
+
+def segments_intersect(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
+    """Closed-segment intersection test between every segment of A (n, 2) and of B (m, 2): bool (n, m).
+
+    Collinear overlapping segments are not detected (irrelevant for area-polygon tests, which also
+    test vertex containment).
+    """
+    a0, a1 = a0[:, None], a1[:, None]
+    b0, b1 = b0[None], b1[None]
+    d1 = _orientation(b0, b1, a0)
+    d2 = _orientation(b0, b1, a1)
+    d3 = _orientation(a0, a1, b0)
+    d4 = _orientation(a0, a1, b1)
+    return (d1 * d2 <= 0) & (d3 * d4 <= 0) & ~((d1 == 0) & (d2 == 0))
+
+
+def polygons_intersect(p: np.ndarray, q: np.ndarray) -> bool:
+    """True if the closed polygons p (n, 2) and q (m, 2) share any point (edge crossing or containment)."""
+    if len(p) < 3 or len(q) < 3:
+        return False
+    if points_in_polygon(q, p).any() or points_in_polygon(p, q).any():
+        return True
+    return bool(segments_intersect(p, np.roll(p, -1, axis=0), q, np.roll(q, -1, axis=0)).any())
+
+
+def detection_fan(x: float, y: float, heading: float, length: float) -> np.ndarray:
+    """The forward trapezoid (4, 2) in world coordinates for an agent pose."""
+    local = np.array(
+        [
+            [0.0, -FAN_HALF_WIDTH_NEAR],
+            [length, -FAN_HALF_WIDTH_FAR],
+            [length, FAN_HALF_WIDTH_FAR],
+            [0.0, FAN_HALF_WIDTH_NEAR],
+        ]
+    )
+    return to_world_xy(local, np.array([x, y]), heading)
+
+
+def rotation(angle: float) -> np.ndarray:
+    """2x2 matrix R(angle) (counter-clockwise)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def to_ego_xy(xy: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
+    """World points (..., 2) → ego frame: R(−angle)·(xy − center)."""
+    return (np.asarray(xy, dtype=np.float64) - center) @ rotation(angle)
+
+
+def to_world_xy(xy: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
+    """Ego-frame points (..., 2) → world: R(angle)·xy + center (inverse of `to_ego_xy`)."""
+    return np.asarray(xy, dtype=np.float64) @ rotation(angle).T + center
+
+
+def _masked_xy(xy: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
+    out = to_ego_xy(xy, center, angle)
+    return np.where(xy == 0, 0.0, out)
+
+
+def _masked_heading(h: np.ndarray, angle: float, mask_zero: bool = True) -> np.ndarray:
+    out = wrap_angle(h - angle)
+    return np.where(h == 0, 0.0, out) if mask_zero else out
+
+
+def normalise_agents(states: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
+    """Agent rows (..., ≥5) [x, y, heading, vx, vy, ...] → ego frame (copy; other columns untouched)."""
+    out = np.array(states, dtype=np.float64)
+    out[..., 0:2] = _masked_xy(states[..., 0:2], center, angle)
+    out[..., 2] = _masked_heading(states[..., 2], angle)
+    v = np.asarray(states[..., 3:5], dtype=np.float64)
+    out[..., 3:5] = np.where(v == 0, 0.0, v @ rotation(angle))
+    return out
+
+
+def normalise_polylines(lines: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
+    """Map polylines (..., P, F) with F = 17 (lanes) or 3 (crosswalks) → ego frame (copy).
+
+    Only polylines whose first point has x ≠ 0 are transformed. Centre-line xy keep exact zeros and
+    their heading is always shifted; boundary xy (cols 3–4, 6–7) and headings (5, 8) keep zeros.
+    """
+    out = np.array(lines, dtype=np.float64)
+    present = out[..., 0, 0] != 0
+    sel = out[present]  # (K, P, F) polylines to transform
+    sel[..., 0:2] = _masked_xy(sel[..., 0:2], center, angle)
+    sel[..., 2] = _masked_heading(sel[..., 2], angle, mask_zero=False)
+    if out.shape[-1] > 3:
+        for col in (3, 6):
+            sel[..., col : col + 2] = _masked_xy(sel[..., col : col + 2], center, angle)
+            sel[..., col + 2] = _masked_heading(sel[..., col + 2], angle)
+    out[present] = sel
+    return out
+
+
+def normalise_ref_line(ref: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
+    """Reference line (R, 5) → ego frame: xy rotated, yaw shifted and wrapped; curvature, info kept."""
+    out = np.array(ref, dtype=np.float64)
+    out[:, 0:2] = to_ego_xy(ref[:, 0:2], center, angle)
+    out[:, 2] = wrap_angle(ref[:, 2] - angle)
+    return out
+
+
+def denormalise_poses(xyh: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
+    """Ego-frame poses (..., 3) [x, y, heading] → world (inverse of the normalisation, no masking)."""
+    out = np.array(xyh, dtype=np.float64)
+    out[..., 0:2] = to_world_xy(xyh[..., 0:2], center, angle)
+    out[..., 2] = wrap_angle(xyh[..., 2] + angle)
+    return out

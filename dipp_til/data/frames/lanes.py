@@ -1,0 +1,156 @@
+"""Per-agent lane sequences: (6, 100, 17) LaneCol rows (upstream_reference §2.2, lane candidate search).
+
+1. current lanes: vehicles/cyclists take every lane with a point within r and ≤ θ heading difference
+   (start = first such point); pedestrians every lane whose polyline is within r_ped (start 0);
+   thresholds grow (+3.5 m / +10°, or +5 m) until something is found (at most `lane_search_max_tries`);
+2. DFS over exit lanes until more than `dfs_min_points` points are accumulated;
+3. non-pedestrians add the left/right neighbour lanes covering the current index (start = closest
+   point) and their DFS sequences;
+4. overlapping sequences are removed; the first 6 are kept, concatenated (≤ 300 points) and resampled
+   to 100 points with the linspace-index rule.
+All orderings are the map's own (lanes in map order, exit lanes as listed, discovery order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dipp_til.config import DataConfig
+from dipp_til.data.frames.geometry import heading_difference, point_segment_distance, resample_indices
+from dipp_til.data.frames.map_data import MapData
+from dipp_til.types import LANE_FEATURES, LaneCol, ObjectType
+
+MAX_DFS_DEPTH = 64  # guards against zero-length lane cycles (upstream would recurse forever)
+
+
+def find_current_lanes(pose: np.ndarray, agent_type: int, m: MapData, cfg: DataConfig) -> dict[int, int]:
+    """Current lanes of an agent at pose (3,) [x, y, heading] → {lane id: start index} in map order."""
+    if len(m.all_points) == 0:
+        return {}
+    if agent_type == ObjectType.PEDESTRIAN:
+        return _pedestrian_lanes(pose, m, cfg)
+    dist = np.hypot(m.all_points[:, 0] - pose[0], m.all_points[:, 1] - pose[1])
+    ddir = heading_difference(pose[2], m.all_points[:, 2])
+    for k in range(1, cfg.lane_search_max_tries + 1):
+        hits = np.flatnonzero(
+            (dist <= cfg.lane_search_radius * k) & (ddir <= np.radians(cfg.lane_search_heading * k))
+        )
+        if hits.size:
+            lanes, first = np.unique(m.point_lane[hits], return_index=True)
+            return {int(m.lane_ids[li]): int(m.point_index[hits[fi]]) for li, fi in zip(lanes, first)}
+    return {}
+
+
+def _pedestrian_lanes(pose: np.ndarray, m: MapData, cfg: DataConfig) -> dict[int, int]:
+    """Lanes (≥ 2 points) whose polyline distance to the pedestrian is below a growing threshold."""
+    seg = m.segments
+    if seg.size == 0:
+        return {}
+    d = point_segment_distance(pose[:2], m.all_points[seg, :2], m.all_points[seg + 1, :2])
+    lane_of_seg = m.point_lane[seg]
+    lane_dist = np.full(len(m.lane_ids), np.inf)
+    np.minimum.at(lane_dist, lane_of_seg, d)
+    for k in range(1, cfg.lane_search_max_tries + 1):
+        near = np.flatnonzero(lane_dist < cfg.pedestrian_search_radius * k)
+        if near.size:
+            return {int(m.lane_ids[i]): 0 for i in near}
+    return {}
+
+
+def find_neighbor_lanes(current: dict[int, int], pose: np.ndarray, m: MapData) -> dict[int, int]:
+    """Left/right neighbour lanes covering each current lane's start index (last covering link wins)."""
+    found: dict[int, int] = {}
+    for lane_id, start in current.items():
+        lane = m.lanes[lane_id]
+        for links in (lane.left, lane.right):
+            chosen = None
+            for nb in links:
+                if nb.self_start <= start <= nb.self_end and nb.feature_id not in current:
+                    chosen = nb
+            if chosen is not None:
+                pts = m.lanes[chosen.feature_id].points
+                if len(pts):
+                    found[chosen.feature_id] = int(
+                        np.argmin(np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1]))
+                    )
+    return found
+
+
+def depth_first_search(
+    lane_id: int, m: MapData, dist: int, threshold: int, depth: int = 0
+) -> list[list[int]]:
+    """Lane-id sequences from `lane_id` along exit lanes until more than `threshold` points accumulate."""
+    if dist > threshold or depth >= MAX_DFS_DEPTH:
+        return [[lane_id]]
+    below: list[list[int]] = []
+    for child in m.lanes[lane_id].exit:
+        below.extend(depth_first_search(child, m, dist + len(m.lanes[child].points), threshold, depth + 1))
+    if not below:
+        return [[lane_id]]
+    return [[lane_id, *seq] for seq in below]
+
+
+def is_overlapping(seq_i: list[int], seq_j: list[int]) -> bool:
+    """seq_j duplicates seq_i: same lanes after the first, or seq_j's lanes are a subset of seq_i's."""
+    return seq_j[1:] == seq_i[1:] or set(seq_j) <= set(seq_i)
+
+
+def remove_overlapping(seqs: list[list[int]]) -> list[list[int]]:
+    """Drop every j overlapping a not-yet-dropped i (i, j in list order); keeps order."""
+    redundant: set[int] = set()
+    sets = [set(s) for s in seqs]
+    for i in range(len(seqs)):
+        for j in range(len(seqs)):
+            if i in redundant or i == j:
+                continue
+            if seqs[j][1:] == seqs[i][1:] or sets[j] <= sets[i]:  # = is_overlapping(seqs[i], seqs[j])
+                redundant.add(j)
+    return [s for k, s in enumerate(seqs) if k not in redundant]
+
+
+def lane_sequences(
+    pose: np.ndarray, agent_type: int, m: MapData, cfg: DataConfig
+) -> tuple[list[list[int]], dict[int, int]]:
+    """Candidate sequences (after overlap removal) and the start index of each start lane."""
+    starts = find_current_lanes(pose, agent_type, m, cfg)
+    seqs: list[list[int]] = []
+    for lane_id, start in starts.items():
+        seqs += depth_first_search(lane_id, m, len(m.lanes[lane_id].points) - start, cfg.dfs_min_points)
+    if agent_type != ObjectType.PEDESTRIAN:
+        neighbors = find_neighbor_lanes(starts, pose, m)
+        for lane_id, start in neighbors.items():
+            seqs += depth_first_search(lane_id, m, len(m.lanes[lane_id].points) - start, cfg.dfs_min_points)
+        starts.update(neighbors)
+    return remove_overlapping(seqs), starts
+
+
+def _sequence_rows(
+    seq: list[int], starts: dict[int, int], m: MapData, signals: dict, cfg: DataConfig
+) -> np.ndarray:
+    """Concatenated feature rows (≤ max_lane_points, 17) of one lane sequence with signal columns at t."""
+    pieces, total = [], 0
+    for lane_id in seq:
+        if total >= cfg.max_lane_points:
+            break
+        rows = m.lanes[lane_id].features[starts.get(lane_id, 0) :][: cfg.max_lane_points - total]
+        if lane_id in signals and len(rows):
+            state, sx, sy = signals[lane_id]
+            rows = rows.copy()
+            rows[:, LaneCol.TRAFFIC_LIGHT] = state
+            rows[:, LaneCol.STOP_POINT] = np.hypot(rows[:, 0] - sx, rows[:, 1] - sy) < cfg.stop_point_radius
+        pieces.append(rows)
+        total += len(rows)
+    return np.concatenate(pieces) if pieces else np.zeros((0, LANE_FEATURES))
+
+
+def agent_lanes(
+    pose: np.ndarray, agent_type: int, m: MapData, signals: dict, cfg: DataConfig
+) -> tuple[np.ndarray, int]:
+    """(num_lanes, num_map_points, 17) world-frame lane features of one agent and the number of sequences."""
+    out = np.zeros((cfg.num_lanes, cfg.num_map_points, LANE_FEATURES))
+    seqs, starts = lane_sequences(pose, agent_type, m, cfg)
+    for k, seq in enumerate(seqs[: cfg.num_lanes]):
+        rows = _sequence_rows(seq, starts, m, signals, cfg)
+        if len(rows):
+            out[k] = rows[resample_indices(len(rows), cfg.num_map_points)]
+    return out, min(len(seqs), cfg.num_lanes)

@@ -1,0 +1,189 @@
+"""A scenario's map as numpy structures, built once per scenario (upstream_reference §2.2).
+
+`MapData.from_scenario` converts the protobuf map into: lanes by id (map order) with polyline points and
+headings, their static 17-column feature rows (everything except the per-step traffic-light columns),
+a flat concatenation of every lane point for vectorised searches, road lines/edges, crosswalks
+(polygons and their densified 100-point polylines), stop-sign lanes and per-step signal states.
+
+Robustness (not in upstream, which raises): lane graph links, neighbours and boundaries that name a
+missing feature are ignored; map features with no oneof set are skipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dipp_til.data.frames.geometry import densify_polygon, resample_indices, with_headings
+from dipp_til.types import NUM_MAP_POINTS, LaneCol
+
+MPH_TO_MS = 1.0 / 2.237  # upstream's conversion factor
+ROAD_EDGE_TYPE_OFFSET = 8  # boundary type 0 → road-edge/line type + 8
+
+
+@dataclass
+class Neighbor:
+    """A lane neighbour link: the neighbour lane id and the covered index range on this lane."""
+
+    feature_id: int
+    self_start: int
+    self_end: int
+
+
+@dataclass
+class Lane:
+    """One lane centre. points: (n, 3) [x, y, heading]; features: (n, 17) static LaneCol rows."""
+
+    id: int
+    points: np.ndarray
+    features: np.ndarray
+    speed_limit: float  # m/s
+    entry: tuple[int, ...]
+    exit: tuple[int, ...]
+    left: list[Neighbor] = field(default_factory=list)
+    right: list[Neighbor] = field(default_factory=list)
+
+
+def _points(polyline) -> np.ndarray:
+    if len(polyline) == 0:
+        return np.zeros((0, 2))
+    return np.array([(p.x, p.y) for p in polyline], dtype=np.float64)
+
+
+def _nearest_rows(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """For each point (k, ≥2) the row of `line` (m, 3) nearest to it (first on ties): (k, 3)."""
+    dx = points[:, 0, None] - line[None, :, 0]
+    dy = points[:, 1, None] - line[None, :, 1]
+    return line[np.argmin(dx * dx + dy * dy, axis=1)]
+
+
+def _fill_boundaries(feats: np.ndarray, boundaries, roads: dict, xy_col: int, type_col: int) -> None:
+    """Write nearest boundary points and boundary types into lane feature rows (in place).
+
+    A boundary segment [lane_start_index, lane_end_index] covers those point indices; boundaries are
+    applied in proto order so the last covering one wins. Type: boundary_type, or the referenced
+    feature's type + 8 when boundary_type is 0 (road edges).
+    """
+    n = feats.shape[0]
+    for seg in boundaries:
+        road = roads.get(seg.boundary_feature_id)
+        if road is None or len(road[0]) == 0:
+            continue
+        lo, hi = max(seg.lane_start_index, 0), min(seg.lane_end_index, n - 1)
+        if lo > hi:
+            continue
+        btype = seg.boundary_type if seg.boundary_type != 0 else road[1] + ROAD_EDGE_TYPE_OFFSET
+        feats[lo : hi + 1, xy_col : xy_col + 3] = _nearest_rows(feats[lo : hi + 1, :2], road[0])
+        feats[lo : hi + 1, type_col] = btype
+
+
+@dataclass
+class MapData:
+    """Numpy view of a scenario map (see module docstring)."""
+
+    lanes: dict[int, Lane]
+    roads: dict[int, tuple[np.ndarray, int]]  # id → (polyline (m, 3), type)
+    crosswalk_polygons: list[np.ndarray]  # (m, 2) each, map order
+    crosswalk_polylines: np.ndarray  # (C, 100, 3) densified and resampled
+    stop_sign_lanes: frozenset[int]
+    signals: list[list[tuple[int, int, float, float]]]  # per step: (lane, state, stop_x, stop_y)
+    lane_ids: np.ndarray = field(init=False)  # (L,) map order
+    all_points: np.ndarray = field(init=False)  # (P, 3) every lane point, lane-major
+    point_lane: np.ndarray = field(init=False)  # (P,) index into lane_ids
+    point_index: np.ndarray = field(init=False)  # (P,) index within its lane
+    crosswalk_boxes: np.ndarray = field(init=False)  # (C, 4) [xmin, ymin, xmax, ymax] of each polygon
+    segments: np.ndarray = field(init=False)  # (S,) index into all_points of each lane segment's start
+
+    def __post_init__(self) -> None:
+        self.lane_ids = np.array(list(self.lanes), dtype=np.int64)
+        pts = [lane.points for lane in self.lanes.values()]
+        counts = np.array([len(p) for p in pts], dtype=np.int64)
+        self.all_points = np.concatenate(pts) if pts else np.zeros((0, 3))
+        self.point_lane = np.repeat(np.arange(len(pts)), counts)
+        starts = np.cumsum(counts) - counts
+        self.point_index = np.arange(int(counts.sum())) - np.repeat(starts, counts)
+        self.segments = np.flatnonzero(self.point_lane[1:] == self.point_lane[:-1])
+        boxes = [
+            np.concatenate([p.min(0), p.max(0)]) if len(p) else np.full(4, np.nan)
+            for p in self.crosswalk_polygons
+        ]
+        self.crosswalk_boxes = np.array(boxes).reshape(-1, 4)
+
+    @classmethod
+    def from_scenario(cls, scenario) -> MapData:
+        """Build from a `dipp_til.data.schema.Scenario`."""
+        raw_lanes, roads, polygons, stop_lanes = {}, {}, [], set()
+        for feature in scenario.map_features:
+            kind = feature.WhichOneof("feature_data")
+            if kind == "lane":
+                raw_lanes[feature.id] = feature.lane
+            elif kind in ("road_line", "road_edge"):
+                data = getattr(feature, kind)
+                roads[feature.id] = (with_headings(_points(data.polyline)), int(data.type))
+            elif kind == "crosswalk":
+                polygons.append(_points(feature.crosswalk.polygon))
+            elif kind == "stop_sign":
+                stop_lanes.update(int(lane) for lane in feature.stop_sign.lane)
+        lanes = {lid: _build_lane(lid, raw, roads, stop_lanes, raw_lanes) for lid, raw in raw_lanes.items()}
+        polylines = [densify_polygon(p) for p in polygons]
+        cw = (
+            np.stack([p[resample_indices(len(p), NUM_MAP_POINTS)] for p in polylines])
+            if polylines
+            else (np.zeros((0, NUM_MAP_POINTS, 3)))
+        )
+        signals = [
+            [(int(s.lane), int(s.state), s.stop_point.x, s.stop_point.y) for s in dyn.lane_states]
+            for dyn in scenario.dynamic_map_states
+        ]
+        return cls(lanes, roads, polygons, cw, frozenset(stop_lanes), signals)
+
+    def signal_table(self, t: int) -> dict[int, tuple[int, float, float]]:
+        """Traffic-light state of each controlled lane and its entry lanes at step t.
+
+        lane id → (state, stop_x, stop_y); later signals overwrite earlier ones (proto order).
+        """
+        table: dict[int, tuple[int, float, float]] = {}
+        if t >= len(self.signals):
+            return table
+        for lane_id, state, sx, sy in self.signals[t]:
+            table[lane_id] = (state, sx, sy)
+            lane = self.lanes.get(lane_id)
+            for entry in lane.entry if lane is not None else ():
+                table[entry] = (state, sx, sy)
+        return table
+
+
+def _build_lane(lane_id: int, raw, roads: dict, stop_lanes: set[int], raw_lanes: dict) -> Lane:
+    points = with_headings(_points(raw.polyline))
+    n = len(points)
+    feats = np.zeros((n, 17))
+    feats[:, 0:3] = points
+    _fill_boundaries(feats, raw.left_boundaries, roads, LaneCol.LEFT_X, LaneCol.LEFT_TYPE)
+    _fill_boundaries(feats, raw.right_boundaries, roads, LaneCol.RIGHT_X, LaneCol.RIGHT_TYPE)
+    speed = raw.speed_limit_mph * MPH_TO_MS
+    feats[:, LaneCol.SPEED_LIMIT] = speed
+    feats[:, LaneCol.LANE_TYPE] = raw.type
+    feats[:, LaneCol.INTERPOLATING] = float(raw.interpolating)
+    feats[:, LaneCol.STOP_SIGN] = float(lane_id in stop_lanes)
+
+    def links(ids) -> tuple[int, ...]:
+        return tuple(int(i) for i in ids if i in raw_lanes)
+
+    def neighbors(items) -> list[Neighbor]:
+        return [
+            Neighbor(int(nb.feature_id), nb.self_start_index, nb.self_end_index)
+            for nb in items
+            if nb.feature_id in raw_lanes
+        ]
+
+    return Lane(
+        lane_id,
+        points,
+        feats,
+        speed,
+        links(raw.entry_lanes),
+        links(raw.exit_lanes),
+        neighbors(raw.left_neighbors),
+        neighbors(raw.right_neighbors),
+    )

@@ -1,0 +1,252 @@
+"""Users by k-means over ground-truth style features (SPEC §9.3): `python -m dipp_til.data users ...`.
+
+1. sample `dataset_size` frames of the test split (seeded); 2. ground-truth features and classes;
+3. per class (straight, turn): k-means (k-means++, restarts, seeded) on the raw 7 features;
+4. user ids 1..k by ascending efficiency (speed-gap) feature of the centre; 5. per user keep exactly the
+`frames_per_user` frames of that class nearest the centre (Euclidean, ties by frame order; a user set may
+take a frame of a neighbouring cluster when its own cluster is smaller); 6. write one user set per
+(class, user) `{class}_user{u}.npz` (frame arrays stacked, `frame_ids`, `features`, `center`, `distance`),
+`user_expectations.json`, and the expectation table (`user_expectations.md` / `.csv`, paper layout).
+Deviation from upstream (SPEC §15.3): k-means++ with restarts and the exact nearest frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from sklearn.cluster import KMeans
+from tqdm import tqdm
+
+from dipp_til.data.dataset import FrameDataset, collate_frames, list_frames, load_frame
+from dipp_til.style.classify import STYLE_CLASSES, classify_ground_truth
+from dipp_til.style.features import FEATURE_NAMES, PAPER_LABELS, ground_truth_features
+from dipp_til.types import FRAME_SHAPES, FrameClass
+
+log = logging.getLogger(__name__)
+EFFICIENCY = FEATURE_NAMES.index("speed_gap")
+EXPECTATIONS_JSON = "user_expectations.json"
+# Paper Table "style feature expectations" (SPEC §10), PAPER_LABELS order.
+PAPER_EXPECTATIONS: dict[str, dict[int, tuple[float, ...]]] = {
+    "straight": {
+        1: (0.03089, 0.00030, 0.00620, 0.00417, 0.03358, 0.00671, 0.00127),
+        2: (0.10873, 0.00549, 0.00001, 0.00166, 0.04181, 0.00465, 0.00073),
+        3: (0.00126, 0.00030, 0.00333, 0.00123, 0.02078, 0.00678, 0.00002),
+    },
+    "turn": {
+        1: (0.04955, 0.16039, 0.05637, 0.01409, 0.03583, 0.02098, 0.00207),
+        2: (0.26095, 0.11560, 0.02183, 0.01154, 0.04054, 0.02136, 0.00141),
+        3: (0.00807, 0.01139, 0.03083, 0.01343, 0.03805, 0.01948, 0.00305),
+    },
+}
+
+
+def class_name(frame_class: FrameClass | int) -> str:
+    return FrameClass(int(frame_class)).name.lower()
+
+
+def user_set_path(root: str | os.PathLike, frame_class: FrameClass | int, user: int) -> Path:
+    """Path of the user set of (class, user), user 1-based."""
+    return Path(root) / f"{class_name(frame_class)}_user{user}.npz"
+
+
+def frame_features(
+    files: list[Path], batch_size: int = 64, num_workers: int = 0, progress: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth features (M, 7) float64 and classes (M,) int of frame files."""
+    loader = torch.utils.data.DataLoader(
+        FrameDataset(files),
+        batch_size=batch_size,
+        shuffle=False,
+        num_workers=num_workers,
+        collate_fn=collate_frames,
+    )
+    feats, classes = [], []
+    with torch.no_grad():
+        for batch in tqdm(loader, desc="features", disable=not progress):
+            feats.append(ground_truth_features(batch.ground_truth, batch.ref_line, batch.current_state))
+            classes.append(classify_ground_truth(batch.ground_truth))
+    return torch.cat(feats).double().numpy(), torch.cat(classes).numpy()
+
+
+def kmeans_centers(features: np.ndarray, k: int, seed: int, n_init: int = 10) -> np.ndarray:
+    """k-means++ centres (k, 7) with `n_init` restarts, sorted by ascending efficiency feature."""
+    if len(features) < k:
+        raise ValueError(f"k-means needs at least k = {k} frames, got {len(features)}")
+    km = KMeans(n_clusters=k, init="k-means++", n_init=n_init, tol=1e-4, max_iter=300, random_state=seed)
+    km.fit(features)
+    centers = km.cluster_centers_
+    order = np.lexsort((np.arange(k), centers[:, EFFICIENCY]))
+    return centers[order]
+
+
+def nearest_frames(features: np.ndarray, center: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (min(n, M),) of the n rows of features (M, 7) nearest `center` (stable) and their distances."""
+    dist = np.linalg.norm(features - center[None], axis=1)
+    idx = np.argsort(dist, kind="stable")[:n]
+    return idx, dist[idx]
+
+
+def select_users(
+    features: np.ndarray, classes: np.ndarray, num_users: int, frames_per_user: int, seed: int
+) -> dict[int, list[dict[str, np.ndarray]]]:
+    """{class: [user 1..k: {"index", "distance", "center"}]} for the style classes; indices into features."""
+    out: dict[int, list[dict[str, np.ndarray]]] = {}
+    for c in STYLE_CLASSES:
+        rows = np.flatnonzero(classes == int(c))
+        if len(rows) < num_users:
+            log.warning("class %s has %d frames (< %d users): skipped", class_name(c), len(rows), num_users)
+            continue
+        if len(rows) < frames_per_user:
+            log.warning(
+                "class %s has only %d frames (< %d per user)", class_name(c), len(rows), frames_per_user
+            )
+        centers = kmeans_centers(features[rows], num_users, seed)
+        users = []
+        for center in centers:
+            idx, dist = nearest_frames(features[rows], center, frames_per_user)
+            users.append({"index": rows[idx], "distance": dist, "center": center})
+        out[int(c)] = users
+    return out
+
+
+def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez_compressed(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_user_set(path: Path, files: list[Path], features: np.ndarray, user: dict[str, np.ndarray]) -> None:
+    """Stack the user's frames (keys as the frame files) with frame ids, features, centre and distances."""
+    frames = [load_frame(files[i]) for i in user["index"]]
+    arrays = {k: np.stack([f[k] for f in frames]) for k in FRAME_SHAPES}
+    arrays.update(
+        frame_ids=np.array([files[i].stem for i in user["index"]]),
+        features=features[user["index"]].astype(np.float32),
+        center=user["center"],
+        distance=user["distance"],
+    )
+    _atomic_savez(path, arrays)
+
+
+def expectation_table(expect: dict[str, dict[int, list[float]]], digits: int = 5) -> list[list[str]]:
+    """Rows [class, user, 7 values] in the paper's layout (straight users then turn users)."""
+    return [
+        [c, f"U{u}", *[f"{v:.{digits}f}" for v in vals]]
+        for c, per in expect.items()
+        for u, vals in per.items()
+    ]
+
+
+def write_tables(save_path: Path, expect: dict[str, dict[int, list[float]]]) -> None:
+    header = ["Behaviour", "User", *PAPER_LABELS]
+    rows = expectation_table(expect)
+    with open(save_path / "user_expectations.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows([header, *rows])
+    paper = expectation_table(
+        {c: {u: list(v) for u, v in per.items()} for c, per in PAPER_EXPECTATIONS.items()}
+    )
+    lines = ["# Style feature expectations", "", "Ours (ground-truth features of each user set):", ""]
+    for title, body in (("", rows), ("Paper (WOMD, for reference):", paper)):
+        if title:
+            lines += ["", title, ""]
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(r) + " |" for r in body]
+    (save_path / "user_expectations.md").write_text("\n".join(lines) + "\n")
+
+
+def build_users(
+    test_set: str,
+    save_path: str,
+    dataset_size: int = 10000,
+    num_users: int = 3,
+    frames_per_user: int = 64,
+    seed: int = 25,
+    num_workers: int = 0,
+) -> dict:
+    """Run steps 1–6 of the module docstring; returns the JSON summary that is written."""
+    files = list_frames(test_set)
+    if not files:
+        raise FileNotFoundError(f"no frames in {test_set}")
+    rng = np.random.default_rng(seed)
+    if len(files) > dataset_size:
+        files = [files[i] for i in np.sort(rng.choice(len(files), dataset_size, replace=False))]
+    features, classes = frame_features(files, num_workers=num_workers)
+    log.info("%d frames: %s", len(files), {class_name(c): int((classes == int(c)).sum()) for c in FrameClass})
+    users = select_users(features, classes, num_users, frames_per_user, seed)
+    out = Path(save_path)
+    out.mkdir(parents=True, exist_ok=True)
+    expect: dict[str, dict[int, list[float]]] = {}
+    for c, per_user in users.items():
+        for u, user in enumerate(per_user, start=1):
+            write_user_set(user_set_path(out, c, u), files, features, user)
+            expect.setdefault(class_name(c), {})[u] = features[user["index"]].mean(axis=0).tolist()
+    summary = {
+        "feature_names": list(FEATURE_NAMES),
+        "paper_labels": list(PAPER_LABELS),
+        "seed": seed,
+        "num_users": num_users,
+        "frames_per_user": frames_per_user,
+        "num_frames": len(files),
+        "class_counts": {class_name(c): int((classes == int(c)).sum()) for c in FrameClass},
+        "expectations": {c: {str(u): v for u, v in per.items()} for c, per in expect.items()},
+    }
+    (out / EXPECTATIONS_JSON).write_text(json.dumps(summary, indent=2))
+    write_tables(out, expect)
+    return summary
+
+
+def load_user_set(root: str | os.PathLike, frame_class: FrameClass | int, user: int) -> dict[str, np.ndarray]:
+    """Arrays of one user set (frame keys, `frame_ids`, `features`, ...); FileNotFoundError if absent."""
+    path = user_set_path(root, frame_class, user)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing user set {path} (run `python -m dipp_til.data users`)")
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m dipp_til.data users", description=__doc__.splitlines()[0])
+    p.add_argument("--test_set", required=True, help="folder of test-split frames")
+    p.add_argument("--save_path", required=True, help="output folder for the user sets and tables")
+    p.add_argument("--dataset_size", type=int, default=10000, help="frames sampled from the test split")
+    p.add_argument("--num_users", type=int, default=3, help="k of k-means, per class")
+    p.add_argument("--frames_per_user", type=int, default=64)
+    p.add_argument("--seed", type=int, default=25)
+    p.add_argument("--num_workers", type=int, default=0, help="data-loader workers for the feature pass")
+    args = p.parse_args(argv)
+    if not Path(args.test_set).is_dir():
+        p.error(f"--test_set {args.test_set} is not a folder")
+    if min(args.dataset_size, args.num_users, args.frames_per_user) < 1:
+        p.error("--dataset_size, --num_users and --frames_per_user must be >= 1")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    summary = build_users(
+        args.test_set,
+        args.save_path,
+        args.dataset_size,
+        args.num_users,
+        args.frames_per_user,
+        args.seed,
+        args.num_workers,
+    )
+    log.info(
+        "wrote %d user sets to %s", sum(len(v) for v in summary["expectations"].values()), args.save_path
+    )
+    return 0 if summary["expectations"] else 1

@@ -1,0 +1,103 @@
+"""`python -m dipp_til.experiments` in-process on tiny frames: tables, resumability, step curves."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _frames import write_frames  # noqa: E402
+
+from dipp_til.config import ModelConfig  # noqa: E402
+from dipp_til.data.users import build_users  # noqa: E402
+from dipp_til.experiments import grid, runner  # noqa: E402
+from dipp_til.experiments.__main__ import main  # noqa: E402
+from dipp_til.learning.checkpoint import build_state, save_checkpoint  # noqa: E402
+from dipp_til.model import DIPPPredictor  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("exp")
+    write_frames(root / "test", 8, seed=1)
+    write_frames(root / "train", 8, seed=2)
+    build_users(str(root / "test"), str(root / "users"), num_users=3, frames_per_user=2, seed=3)
+    torch.manual_seed(0)
+    cfg = ModelConfig.small()
+    save_checkpoint(root / "pre.pth", build_state(DIPPPredictor(cfg), config={"model": cfg.to_dict()}))
+    return root
+
+
+def _argv(root: Path, experiment: str, *extra: str) -> list[str]:
+    return [
+        experiment,
+        "--pretrained",
+        str(root / "pre.pth"),
+        "--train_set",
+        str(root / "train"),
+        "--test_set",
+        str(root / "test"),
+        "--users",
+        str(root / "users"),
+        "--out",
+        str(root / "runs"),
+        "--quick",
+        "--num_users",
+        "1",
+        "--steps",
+        "1",
+        "--batch_size",
+        "2",
+        "--max_frames",
+        "4",
+        "--planner_iterations",
+        "1",
+        "--no-progress",
+        *extra,
+    ]
+
+
+def test_table_rows_are_resumable(data, monkeypatch):
+    rows = ["NN: None", "NN: NN / TIL", "NN&CF: CF / Human"]
+    assert main(_argv(data, "table", "--rows", *rows)) == 0
+    out = data / "runs" / "table"
+    lines = (out / "cells.jsonl").read_text().splitlines()
+    assert len(lines) == 3  # one untrained cell each for the two "None"-type rows, user 1 for NN / TIL
+    records = [json.loads(line) for line in lines]
+    trained = next(r for r in records if r["row"]["label"] == "NN / TIL")
+    assert trained["command"].startswith("python finetune_til.py") and "--method til" in trained["command"]
+    assert all(Path(p).is_file() for p in trained["checkpoints"])
+    table = (out / "table.md").read_text()
+    assert table.count("| ours |") == 3 and table.count("| paper |") == 3
+    got = list(csv.DictReader((out / "table.csv").open()))
+    assert [r["label"] for r in got] == ["None", "NN / TIL", "CF / Human"]
+    assert float(got[2]["paper_collision"]) == 1.94
+
+    def fail(*_a, **_k):
+        raise AssertionError("a finished cell was run again")
+
+    monkeypatch.setattr(runner, "run_cell", fail)
+    assert main(_argv(data, "table", "--rows", *rows)) == 0
+    assert len((out / "cells.jsonl").read_text().splitlines()) == 3
+
+
+def test_step_curves_figure(data, monkeypatch):
+    monkeypatch.setattr(grid, "STEP_CURVES", {"(NN)/NN": ("NN", "NN / TIL")})
+    assert main(_argv(data, "steps", "--step_grid", "0", "1")) == 0
+    out = data / "runs" / "steps"
+    assert (out / "steps.png").read_bytes()[:4] == b"\x89PNG"
+    pts = list(csv.DictReader((out / "steps.csv").open()))
+    assert [(p["curve"], p["steps"]) for p in pts] == [("(NN)/NN", "0"), ("(NN)/NN", "1")]
+    assert all(float(p["style_error_out"]) >= 0 for p in pts)
+
+
+def test_bad_rows_exit_2(data):
+    with pytest.raises(SystemExit) as exc:
+        main(_argv(data, "table", "--rows", "NN: nope"))
+    assert exc.value.code == 2

@@ -1,0 +1,138 @@
+"""open_loop_test.py main() in-process on tiny hand-built frames (pretrained and fine-tuned models)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from _frames import write_frames  # noqa: E402
+
+import open_loop_test  # noqa: E402
+from dipp_til.config import FinetuneConfig, ModelConfig  # noqa: E402
+from dipp_til.data.users import build_users  # noqa: E402
+from dipp_til.learning.checkpoint import build_state, save_checkpoint  # noqa: E402
+from dipp_til.model import DIPPPredictor  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ol")
+    write_frames(root / "test", 8, seed=1)
+    write_frames(root / "train", 8, seed=2)
+    build_users(str(root / "test"), str(root / "users"), num_users=3, frames_per_user=2, seed=3)
+    torch.manual_seed(0)
+    cfg = ModelConfig.small()
+    pre = save_checkpoint(root / "pre.pth", build_state(DIPPPredictor(cfg), config={"model": cfg.to_dict()}))
+    from dipp_til.learning.finetune import run_finetuning
+
+    ft = FinetuneConfig(
+        pretrained=str(pre),
+        train_set=str(root / "train"),
+        users=str(root / "users"),
+        user="1",
+        structure="nn_cf",
+        update="nn_cf",
+        method="til",
+        steps=1,
+        batch_size=2,
+        out=str(root / "ft"),
+        planner=FinetuneConfig().planner,
+    )
+    run_finetuning(ft, progress=False)
+    return root, pre
+
+
+def _outputs(out: Path) -> tuple[list[dict], dict]:
+    rows = list(csv.DictReader((out / "frames.csv").open()))
+    report = json.loads((out / "summary.json").read_text())
+    assert (out / "results.md").read_text().count("| paper |") == 1
+    assert len(list(csv.DictReader((out / "results.csv").open()))) == 1
+    return rows, report
+
+
+def test_pretrained_network_plan_with_render(setup, tmp_path):
+    root, pre = setup
+    out = tmp_path / "nn"
+    rc = open_loop_test.main(
+        [
+            "--checkpoint",
+            str(pre),
+            "--test_set",
+            str(root / "test"),
+            "--users",
+            str(root / "users"),
+            "--out",
+            str(out),
+            "--structure",
+            "nn",
+            "--render",
+            "2",
+        ]
+    )
+    assert rc == 0
+    rows, report = _outputs(out)
+    out_rows = [r for r in rows if r["domain"] == "out"]
+    in_rows = [r for r in rows if r["domain"] == "in"]
+    assert len(out_rows) == 8 and report["stationary_frames"] == 0  # every test frame moves
+    assert len(in_rows) == 3 * 2 * 2  # 3 users × 2 classes × 2 frames
+    assert {r["user"] for r in in_rows} == {"1", "2", "3"} and {r["user"] for r in out_rows} == {"0"}
+    assert {r["class"] for r in out_rows} == {"straight", "turn"}
+    s = report["summary"]
+    assert set(s["out"]["style_cells"]) == {f"u{u}/{c}" for u in (1, 2, 3) for c in ("straight", "turn")}
+    assert 0.0 <= report["row"]["collision"] <= 100.0 and report["row"]["style_error_in"] > 0
+    assert len(list((out / "scenes").glob("*.png"))) == 2
+
+
+def test_finetuned_run_dir_with_planner(setup, tmp_path):
+    root, _ = setup
+    out = tmp_path / "cf"
+    rc = open_loop_test.main(
+        [
+            "--run_dir",
+            str(root / "ft"),
+            "--test_set",
+            str(root / "test"),
+            "--users",
+            str(root / "users"),
+            "--out",
+            str(out),
+            "--max_frames",
+            "4",
+            "--batch_size",
+            "4",
+            "--planner_iterations",
+            "2",
+            "--label",
+            "NN&CF / TIL",
+            "--classify_by",
+            "plan",
+        ]
+    )
+    assert rc == 0
+    rows, report = _outputs(out)
+    assert report["models"] == ["user1_rep0-user1"]
+    assert {r["user"] for r in rows} == {"1"}
+    assert report["row"]["structure"] == "NN&CF" and report["row"]["label"] == "NN&CF / TIL"
+    assert len([r for r in rows if r["domain"] == "out"]) + report["stationary_frames"] == 4
+
+
+def test_bad_arguments_exit_2_and_write_nothing(setup, tmp_path):
+    root, pre = setup
+    for argv in (
+        ["--checkpoint", str(pre), "--test_set", str(tmp_path / "none")],
+        ["--checkpoint", str(tmp_path / "missing.pth"), "--test_set", str(root / "test")],
+        ["--run_dir", str(tmp_path), "--test_set", str(root / "test")],
+        ["--checkpoint", str(pre), "--test_set", str(root / "test"), "--batch_size", "0"],
+    ):
+        with pytest.raises(SystemExit) as exc:
+            open_loop_test.main([*argv, "--out", str(tmp_path / "o")])
+        assert exc.value.code == 2
+    assert not (tmp_path / "o").exists()

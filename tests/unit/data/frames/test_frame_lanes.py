@@ -1,0 +1,120 @@
+"""Lane search, DFS, overlap removal and lane features on tiny synthetic maps."""
+
+import numpy as np
+from frame_scenes import add_lane, line, straight_scenario
+
+from dipp_til.config import DataConfig
+from dipp_til.data import schema
+from dipp_til.data.frames.lanes import (
+    _sequence_rows,
+    agent_lanes,
+    depth_first_search,
+    find_current_lanes,
+    find_neighbor_lanes,
+    remove_overlapping,
+)
+from dipp_til.data.frames.map_data import MapData
+from dipp_til.types import LaneCol
+
+CFG = DataConfig()
+
+
+def test_vehicle_search_thresholds_grow():
+    straight = straight_scenario()
+    m = MapData.from_scenario(straight)
+    # start = the first point within the thresholds (x = 6.5), not the closest one
+    assert find_current_lanes(np.array([10.0, 0.0, 0.0]), 1, m, CFG) == {1: 13}
+    # 6 m from lane 1: nothing within 3.5 m, found at the second try (7 m); first point with x ≥ 16.4
+    assert find_current_lanes(np.array([20.0, -6.0, 0.0]), 1, m, CFG) == {1: 33}
+    # heading 15°: rejected at 10°, accepted at 20° with the 7-m radius, which now reaches lane 2 too
+    assert find_current_lanes(np.array([10.0, 0.0, np.radians(15)]), 1, m, CFG) == {1: 6, 2: 9}
+    # opposite heading: only after the heading threshold has grown past 180°
+    assert find_current_lanes(np.array([10.0, 0.0, np.pi]), 1, m, CFG) == {1: 0, 2: 0}
+    far = DataConfig(lane_search_max_tries=3)
+    assert find_current_lanes(np.array([10.0, -50.0, 0.0]), 1, m, far) == {}
+
+
+def test_pedestrian_search_uses_polyline_distance():
+    straight = straight_scenario()
+    m = MapData.from_scenario(straight)
+    assert find_current_lanes(np.array([10.0, -4.9, 1.0]), 2, m, CFG) == {1: 0}
+    assert find_current_lanes(np.array([10.0, 2.0, 1.0]), 2, m, CFG) == {1: 0, 2: 0}
+    assert find_current_lanes(np.array([10.0, -7.0, 1.0]), 2, m, CFG) == {1: 0}  # second try (10 m)
+
+
+def test_neighbor_lanes_cover_current_index():
+    straight = straight_scenario()
+    m = MapData.from_scenario(straight)
+    pose = np.array([10.0, 0.0, 0.0])
+    assert find_neighbor_lanes({1: 13}, pose, m) == {2: 20}  # start = closest point of the neighbour
+    assert find_neighbor_lanes({1: 20, 2: 20}, pose, m) == {}  # already a current lane
+
+
+def _graph() -> MapData:
+    sc = schema.Scenario()
+    add_lane(sc, 1, line(0, 4.5, 0), exits=[2, 3])  # 10 points
+    add_lane(sc, 2, line(5, 9.5, 0), exits=[4])
+    add_lane(sc, 3, line(5, 154.5, 1))  # 300 points
+    add_lane(sc, 4, line(10, 159.5, 0), exits=[5])
+    add_lane(sc, 5, line(160, 200, 0))
+    return MapData.from_scenario(sc)
+
+
+def test_dfs_follows_exits_in_order_and_stops_after_threshold():
+    m = _graph()
+    assert depth_first_search(1, m, 10, 200) == [[1, 2, 4], [1, 3]]
+    assert depth_first_search(1, m, 201, 200) == [[1]]
+    assert depth_first_search(5, m, 5, 200) == [[5]]  # dead end
+
+
+def test_remove_overlapping_sequences():
+    seqs = [[1, 2, 3], [4, 2, 3], [1, 2], [5], [5]]
+    assert remove_overlapping(seqs) == [[1, 2, 3], [5]]
+    assert remove_overlapping([[1, 2], [1, 3]]) == [[1, 2], [1, 3]]
+    assert remove_overlapping([[1], [2]]) == [[1]]  # upstream rule: equal (empty) tails overlap
+
+
+def test_boundary_features_and_types():
+    straight = straight_scenario()
+    m = MapData.from_scenario(straight)
+    f = m.lanes[1].features
+    np.testing.assert_allclose(f[20, LaneCol.LEFT_X : LaneCol.LEFT_HEADING + 1], [10.0, 1.75, 0.0])
+    np.testing.assert_allclose(f[20, LaneCol.RIGHT_X : LaneCol.RIGHT_HEADING + 1], [10.0, -1.75, 0.0])
+    assert f[0, LaneCol.LEFT_TYPE] == 6  # road-line type as given
+    assert f[0, LaneCol.RIGHT_TYPE] == 1 + 8  # boundary type 0 → road-edge type + 8
+    np.testing.assert_allclose(f[:, LaneCol.SPEED_LIMIT], 22.37 / 2.237)
+    assert (f[:, LaneCol.LANE_TYPE] == 2).all() and (m.lanes[2].features[:, LaneCol.LEFT_TYPE] == 0).all()
+
+
+def test_traffic_light_columns_on_lane_and_entry():
+    straight = straight_scenario()
+    straight.dynamic_map_states[30].lane_states.add(
+        lane=3, state=4, stop_point=schema.MapPoint(x=150.5, y=0.0)
+    )
+    m = MapData.from_scenario(straight)
+    signals = m.signal_table(30)
+    assert signals == {3: (4, 150.5, 0.0), 1: (4, 150.5, 0.0)}  # controlled lane and its entry lane
+    rows = _sequence_rows([1, 3], {1: 280}, m, signals, CFG)
+    assert rows.shape == (300, 17)  # 21 points of lane 1, then lane 3 until 300 points
+    assert (rows[:, LaneCol.TRAFFIC_LIGHT] == 4).all()
+    np.testing.assert_allclose(rows[rows[:, LaneCol.STOP_POINT] == 1, 0], [150.0, 150.5, 151.0])  # < 1 m
+    assert m.signal_table(20) == {}
+
+
+def test_agent_lanes_ego_and_neighbor_sequences():
+    straight = straight_scenario()
+    m = MapData.from_scenario(straight)
+    lanes, count = agent_lanes(np.array([10.0, 0.0, 0.0]), 1, m, {}, CFG)
+    assert count == 1  # [[1]] and the neighbour's [[2]]: single-lane sequences overlap (empty tails)
+    lanes, count = agent_lanes(np.array([140.0, 0.0, 0.0]), 1, m, {}, CFG)
+    assert count == 2 and lanes.shape == (6, 100, 17)
+    # lane 1 from index 273 (28 points) then lane 3: 300 points → every third point
+    np.testing.assert_allclose(
+        lanes[0, :, 0], np.concatenate([136.5 + 0.5 * np.arange(28), 150.5 + 0.5 * np.arange(272)])[::3]
+    )
+    # the left neighbour from its closest point (x = 140): 21 points, each repeated to fill 100
+    idx = np.linspace(0, 21, 100, endpoint=False).astype(int)
+    np.testing.assert_allclose(
+        lanes[1, :, :3], np.column_stack([140.0 + 0.5 * idx, np.full(100, 4.0), np.zeros(100)])
+    )
+    assert (lanes[2:] == 0).all()
