@@ -8,6 +8,7 @@ Example (the paper's NN&CF / NN&CF / TIL row for all users):
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from pathlib import Path
@@ -75,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     args["out"] = args["out"] or f"runs/finetune/{args['structure']}_{args['update']}_{args['method']}"
     from dipp_til.learning.finetune import load_inputs, run_finetuning
 
+    summary = Path(args["users"]) / "user_expectations.json"
+    if summary.is_file():  # the user folder says how many users per class it holds
+        args["num_users"] = int(json.loads(summary.read_text()).get("num_users", D.num_users))
     try:
         cfg = FinetuneConfig(**args)
         check_paths(cfg)

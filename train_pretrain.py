@@ -1,4 +1,4 @@
-"""Pretrain the DIPP predictor (+ optional Theseus planner stage): SPEC §8.
+r"""Pretrain the DIPP predictor (+ optional Theseus planner stage): SPEC §8.
 
     python train_pretrain.py --name DIPP --train_set FRAMES/train --valid_set FRAMES/test \
         --use_planning --pretrain_epochs 5 --train_epochs 20 --batch_size 32 --learning_rate 2e-4

@@ -8,7 +8,9 @@ which always runs (quick: only file 1 and the grid).
 
 Timing: set-up = `extract._context` (tracks, ego, map, whole-log route); frame = `extract._frame` per
 current step. Each is the minimum over `repeats` runs (the machine is shared), and frames/s per worker
-= frames / (set-up + Σ frame). Parsing the protobuf record is reported separately (`parse_s`).
+= frames / (set-up + Σ frame), from wall-clock time and from process CPU time (`*_cpu`, steadier on a
+loaded machine). Parsing the protobuf record is reported separately (`parse_s`).
+`--frames-package DIR` times another copy of the package (the saved "before" code) in the same way.
 
 `--save DIR` writes every frame of every case (one `.npz` per frame plus `skips.json`) as a reference;
 `--compare DIR` checks the current frames against such a reference: same frame ids and skip reasons,
@@ -18,6 +20,7 @@ same keys, shapes and dtypes, and np.allclose(rtol=1e-5, atol=1e-5).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import logging
 import os
@@ -30,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from dipp_til.config import DataConfig
-from dipp_til.data.frames import extract
 from dipp_til.data.tfrecord import read_records
 from dipp_til.data.womd import parse_scenario
 
@@ -90,29 +92,52 @@ def cases(quick: bool, folder: Path, reference: Path | None) -> list[tuple[str, 
     return out
 
 
+def use_frames_package(folder: str) -> None:
+    """Make `dipp_til.data.frames` load from another copy of the package (e.g. the saved "before" code),
+    so that before and after run alternately on the same loaded machine. Call before any frames import."""
+    init = Path(folder) / "__init__.py"
+    spec = importlib.util.spec_from_file_location(
+        "dipp_til.data.frames", init, submodule_search_locations=[folder]
+    )
+    if spec is None or spec.loader is None:
+        raise ImportError(f"no package at {folder}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["dipp_til.data.frames"] = module
+    spec.loader.exec_module(module)
+
+
 def time_case(scenario, ego: str, cfg: DataConfig, repeats: int) -> tuple[dict[str, Any], dict]:
-    """Timings (min over repeats) and the last run's outputs {frame_id: arrays or skip reason}."""
-    setup, frame_times, outputs = [], [], {}
+    """Timings (min over repeats; wall and process CPU) and outputs {frame_id: arrays or skip reason}."""
+    from dipp_til.data.frames import extract
+
+    setup, setup_cpu, frame_times, frame_cpu, outputs = [], [], [], [], {}
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         ctx = extract._context(scenario, cfg, ego)
         setup.append(time.perf_counter() - start)
+        setup_cpu.append(time.process_time() - cpu)
         if isinstance(ctx, str):
             raise RuntimeError(f"scenario {scenario.scenario_id}: {ctx}")
-        times = []
+        times, cpus = [], []
         for t in extract.frame_steps(ctx.tracks.num_steps, cfg):
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             out = extract._frame(ctx, t, cfg)
             times.append(time.perf_counter() - start)
+            cpus.append(time.process_time() - cpu)
             outputs[f"{scenario.scenario_id}_{t}"] = out
         frame_times.append(times)
+        frame_cpu.append(cpus)
     per_frame = np.min(np.array(frame_times), axis=0)
+    per_frame_cpu = np.min(np.array(frame_cpu), axis=0)
     ok = sum(not isinstance(v, str) for v in outputs.values())
     total = min(setup) + float(per_frame.sum())
+    total_cpu = min(setup_cpu) + float(per_frame_cpu.sum())
     return {
         "steps": len(per_frame), "frames": ok, "setup_s": min(setup),
         "frame_s_mean": float(per_frame.mean()), "frame_s_max": float(per_frame.max()),
         "total_s": total, "frames_per_s_per_worker": ok / total if ok else None,
+        "setup_cpu_s": min(setup_cpu), "frame_cpu_s_mean": float(per_frame_cpu.mean()),
+        "frames_per_s_per_worker_cpu": ok / total_cpu if ok and total_cpu > 0 else None,
     }, outputs  # fmt: skip
 
 
@@ -178,7 +203,11 @@ def run(
             ref = Path(compare_dir) / name
             entry["compare"] = compare_outputs(outputs, ref) if ref.is_dir() else {"skipped": f"no {ref}"}
         result["cases"][name] = entry
-        LOG.info("%s: %s", name, {k: v for k, v in entry.items() if k != "compare"})
+        LOG.info(
+            "%s: %s",
+            name,
+            {k: round(v, 4) if isinstance(v, float) else v for k, v in entry.items() if k != "compare"},
+        )
     result["load_average_after"] = list(os.getloadavg())
     return result
 
@@ -192,8 +221,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--save", default=None, help="write every frame here as the reference")
     parser.add_argument("--compare", default=None, help="compare every frame with this reference folder")
     parser.add_argument("--json", default=None, help="also write the result JSON here")
+    parser.add_argument("--frames-package", default=None, help="time this copy of dipp_til/data/frames")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    if args.frames_package:
+        use_frames_package(args.frames_package)
     result = run(args.quick, args.save, args.compare, args.repeats)
     text = json.dumps(result, indent=2, default=float)
     if args.json:

@@ -3,28 +3,32 @@
 Forward is eval mode under `torch.no_grad()`; forward+backward is train mode (dropout on) with a
 loss touching every output. Times are medians over `repeats` after one warm-up call, with the
 process's current torch thread count (reported). Upstream DIPP on the project's 2-core machine:
-≈ 3.0 s forward, ≈ 10 s per training step at the default (SPEC §5).
+≈ 3.0 s forward, ≈ 10 s per training step at the default (SPEC §5). The full run also times the
+literal DIPP restatement of the tests (`tests/unit/model/dipp_reference.py`: nn.MultiheadAttention,
+loops over agents and lanes) with the same weights, interleaved in the same process, and reports
+our time / its time (robust to machine load, unlike the absolute times).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import statistics
 import time
+from pathlib import Path
 
 import torch
 
 from dipp_til.config import ModelConfig
-from dipp_til.model import DIPPPredictor, num_parameters, random_inputs
+from dipp_til.model import DIPPPredictor, load_dipp_state_dict, num_parameters, random_inputs
+
+REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "unit" / "model" / "dipp_reference.py"
 
 
-def _loss(model: DIPPPredictor, inputs) -> torch.Tensor:
+def _loss(model: torch.nn.Module, inputs) -> torch.Tensor:
+    """Scalar touching every output (ours: PredictorOutput; the literal reference: a 4-tuple)."""
     out = model(*inputs)
-    return (
-        out.plans.square().mean()
-        + out.predictions.square().mean()
-        + out.scores.square().mean()
-        + (out.cost_weights.sum())
-    )
+    parts = (out.plans, out.predictions, out.scores, out.cost_weights) if hasattr(out, "plans") else out
+    return sum(t.square().mean() for t in parts)
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -37,12 +41,7 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def measure(config: ModelConfig, batch: int, repeats: int, seed: int = 0) -> dict[str, float]:
-    """Times in seconds for one config and batch size."""
-    torch.manual_seed(seed)
-    model = DIPPPredictor(config)
-    inputs = random_inputs(batch, seed=seed, num_neighbors=config.num_neighbors)
-
+def _steps(model: torch.nn.Module, inputs):
     def forward() -> None:
         model.eval()
         with torch.no_grad():
@@ -53,6 +52,16 @@ def measure(config: ModelConfig, batch: int, repeats: int, seed: int = 0) -> dic
         model.zero_grad(set_to_none=True)
         _loss(model, inputs).backward()
 
+    return forward, forward_backward
+
+
+def measure(config: ModelConfig, batch: int, repeats: int, seed: int = 0) -> dict[str, float]:
+    """Times in seconds for one config and batch size."""
+    torch.manual_seed(seed)
+    model = DIPPPredictor(config)
+    forward, forward_backward = _steps(
+        model, random_inputs(batch, seed=seed, num_neighbors=config.num_neighbors)
+    )
     return {
         "batch": batch,
         "parameters": num_parameters(model),
@@ -61,14 +70,45 @@ def measure(config: ModelConfig, batch: int, repeats: int, seed: int = 0) -> dic
     }
 
 
+def versus_literal_dipp(
+    config: ModelConfig, batch: int, repeats: int, seed: int = 0
+) -> dict[str, float] | None:
+    """Ours / literal-DIPP time ratios with identical weights and inputs (None without the tests folder)."""
+    if not REFERENCE.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location("dipp_reference", REFERENCE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    torch.manual_seed(seed)
+    reference = module.ReferenceDIPP(config)
+    ours = load_dipp_state_dict(DIPPPredictor(config), reference.state_dict())
+    inputs = random_inputs(batch, seed=seed, num_neighbors=config.num_neighbors)
+    times: dict[str, list[float]] = {}
+    pairs = {"ours": _steps(ours, inputs), "literal": _steps(reference, inputs)}
+    for fns in pairs.values():
+        for fn in fns:
+            fn()  # warm-up
+    for _ in range(repeats):
+        for name, fns in pairs.items():
+            for step, label in enumerate(("forward", "forward_backward")):
+                start = time.perf_counter()
+                fns[step]()
+                times.setdefault(f"{name}_{label}_s", []).append(time.perf_counter() - start)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    med["forward_ratio"] = med["ours_forward_s"] / med["literal_forward_s"]
+    med["forward_backward_ratio"] = med["ours_forward_backward_s"] / med["literal_forward_backward_s"]
+    return {"batch": batch, **med}
+
+
 def run(quick: bool = False) -> dict:
-    """{"threads", "small": {...}, "default": {...}}; quick: the small config at B = 8 only."""
+    """{"threads", "small", "default", "default_vs_literal_dipp"}; quick: the small config at B = 8 only."""
     result: dict = {"threads": torch.get_num_threads()}
     if quick:
         result["small"] = measure(ModelConfig.small(), batch=8, repeats=2)
         return result
     result["small"] = measure(ModelConfig.small(), batch=32, repeats=3)
     result["default"] = measure(ModelConfig(), batch=32, repeats=3)
+    result["default_vs_literal_dipp"] = versus_literal_dipp(ModelConfig(), batch=32, repeats=2)
     return result
 
 

@@ -8,8 +8,8 @@ the maximum difference between the two planners' solutions.
 from __future__ import annotations
 
 import logging
-import statistics
 import time
+from collections.abc import Callable
 
 import torch
 
@@ -21,15 +21,22 @@ log = logging.getLogger(__name__)
 DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0)
 
 
-def _timed(fn, repeats: int) -> tuple[float, object]:
-    """Median wall time (s) over `repeats` calls after one warm-up call, and the last result."""
-    out = fn()
-    times = []
+def _timed_pair(fns: dict[str, Callable[[], torch.Tensor]], repeats: int) -> tuple[dict, dict, dict]:
+    """Interleaved timing of several callables (one warm-up each, then `repeats` alternating rounds).
+
+    Returns (min wall s, min CPU s of this process, last result) per name; minima are the robust
+    statistic on a shared machine, interleaving keeps both planners under the same load.
+    """
+    results = {name: fn() for name, fn in fns.items()}
+    wall: dict[str, list[float]] = {name: [] for name in fns}
+    cpu: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
+        for name, fn in fns.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            results[name] = fn()
+            wall[name].append(time.perf_counter() - w0)
+            cpu[name].append(time.process_time() - c0)
+    return {n: min(v) for n, v in wall.items()}, {n: min(v) for n, v in cpu.items()}, results
 
 
 def _train_step(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights: torch.Tensor):
@@ -53,20 +60,23 @@ def _test_solve(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights:
 
 
 def run(quick: bool = False, batch: int = 32, seed: int = 0) -> dict:
-    """Time both planners; returns seconds per call, ratios and solution differences (JSON-ready)."""
+    """Time both planners on the same inputs; seconds per call, fast/reference ratios, solution gaps."""
     scene = {k: v.float() for k, v in random_scene(batch, seed).items()}
     scene["controls"] = scene["controls"] * 0.5
     weights = torch.tensor([DEFAULT_WEIGHTS])
-    repeats = 1 if quick else 3
-    results: dict = {"batch": batch, "threads": torch.get_num_threads(), "repeats": repeats}
-    for mode, make, key in (("train", _train_step, "train_fwd_bwd_s"), ("test", _test_solve, "test_solve_s")):
-        solutions = {}
-        for jac in ("autodiff", "analytic"):
-            planner = MotionPlanner(config=PlannerConfig(jacobians=jac), mode=mode)
-            seconds, solutions[jac] = _timed(make(planner, scene, weights), repeats)
-            results[f"{key}_{jac}"] = seconds
-            log.info("planner %s %s: %.3f s", mode, jac, seconds)
-        results[f"{mode}_ratio"] = results[f"{key}_analytic"] / results[f"{key}_autodiff"]
+    repeats = 1 if quick else 5
+    results: dict = {"batch": batch, "threads": torch.get_num_threads(), "repeats": repeats,
+                     "statistic": "min over interleaved repeats"}
+    for mode, make, key in (("train", _train_step, "train_fwd_bwd"), ("test", _test_solve, "test_solve")):
+        fns = {jac: make(MotionPlanner(config=PlannerConfig(jacobians=jac), mode=mode), scene, weights)
+               for jac in ("autodiff", "analytic")}
+        wall, cpu, solutions = _timed_pair(fns, repeats)
+        for jac in fns:
+            results[f"{key}_{jac}_s"] = wall[jac]
+            results[f"{key}_{jac}_cpu_s"] = cpu[jac]
+            log.info("planner %s %s: %.3f s wall, %.3f s cpu", mode, jac, wall[jac], cpu[jac])
+        results[f"{mode}_ratio"] = wall["analytic"] / wall["autodiff"]
+        results[f"{mode}_cpu_ratio"] = cpu["analytic"] / cpu["autodiff"]
         results[f"{mode}_max_abs_diff"] = (solutions["analytic"] - solutions["autodiff"]).abs().max().item()
     results["goal_ratio"] = 0.4
     results["goal_met"] = results["train_ratio"] <= 0.4 and results["test_ratio"] <= 0.4

@@ -57,6 +57,7 @@ class OpenLoopConfig(ConfigBase):
     structure_label: str = ""
     num_workers: int = 0
     planner_iterations: int = 0  # test-mode Gauss-Newton iterations (0 = PlannerConfig's 50)
+    eval_users: tuple[int, ...] = ()  # users a model without a user is compared with (() = all)
 
     def __post_init__(self) -> None:
         if self.classify_by not in CLASSIFY_BY:
@@ -225,6 +226,8 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     expectations = load_expectations(cfg.users)
+    if cfg.eval_users:
+        expectations = {k: v for k, v in expectations.items() if k[0] in cfg.eval_users}
     planner = make_planner(cfg.device, cfg.planner_iterations) if cfg.structure != "nn" else None
     models = [
         load_eval_model(p, cfg.structure or None, cfg.cost_weights or None, planner, cfg.device)

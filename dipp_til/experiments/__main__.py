@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--step_grid", type=int, nargs="+", default=None, help=f"steps curve points (default {STEP_GRID})"
     )
     p.add_argument(
+        "--curves", nargs="+", default=(), help=f"step curves to run (default all: {list(STEP_CURVES)})"
+    )
+    p.add_argument(
         "--rows", nargs="+", default=(), help='table rows to run, e.g. "NN: NN / TIL" (default all)'
     )
     p.add_argument(
@@ -101,17 +104,21 @@ def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, E
     a.step_grid = tuple(a.step_grid or (QUICK_STEP_GRID if a.quick else STEP_GRID))
     s = s.replace(**overrides)
     try:
-        build_cells(a.experiment, s.num_users, s.steps, tuple(a.rows), a.step_grid)
+        build_cells(a.experiment, s.num_users, s.steps, tuple(a.rows), a.step_grid, tuple(a.curves))
     except ValueError as exc:  # e.g. an unknown --rows entry
         p.error(str(exc))
     return a, s
 
 
 def run_experiment(
-    experiment: str, s: ExperimentSettings, rows: tuple[str, ...] = (), step_grid: tuple[int, ...] = STEP_GRID
+    experiment: str,
+    s: ExperimentSettings,
+    rows: tuple[str, ...] = (),
+    step_grid: tuple[int, ...] = STEP_GRID,
+    curves: tuple[str, ...] = (),
 ) -> list[Path]:
     """Run one grid; returns the written table / figure paths."""
-    cells = build_cells(experiment, s.num_users, s.steps, tuple(rows), step_grid)
+    cells = build_cells(experiment, s.num_users, s.steps, tuple(rows), step_grid, tuple(curves))
     records = run_cells(cells, s)
     averaged = averaged_rows(cells, records)
     out = Path(s.out)
@@ -128,7 +135,7 @@ def run_experiment(
 def main(argv: list[str] | None = None) -> int:
     a, s = parse_settings(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    paths = run_experiment(a.experiment, s, tuple(a.rows), a.step_grid)
+    paths = run_experiment(a.experiment, s, tuple(a.rows), a.step_grid, tuple(a.curves))
     log.info("wrote %s", ", ".join(map(str, paths)))
     return 0
 

@@ -76,8 +76,10 @@ def build_cells(
     steps: int = 100,
     rows: tuple[str, ...] = (),
     step_grid: tuple[int, ...] = STEP_GRID,
+    curves: tuple[str, ...] = (),
 ) -> list[Cell]:
-    """All cells of an experiment. rows: optional "STRUCTURE: label" filter for the table."""
+    """All cells of an experiment. rows: optional "STRUCTURE: label" filter for the table; curves: optional
+    subset of STEP_CURVES names for the step curves."""
     if experiment == "table":
         chosen = [r for r in PAPER_ROWS if not rows or f"{r.structure}: {r.label}" in rows]
         if rows and len(chosen) != len(rows):
@@ -101,9 +103,13 @@ def build_cells(
             )
         ]
     if experiment == "steps":
+        unknown = set(curves) - set(STEP_CURVES)
+        if unknown:
+            raise ValueError(f"unknown curves {sorted(unknown)}; valid: {list(STEP_CURVES)}")
+        chosen = [(n, sl) for n, sl in STEP_CURVES.items() if not curves or n in curves]
         return [
             c
-            for name, (s, l) in STEP_CURVES.items()
+            for name, (s, l) in chosen
             for n in step_grid
             for c in _cells(experiment, find_row(s, l), num_users, float(n), name, steps=int(n))
         ]

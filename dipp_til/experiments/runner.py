@@ -113,6 +113,7 @@ def run_cell(cell: Cell, s: ExperimentSettings) -> dict:
             device=s.device,
             max_frames=s.max_frames,
             planner_iterations=s.planner_iterations,
+            eval_users=tuple(range(1, s.num_users + 1)),
             label=cell.label,
             structure_label=cell.structure,
             **eval_kwargs,

@@ -20,18 +20,33 @@ from dipp_til.style.classify import STYLE_CLASSES
 from dipp_til.types import FrameClass
 
 EQUAL_WEIGHTS: dict[str, float] = {
-    "speed": 0.5, "acceleration": 0.5, "jerk": 0.5, "steering": 0.5, "steering_change": 0.5,
-    "lane_xy": 0.5, "lane_theta": 5.0, "red_light": 10.0, "safety": 10.0,
+    "speed": 0.5,
+    "acceleration": 0.5,
+    "jerk": 0.5,
+    "steering": 0.5,
+    "steering_change": 0.5,
+    "lane_xy": 0.5,
+    "lane_theta": 5.0,
+    "red_light": 10.0,
+    "safety": 10.0,
 }
 HUMAN_WEIGHTS: dict[str, float] = {
-    "speed": 0.1, "acceleration": 0.5, "jerk": 0.1, "steering": 0.01, "steering_change": 0.5,
-    "lane_xy": 0.5, "lane_theta": 5.0, "red_light": 10.0, "safety": 10.0,
+    "speed": 0.1,
+    "acceleration": 0.5,
+    "jerk": 0.1,
+    "steering": 0.01,
+    "steering_change": 0.5,
+    "lane_xy": 0.5,
+    "lane_theta": 5.0,
+    "red_light": 10.0,
+    "safety": 10.0,
 }
 INITS = ("equal", "human", "pretrained")
 
 
-def initial_weights(init: str, term_names: Sequence[str],
-                    pretrained: torch.Tensor | None = None) -> torch.Tensor:
+def initial_weights(
+    init: str, term_names: Sequence[str], pretrained: torch.Tensor | None = None
+) -> torch.Tensor:
     """Initial weight vector (K,) for `init` in {equal, human, pretrained}, in `term_names` order."""
     if init == "pretrained":
         if pretrained is None:
@@ -56,8 +71,13 @@ class ClassCostWeights(nn.Module):
     term; classes: the frame classes with a row, in row order (default straight, turn).
     """
 
-    def __init__(self, init: torch.Tensor, style_mask: torch.Tensor | Sequence[bool],
-                 term_names: Sequence[str], classes: Sequence[FrameClass] = STYLE_CLASSES) -> None:
+    def __init__(
+        self,
+        init: torch.Tensor,
+        style_mask: torch.Tensor | Sequence[bool],
+        term_names: Sequence[str],
+        classes: Sequence[FrameClass] = STYLE_CLASSES,
+    ) -> None:
         super().__init__()
         init = torch.as_tensor(init, dtype=torch.float32).reshape(-1)
         mask = torch.as_tensor(style_mask, dtype=torch.bool).reshape(-1)

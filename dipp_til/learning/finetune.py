@@ -50,8 +50,20 @@ from dipp_til.style.features import trajectory_features
 from dipp_til.types import FrameClass, ScenarioBatch
 
 log = logging.getLogger(__name__)
-LOG_COLUMNS = ("step", "class", "lr", "cf_lr", "ok", "loss", "l_il", "l_irl", "style_error_user",
-               "style_error_batch", "plan_ade_expert", "plan_ade_user")
+LOG_COLUMNS = (
+    "step",
+    "class",
+    "lr",
+    "cf_lr",
+    "ok",
+    "loss",
+    "l_il",
+    "l_irl",
+    "style_error_user",
+    "style_error_batch",
+    "plan_ade_expert",
+    "plan_ade_user",
+)
 
 
 @dataclass
@@ -79,16 +91,27 @@ def set_trainable(cfg: FinetuneConfig, model: torch.nn.Module, cf: ClassCostWeig
         return Trainables(None, None, None)
     opt = torch.optim.Adam(groups)
     params = [p for g in groups for p in g["params"]]
-    return Trainables(opt, OptimStep(opt, params, cfg.grad_clip, cfg.max_bad_steps),
-                      torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma))
+    return Trainables(
+        opt,
+        OptimStep(opt, params, cfg.grad_clip, cfg.max_bad_steps),
+        torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma),
+    )
 
 
 class FineTuner:
     """Algorithm 1 for one user and one repeat (see the module docstring)."""
 
-    def __init__(self, cfg: FinetuneConfig, model: torch.nn.Module, cf: ClassCostWeights,
-                 planner: torch.nn.Module | None, user: dict[FrameClass, UserClassData],
-                 expert_files: list[Path], expert_cls: np.ndarray, seed: int) -> None:
+    def __init__(
+        self,
+        cfg: FinetuneConfig,
+        model: torch.nn.Module,
+        cf: ClassCostWeights,
+        planner: torch.nn.Module | None,
+        user: dict[FrameClass, UserClassData],
+        expert_files: list[Path],
+        expert_cls: np.ndarray,
+        seed: int,
+    ) -> None:
         self.cfg, self.model, self.cf, self.planner, self.user = cfg, model, cf, planner, user
         self.device = torch.device(cfg.device)
         self.expert_files = expert_files
@@ -101,15 +124,21 @@ class FineTuner:
         """Forward the mixed batch → {loss, l_il, l_irl, features (B, 7), traj (B, T, 4)}."""
         weights = self.cf(frame_class) if self.planner is not None else None
         out, traj, cost = final_plan(self.model, batch, self.planner, weights)
-        feats = trajectory_features(rollout_to_states(traj), batch.ref_line, batch.ground_truth[:, 1:],
-                                    batch.current_state)
+        feats = trajectory_features(
+            rollout_to_states(traj), batch.ref_line, batch.ground_truth[:, 1:], batch.current_state
+        )
         l_irl = irl_loss(feats, self.user[frame_class].expectation.to(feats), self.cfg.irl_loss)
         l_il = None
         if self.cfg.method in ("il", "til"):
             dim = getattr(self.planner, "objective_dim", 383)
             l_il = il_loss(out, batch, traj, cost, dim, self.cfg.plan_cost_weight)
-        return {"loss": combine(self.cfg.method, l_il, l_irl, self.cfg.alpha), "l_il": l_il, "l_irl": l_irl,
-                "features": feats, "traj": traj}
+        return {
+            "loss": combine(self.cfg.method, l_il, l_irl, self.cfg.alpha),
+            "l_il": l_il,
+            "l_irl": l_irl,
+            "features": feats,
+            "traj": traj,
+        }
 
     def class_step(self, frame_class: FrameClass) -> dict[str, float]:
         """One per-class optimiser step on a fresh mixed batch; returns the logged scalars."""
@@ -128,20 +157,24 @@ class FineTuner:
             return {"ok": 0.0}
         return {"ok": float(ok), **self._metrics(parts, batch, len(e_rows), frame_class)}
 
-    def _metrics(self, parts: dict[str, torch.Tensor], batch: ScenarioBatch, n_expert: int,
-                 frame_class: FrameClass) -> dict[str, float]:
+    def _metrics(
+        self, parts: dict[str, torch.Tensor], batch: ScenarioBatch, n_expert: int, frame_class: FrameClass
+    ) -> dict[str, float]:
         feats, traj = parts["features"].detach(), parts["traj"].detach()
         expect = self.user[frame_class].expectation.to(feats)
         gt = batch.ground_truth[:, 0]
         nan = float("nan")
         has_user = len(feats) > n_expert
         e, u = slice(0, n_expert), slice(n_expert, None)
-        return {"loss": float(parts["loss"].detach()), "l_irl": float(parts["l_irl"].detach()),
-                "l_il": float(parts["l_il"].detach()) if parts["l_il"] is not None else nan,
-                "style_error_batch": float(style_error(feats, expect)),
-                "style_error_user": float(style_error(feats[u], expect)) if has_user else nan,
-                "plan_ade_expert": float(planner_ade_fde(traj[e], gt[e])[0]) if n_expert else nan,
-                "plan_ade_user": float(planner_ade_fde(traj[u], gt[u])[0]) if has_user else nan}
+        return {
+            "loss": float(parts["loss"].detach()),
+            "l_irl": float(parts["l_irl"].detach()),
+            "l_il": float(parts["l_il"].detach()) if parts["l_il"] is not None else nan,
+            "style_error_batch": float(style_error(feats, expect)),
+            "style_error_user": float(style_error(feats[u], expect)) if has_user else nan,
+            "plan_ade_expert": float(planner_ade_fde(traj[e], gt[e])[0]) if n_expert else nan,
+            "plan_ade_user": float(planner_ade_fde(traj[u], gt[u])[0]) if has_user else nan,
+        }
 
     def run(self, log_path: Path | None = None, progress: bool = True) -> list[dict[str, float]]:
         """All S steps; returns the log rows (one per step and class), also written to `log_path`."""
@@ -190,8 +223,9 @@ def load_inputs(cfg: FinetuneConfig) -> FinetuneInputs:
     return FinetuneInputs(load_pretrained(cfg), users)
 
 
-def run_finetuning(cfg: FinetuneConfig, progress: bool = True,
-                   inputs: FinetuneInputs | None = None) -> list[Path]:
+def run_finetuning(
+    cfg: FinetuneConfig, progress: bool = True, inputs: FinetuneInputs | None = None
+) -> list[Path]:
     """Fine-tune every requested user × repeat; returns the checkpoint paths written under `cfg.out`."""
     inputs = inputs if inputs is not None else load_inputs(cfg)
     out = Path(cfg.out)
@@ -210,6 +244,19 @@ def run_finetuning(cfg: FinetuneConfig, progress: bool = True,
             name = f"user{u}_rep{r}"
             log.info("fine-tuning %s (%s / %s / %s)", name, cfg.structure, cfg.update, cfg.method)
             rows = tuner.run(out / f"{name}_log.csv", progress)
-            written.append(save_finetuned(out / f"{name}.pth", cfg, inputs.pretrained, model, cf, user, u, r,
-                                          seed, rows, tuner.train))
+            written.append(
+                save_finetuned(
+                    out / f"{name}.pth",
+                    cfg,
+                    inputs.pretrained,
+                    model,
+                    cf,
+                    user,
+                    u,
+                    r,
+                    seed,
+                    rows,
+                    tuner.train,
+                )
+            )
     return written

@@ -41,13 +41,14 @@ def classify_frames(files: list[Path], progress: bool = True, chunk: int = 256) 
     """Ground-truth class (M,) int of each frame file (reads only `gt_future_states`)."""
     out = []
     for i in tqdm(range(0, len(files), chunk), desc="classify experts", disable=not progress):
-        gt = torch.from_numpy(np.stack([_read_gt(p) for p in files[i:i + chunk]]))
+        gt = torch.from_numpy(np.stack([_read_gt(p) for p in files[i : i + chunk]]))
         out.append(classify_ground_truth(gt).numpy())
     return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
-def expert_classes(train_set: str | os.PathLike, cache_dir: str | os.PathLike | None = None) -> tuple[
-        list[Path], np.ndarray]:
+def expert_classes(
+    train_set: str | os.PathLike, cache_dir: str | os.PathLike | None = None
+) -> tuple[list[Path], np.ndarray]:
     """(files, classes) of the training split, reusing `cache_dir/expert_classes.json` when it matches."""
     files = list_frames(train_set)
     names = [p.name for p in files]
@@ -79,8 +80,9 @@ def load_user(users_root: str | os.PathLike, user: int) -> dict[FrameClass, User
     out = {}
     for c in STYLE_CLASSES:
         arrays = load_user_set(users_root, c, user)
-        batch = ScenarioBatch.from_arrays({k: arrays[k] for k in FRAME_SHAPES},
-                                          frame_ids=[str(s) for s in arrays["frame_ids"]])
+        batch = ScenarioBatch.from_arrays(
+            {k: arrays[k] for k in FRAME_SHAPES}, frame_ids=[str(s) for s in arrays["frame_ids"]]
+        )
         feats = torch.as_tensor(arrays["features"], dtype=torch.float32)
         out[c] = UserClassData(batch=batch, expectation=feats.mean(dim=0), features=feats)
     return out
@@ -102,8 +104,14 @@ class MixedBatchSampler:
     expert_index: {class: indices into the expert file list}; user_sizes: {class: frames in the user set}.
     """
 
-    def __init__(self, expert_index: dict[FrameClass, np.ndarray], user_sizes: dict[FrameClass, int],
-                 batch_size: int, proportion: float, seed: int) -> None:
+    def __init__(
+        self,
+        expert_index: dict[FrameClass, np.ndarray],
+        user_sizes: dict[FrameClass, int],
+        batch_size: int,
+        proportion: float,
+        seed: int,
+    ) -> None:
         self.n_expert = math.floor(batch_size * proportion + 1e-9)
         self.n_user = batch_size - self.n_expert
         self.expert_index = {c: np.asarray(v, dtype=np.int64) for c, v in expert_index.items()}
@@ -121,8 +129,9 @@ class MixedBatchSampler:
         return pool[e], u
 
 
-def mixed_batch(files: list[Path], expert_rows: np.ndarray, user: UserClassData,
-                user_rows: np.ndarray) -> ScenarioBatch:
+def mixed_batch(
+    files: list[Path], expert_rows: np.ndarray, user: UserClassData, user_rows: np.ndarray
+) -> ScenarioBatch:
     """Expert frames (loaded now) followed by user frames; frame ids kept."""
     parts = []
     if len(expert_rows):

@@ -71,8 +71,9 @@ def term_info(planner: torch.nn.Module | None) -> tuple[tuple[str, ...], torch.T
     return tuple(t.name for t in terms), torch.tensor([t.group == "style" for t in terms])
 
 
-def make_cost_weights(cfg: FinetuneConfig, model: DIPPPredictor,
-                      planner: torch.nn.Module | None) -> ClassCostWeights:
+def make_cost_weights(
+    cfg: FinetuneConfig, model: DIPPPredictor, planner: torch.nn.Module | None
+) -> ClassCostWeights:
     """Per-class CF initialised by `cfg.cost_weights` (pretrained = the network's cost head)."""
     names, mask = term_info(planner)
     with torch.no_grad():
@@ -81,7 +82,9 @@ def make_cost_weights(cfg: FinetuneConfig, model: DIPPPredictor,
 
 
 def final_plan(
-    model: torch.nn.Module, batch: ScenarioBatch, planner: torch.nn.Module | None = None,
+    model: torch.nn.Module,
+    batch: ScenarioBatch,
+    planner: torch.nn.Module | None = None,
     weights: torch.Tensor | None = None,
 ) -> tuple[PredictorOutput, torch.Tensor, torch.Tensor | None]:
     """Network → score-argmax mode → planner (if any) with weights (1|B, K).
@@ -96,16 +99,21 @@ def final_plan(
     return out, res.trajectory, res.cost
 
 
-def plan_features(model: torch.nn.Module, batch: ScenarioBatch, planner: torch.nn.Module | None = None,
-                  weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def plan_features(
+    model: torch.nn.Module,
+    batch: ScenarioBatch,
+    planner: torch.nn.Module | None = None,
+    weights: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """No-grad final plans and their style features: (trajectory (B, T, 4), features (B, 7)).
 
     The caller sets the model's mode (eval for evaluation); planner / weights as in `final_plan`.
     """
     with torch.no_grad():
         _, traj, _ = final_plan(model, batch, planner, weights)
-        feats = trajectory_features(rollout_to_states(traj), batch.ref_line, batch.ground_truth[:, 1:],
-                                    batch.current_state)
+        feats = trajectory_features(
+            rollout_to_states(traj), batch.ref_line, batch.ground_truth[:, 1:], batch.current_state
+        )
     return traj, feats
 
 
@@ -123,18 +131,40 @@ def _mean_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
     return out
 
 
-def save_finetuned(path: Path, cfg: FinetuneConfig, pretrained: Pretrained, model: DIPPPredictor,
-                   cf: ClassCostWeights, user: dict[FrameClass, Any], user_id: int, repeat: int, seed: int,
-                   rows: list[dict[str, float]], train: Any) -> Path:
+def save_finetuned(
+    path: Path,
+    cfg: FinetuneConfig,
+    pretrained: Pretrained,
+    model: DIPPPredictor,
+    cf: ClassCostWeights,
+    user: dict[FrameClass, Any],
+    user_id: int,
+    repeat: int,
+    seed: int,
+    rows: list[dict[str, float]],
+    train: Any,
+) -> Path:
     """Write one fine-tuned checkpoint (see the module docstring)."""
     state = build_state(
-        model, train.optimizer, train.scheduler, config=cfg.to_dict(), step=cfg.steps,
-        metrics=_mean_metrics(rows), cost_terms=cf.term_names, kind="finetune",
-        model_config=pretrained.model_config.to_dict(), pretrained=pretrained.path,
-        cost_weights=cf.all_weights().detach().cpu(), cost_style_mask=cf.style_mask.tolist(),
+        model,
+        train.optimizer,
+        train.scheduler,
+        config=cfg.to_dict(),
+        step=cfg.steps,
+        metrics=_mean_metrics(rows),
+        cost_terms=cf.term_names,
+        kind="finetune",
+        model_config=pretrained.model_config.to_dict(),
+        pretrained=pretrained.path,
+        cost_weights=cf.all_weights().detach().cpu(),
+        cost_style_mask=cf.style_mask.tolist(),
         cost_weight_classes=[c.name.lower() for c in cf.classes],
         user_expectations={c.name.lower(): d.expectation.detach().cpu() for c, d in user.items()},
-        feature_names=list(FEATURE_NAMES), user=int(user_id), repeat=int(repeat), seed=int(seed))
+        feature_names=list(FEATURE_NAMES),
+        user=int(user_id),
+        repeat=int(repeat),
+        seed=int(seed),
+    )
     return save_checkpoint(path, state)
 
 
@@ -155,8 +185,9 @@ class FinetunedModel:
             return self.cost_weights(frame_class)
 
 
-def load_finetuned(path: str | Path, device: str | torch.device = "cpu",
-                   term_names: tuple[str, ...] | None = None) -> FinetunedModel:
+def load_finetuned(
+    path: str | Path, device: str | torch.device = "cpu", term_names: tuple[str, ...] | None = None
+) -> FinetunedModel:
     """Load a checkpoint written by `save_finetuned`; `term_names` (the planner's) must match if given."""
     state = load_checkpoint(path, cost_terms=term_names, map_location=device)
     if state.get("kind") != "finetune":

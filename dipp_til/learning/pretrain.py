@@ -170,7 +170,7 @@ class Pretrainer:
         _write_csv(self.run_dir / "train_log.csv", self.history)
         state = build_state(self.net, self.optimizer, self.scheduler, self.config.to_dict(), epoch=epoch + 1,
                             step=self.step.steps, metrics=row, cost_terms=self.term_names,
-                            optim_step=self.step.state_dict())
+                            optim_step=self.step.state_dict(), model_config=self.config.model.to_dict())
         name = f"model_{epoch + 1}_{row['val-planningADE']:.4f}.pth"
         self.last_checkpoint = save_checkpoint(self.run_dir / name, state)
 

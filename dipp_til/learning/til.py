@@ -31,9 +31,14 @@ def irl_loss(plan_features: torch.Tensor, expectation: torch.Tensor, kind: str =
     raise ValueError(f"unknown irl loss {kind!r}; choose from {IRL_LOSSES}")
 
 
-def il_loss(out: PredictorOutput, batch: ScenarioBatch, plan_traj: torch.Tensor,
-            plan_cost: torch.Tensor | None = None, error_dim: int = 383,
-            plan_cost_weight: float = 1e-3) -> torch.Tensor:
+def il_loss(
+    out: PredictorOutput,
+    batch: ScenarioBatch,
+    plan_traj: torch.Tensor,
+    plan_cost: torch.Tensor | None = None,
+    error_dim: int = 383,
+    plan_cost_weight: float = 1e-3,
+) -> torch.Tensor:
     """L_IL (scalar). plan_traj: (B, T, ≥3) final plan rollout; plan_cost: (B,) planner objective or None."""
     loss = mfma_loss(out, batch)[0] + imitation_loss(plan_traj, batch.ground_truth[:, 0])
     if plan_cost is not None:

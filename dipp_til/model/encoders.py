@@ -91,7 +91,8 @@ class LaneEncoder(nn.Module):
     DIPP: concat[self_line(x, y, h), left_line(...), right_line(...), speed_limit(v), Σ 7 embeddings]
     (2w) → Linear → ReLU → Linear → ReLU. The first point-net layer is linear in the concatenated
     linear embeddings, so it is evaluated with composed weights (one (10 + w/4) → lane_hidden
-    product per point instead of 10 → 2w → lane_hidden); mathematically identical, ≈3× fewer FLOPs.
+    product per point instead of 10 → 2w → lane_hidden); mathematically identical, ≈2.3× fewer
+    point-net FLOPs at the default sizes.
     """
 
     def __init__(self, width: int, hidden: int) -> None:

@@ -4,7 +4,7 @@ Every DIPP cross attention has a single query token (one agent), so `SingleQuery
 evaluates multi-head attention in the form softmax((q Wₖₕᵀ) xⱼ) with the value projection applied
 after pooling, Σⱼ aⱼ (xⱼ Wᵥₕᵀ + bᵥₕ) = (Σⱼ aⱼ xⱼ) Wᵥₕᵀ + (Σⱼ aⱼ) bᵥₕ. That is the same function as
 `nn.MultiheadAttention` (same parameters, names and init, attention-weight dropout) without
-projecting the 100 points of every lane, ≈30× fewer FLOPs in the agent-map stage.
+projecting the 100 points of every lane (≈25× fewer FLOPs per lane at the default sizes).
 """
 
 from __future__ import annotations
@@ -133,8 +133,9 @@ class Agent2Map(nn.Module):
 class Agent2Agent(nn.Module):
     """Post-norm transformer encoder over the agents: (B, A, E), padding mask (B, A) → (B, A, E).
 
-    `nn.TransformerEncoder` as in DIPP (ReLU, dropout, 2 layers at the default); nested tensors are
-    disabled so eval outputs at padded agents are computed, not zero-filled, with and without grad.
+    `nn.TransformerEncoder` as in DIPP (ReLU, dropout, 2 layers at the default). Nested tensors are
+    disabled: PyTorch's eval fast path may otherwise zero-fill padded positions (version-dependent),
+    which would change the score head's max-pool between grad and no-grad evaluation.
     """
 
     def __init__(self, width: int, heads: int, ffn: int, layers: int, dropout: float) -> None:

@@ -68,6 +68,7 @@ class DIPPPredictor(nn.Module):
         self.av_decoder = AVDecoder(w, cfg.future_len, drop, cfg.cost_scale, cfg.cost_constants)
         self.agent_decoder = AgentDecoder(w, cfg.future_len, drop)
         self.score_head = Score(w, drop)
+        LOG.debug("DIPPPredictor %s: %d parameters", cfg, num_parameters(self))
 
     def _check_inputs(self, ego, neighbors, map_lanes, map_crosswalks) -> None:
         b, n = ego.shape[0], self.config.num_neighbors

@@ -128,17 +128,16 @@ class MotionPlanner(nn.Module):
         kwargs = {"backward_mode": "unroll", "track_best_solution": self.mode == "test"}
         try:
             values, info = layer.forward(feed, optimizer_kwargs=kwargs)
+            controls = values[CONTROLS]
+            if self.mode == "test":
+                controls = info.best_solution[CONTROLS].to(device=controls.device, dtype=controls.dtype)
+            # Σ ||w_k r_k||² at the solution, through the objective's own cost functions (fast path caches).
+            cost = built.objective.error({CONTROLS: controls}).square().sum(dim=-1)
         finally:
             built.clear_caches()
-        controls = values[CONTROLS]
-        if self.mode == "test":
-            controls = info.best_solution[CONTROLS].to(device=controls.device, dtype=controls.dtype)
         controls = controls.view(controls.shape[0], FUTURE_LEN, 2)
-        aux = {n: feed[n] for n in (PREDICTIONS, REF_LINE, CURRENT_STATE) if n in feed}
-        weights = torch.cat([feed[weight_name(t)] for t in self.terms], dim=-1)
         traj = bicycle_rollout(controls, feed[CURRENT_STATE][:, 0]) if CURRENT_STATE in feed else None
-        return PlannerOutput(controls=controls, trajectory=traj,
-                             cost=self.objective_cost(controls, aux, weights), info=info)
+        return PlannerOutput(controls=controls, trajectory=traj, cost=cost, info=info)
 
     def objective_cost(self, controls: torch.Tensor, aux: Mapping[str, torch.Tensor],
                        weights: torch.Tensor) -> torch.Tensor:

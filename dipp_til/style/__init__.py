@@ -12,7 +12,15 @@ from dipp_til.style.features import (
 )
 
 __all__ = [
-    "FEATURE_NAMES", "FEATURE_SCALES", "NUM_FEATURES", "PAPER_LABELS", "STYLE_CLASSES", "classify",
-    "classify_ground_truth", "feature_expectation", "ground_truth_features", "style_error",
+    "FEATURE_NAMES",
+    "FEATURE_SCALES",
+    "NUM_FEATURES",
+    "PAPER_LABELS",
+    "STYLE_CLASSES",
+    "classify",
+    "classify_ground_truth",
+    "feature_expectation",
+    "ground_truth_features",
+    "style_error",
     "trajectory_features",
 ]

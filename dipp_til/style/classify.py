@@ -43,8 +43,9 @@ def classify(ego_future: torch.Tensor, valid: torch.Tensor | None = None) -> tor
     gather_at = last.clamp(min=0)[:, None, None].expand(-1, 1, ego_future.shape[-1])
     last_row = ego_future.gather(1, gather_at)[:, 0]
     first_row = ego_future[:, 0]
-    displacement = torch.hypot(last_row[:, GTCol.X] - first_row[:, GTCol.X],
-                               last_row[:, GTCol.Y] - first_row[:, GTCol.Y])
+    displacement = torch.hypot(
+        last_row[:, GTCol.X] - first_row[:, GTCol.X], last_row[:, GTCol.Y] - first_row[:, GTCol.Y]
+    )
     speed = torch.hypot(ego_future[..., GTCol.VX], ego_future[..., GTCol.VY])
     max_speed = torch.where(valid, speed, torch.zeros_like(speed)).amax(dim=-1)
     dheading = wrap_angle(last_row[:, GTCol.HEADING] - first_row[:, GTCol.HEADING]).abs()

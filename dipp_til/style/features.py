@@ -29,7 +29,13 @@ from dipp_til.types import DT, GTCol
 
 FEATURE_NAMES: tuple[str, ...] = ("acc_x", "acc_y", "jerk_x", "jerk_y", "speed_gap", "ref_offset", "safety")
 PAPER_LABELS: tuple[str, ...] = (
-    "Acc(lat)", "Acc(lon)", "Jerk(lat)", "Jerk(lon)", "Efficiency", "Road Offset", "Safety",
+    "Acc(lat)",
+    "Acc(lon)",
+    "Jerk(lat)",
+    "Jerk(lon)",
+    "Efficiency",
+    "Road Offset",
+    "Safety",
 )
 FEATURE_SCALES: tuple[float, ...] = (0.008, 0.008, 0.004, 0.01, 0.004, 0.0005, 0.01)
 NUM_FEATURES = len(FEATURE_NAMES)
@@ -75,7 +81,8 @@ def trajectory_features(
     return (scales * raw_feature_sums(states, ref_line, neighbor_future, current_state)).abs()
 
 
-def ground_truth_features(ground_truth: torch.Tensor, ref_line: torch.Tensor,
-                          current_state: torch.Tensor) -> torch.Tensor:
+def ground_truth_features(
+    ground_truth: torch.Tensor, ref_line: torch.Tensor, current_state: torch.Tensor
+) -> torch.Tensor:
     """Features (B, 7) of the recorded ego future; ground_truth (B, 11, T, 5) ego first."""
     return trajectory_features(ground_truth[:, 0], ref_line, ground_truth[:, 1:], current_state)

@@ -16,7 +16,7 @@ from _frames import write_frames  # noqa: E402
 
 from dipp_til.config import ModelConfig  # noqa: E402
 from dipp_til.data.users import build_users  # noqa: E402
-from dipp_til.experiments import grid, runner  # noqa: E402
+from dipp_til.experiments import runner  # noqa: E402
 from dipp_til.experiments.__main__ import main  # noqa: E402
 from dipp_til.learning.checkpoint import build_state, save_checkpoint  # noqa: E402
 from dipp_til.model import DIPPPredictor  # noqa: E402
@@ -87,9 +87,8 @@ def test_table_rows_are_resumable(data, monkeypatch):
     assert len((out / "cells.jsonl").read_text().splitlines()) == 3
 
 
-def test_step_curves_figure(data, monkeypatch):
-    monkeypatch.setattr(grid, "STEP_CURVES", {"(NN)/NN": ("NN", "NN / TIL")})
-    assert main(_argv(data, "steps", "--step_grid", "0", "1")) == 0
+def test_step_curves_figure(data):
+    assert main(_argv(data, "steps", "--step_grid", "0", "1", "--curves", "(NN)/NN")) == 0
     out = data / "runs" / "steps"
     assert (out / "steps.png").read_bytes()[:4] == b"\x89PNG"
     pts = list(csv.DictReader((out / "steps.csv").open()))

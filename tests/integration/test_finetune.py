@@ -36,31 +36,64 @@ def ws(tmp_path_factory) -> dict[str, Path]:
     expert = [dict(v0=7.0 + 0.4 * i, accel=0.2) for i in range(8)]
     expert += [dict(v0=6.0 + 0.4 * i, curvature=1 / 20, turn_length=31.4) for i in range(8)]
     write_style_frames(root / "train", expert + [dict(v0=0.0)], prefix="train")
-    styles = [dict(v0=3.0, accel=2.0), dict(v0=12.0), dict(v0=8.0, accel=1.0),
-              dict(v0=3.0, accel=1.5, curvature=1 / 12, turn_length=18.8),
-              dict(v0=9.0, curvature=1 / 15, turn_length=23.6), dict(v0=6.0, curvature=-1 / 15, turn_length=23.6)]
+    styles = [
+        dict(v0=3.0, accel=2.0),
+        dict(v0=12.0),
+        dict(v0=8.0, accel=1.0),
+        dict(v0=3.0, accel=1.5, curvature=1 / 12, turn_length=18.8),
+        dict(v0=9.0, curvature=1 / 15, turn_length=23.6),
+        dict(v0=6.0, curvature=-1 / 15, turn_length=23.6),
+    ]
     specs = [{**s, "v0": s["v0"] + 0.1 * i} for i in range(4) for s in styles]
     write_style_frames(root / "test", specs, prefix="test")
-    assert users.main(["--test_set", str(root / "test"), "--save_path", str(root / "users"),
-                       "--frames_per_user", "4"]) == 0
+    assert (
+        users.main(
+            ["--test_set", str(root / "test"), "--save_path", str(root / "users"), "--frames_per_user", "4"]
+        )
+        == 0
+    )
     torch.manual_seed(0)
     model = DIPPPredictor(TINY)
     save_checkpoint(root / "pre.pth", build_state(model, config={"model": TINY.to_dict()}))
     save_checkpoint(root / "bare.pth", build_state(model))
     TINY.to_json(root / "model.json")
-    return {"root": root, "train": root / "train", "users": root / "users", "pre": root / "pre.pth",
-            "bare": root / "bare.pth", "model_json": root / "model.json"}
+    return {
+        "root": root,
+        "train": root / "train",
+        "users": root / "users",
+        "pre": root / "pre.pth",
+        "bare": root / "bare.pth",
+        "model_json": root / "model.json",
+    }
 
 
 def argv(ws, out: Path, *extra: str) -> list[str]:
-    return ["--pretrained", str(ws["pre"]), "--train_set", str(ws["train"]), "--users", str(ws["users"]),
-            "--out", str(out), "--no-progress", *extra]
+    return [
+        "--pretrained",
+        str(ws["pre"]),
+        "--train_set",
+        str(ws["train"]),
+        "--users",
+        str(ws["users"]),
+        "--out",
+        str(out),
+        "--no-progress",
+        *extra,
+    ]
 
 
-@pytest.mark.parametrize("extra", [
-    ("--proportion", "1.5"), ("--proportion", "-0.1"), ("--alpha", "-1"), ("--user", "4"),
-    ("--structure", "nn", "--update", "cf"), ("--users", "MISSING"), ("--pretrained", "MISSING"),
-])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ("--proportion", "1.5"),
+        ("--proportion", "-0.1"),
+        ("--alpha", "-1"),
+        ("--user", "4"),
+        ("--structure", "nn", "--update", "cf"),
+        ("--users", "MISSING"),
+        ("--pretrained", "MISSING"),
+    ],
+)
 def test_invalid_options_exit_2_and_write_nothing(ws, tmp_path, extra, capsys):
     extra = tuple(str(tmp_path / "nothing") if e == "MISSING" else e for e in extra)
     out = tmp_path / "run"
@@ -87,16 +120,29 @@ class Recorder(FineTuner):
 
 @pytest.mark.parametrize("n, p", [(8, 0.75), (3, 0.0), (3, 1.0)])
 def test_exact_proportion_of_expert_and_user_frames_per_class(ws, tmp_path, n, p):
-    cfg = FinetuneConfig(pretrained=str(ws["pre"]), train_set=str(ws["train"]), users=str(ws["users"]),
-                         user="2", update="none", batch_size=n, proportion=p, steps=1, out=str(tmp_path))
+    cfg = FinetuneConfig(
+        pretrained=str(ws["pre"]),
+        train_set=str(ws["train"]),
+        users=str(ws["users"]),
+        user="2",
+        update="none",
+        batch_size=n,
+        proportion=p,
+        steps=1,
+        out=str(tmp_path),
+    )
     inputs = load_inputs(cfg)
     files, classes = expert_classes(cfg.train_set)
     model = inputs.pretrained.build_model()
-    tuner = Recorder(cfg, model, make_cost_weights(cfg, model, None), None, inputs.users[2], files, classes, 0)
+    tuner = Recorder(
+        cfg, model, make_cost_weights(cfg, model, None), None, inputs.users[2], files, classes, 0
+    )
     tuner.seen = []
     tuner.run(progress=False)
-    by_class = {c: {f.stem for f, k in zip(files, classes) if k == int(c)} for c in (FrameClass.STRAIGHT,
-                                                                                     FrameClass.TURN)}
+    by_class = {
+        c: {f.stem for f, k in zip(files, classes) if k == int(c)}
+        for c in (FrameClass.STRAIGHT, FrameClass.TURN)
+    }
     assert [c for c, _ in tuner.seen] == [FrameClass.STRAIGHT, FrameClass.TURN]
     k = int(np.floor(n * p))
     for c, ids in tuner.seen:
@@ -113,8 +159,26 @@ def _state(path: Path) -> dict[str, torch.Tensor]:
 @pytest.mark.parametrize("update", ["none", "nn", "cf", "nn_cf"])
 def test_only_intended_parameters_change(ws, tmp_path, update):
     out = tmp_path / update
-    code = finetune_til.main(argv(ws, out, "--structure", "nn_cf", "--update", update, "--user", "1",
-                                  "--steps", "1", "--batch_size", "2", "--lr", "1e-2", "--cf_lr", "0.1"))
+    code = finetune_til.main(
+        argv(
+            ws,
+            out,
+            "--structure",
+            "nn_cf",
+            "--update",
+            update,
+            "--user",
+            "1",
+            "--steps",
+            "1",
+            "--batch_size",
+            "2",
+            "--lr",
+            "1e-2",
+            "--cf_lr",
+            "0.1",
+        )
+    )
     assert code == 0
     ft = load_finetuned(out / "user1_rep0.pth")
     before, after = _state(ws["pre"]), ft.model.state_dict()
@@ -131,7 +195,9 @@ def test_only_intended_parameters_change(ws, tmp_path, update):
 
 
 def test_all_users_and_repeats_write_one_checkpoint_each(ws, tmp_path):
-    assert finetune_til.main(argv(ws, tmp_path / "r", "--update", "none", "--steps", "0", "--repeats", "2")) == 0
+    assert (
+        finetune_til.main(argv(ws, tmp_path / "r", "--update", "none", "--steps", "0", "--repeats", "2")) == 0
+    )
     ckpts = sorted(p.name for p in (tmp_path / "r").glob("*.pth"))
     assert ckpts == [f"user{u}_rep{r}.pth" for u in (1, 2, 3) for r in (0, 1)]
     seeds = {load_checkpoint(tmp_path / "r" / c)["seed"] for c in ckpts}
@@ -144,16 +210,31 @@ def _evaluate(model, batch, expectation) -> tuple[float, float]:
     return float(style_error(feats, expectation)), float(planner_ade_fde(traj, batch.ground_truth[:, 0])[0])
 
 
+@pytest.mark.slow
 def test_til_learns_the_user_style_and_keeps_expert_plans_bounded(ws, tmp_path):
-    cfg = FinetuneConfig(pretrained=str(ws["pre"]), train_set=str(ws["train"]), users=str(ws["users"]),
-                         user="1", structure="nn", update="nn", method="til", batch_size=4, steps=30,
-                         lr=3e-3, seed=1, out=str(tmp_path / "til"))
+    cfg = FinetuneConfig(
+        pretrained=str(ws["pre"]),
+        train_set=str(ws["train"]),
+        users=str(ws["users"]),
+        user="1",
+        structure="nn",
+        update="nn",
+        method="til",
+        batch_size=4,
+        steps=30,
+        lr=3e-3,
+        seed=1,
+        out=str(tmp_path / "til"),
+    )
     inputs = load_inputs(cfg)
     user = inputs.users[1][FrameClass.STRAIGHT]
     files, classes = expert_classes(cfg.train_set)
-    expert = ScenarioBatch.from_arrays({k: np.stack([np.load(files[i])[k] for i in np.flatnonzero(classes == 1)])
-                                        for k in ("ego", "neighbors", "map_lanes", "map_crosswalks", "ref_line",
-                                                  "gt_future_states")})
+    expert = ScenarioBatch.from_arrays(
+        {
+            k: np.stack([np.load(files[i])[k] for i in np.flatnonzero(classes == 1)])
+            for k in ("ego", "neighbors", "map_lanes", "map_crosswalks", "ref_line", "gt_future_states")
+        }
+    )
     pre = inputs.pretrained.build_model()
     style_before, _ = _evaluate(pre, user.batch, user.expectation)
     _, expert_before = _evaluate(pre, expert, user.expectation)
@@ -161,7 +242,9 @@ def test_til_learns_the_user_style_and_keeps_expert_plans_bounded(ws, tmp_path):
     ft = load_finetuned(tmp_path / "til" / "user1_rep0.pth")
     style_after, _ = _evaluate(ft.model, user.batch, user.expectation)
     _, expert_after = _evaluate(ft.model, expert, user.expectation)
-    rows = [line.split(",") for line in (tmp_path / "til" / "user1_rep0_log.csv").read_text().splitlines()[1:]]
+    rows = [
+        line.split(",") for line in (tmp_path / "til" / "user1_rep0_log.csv").read_text().splitlines()[1:]
+    ]
     irl = [float(r[7]) for r in rows if r[1] == "straight"]
     assert np.mean(irl[-5:]) < 0.7 * np.mean(irl[:5])
     assert style_after < 0.7 * style_before

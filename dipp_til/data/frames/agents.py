@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from operator import attrgetter
 
 import numpy as np
 
@@ -15,6 +16,9 @@ from dipp_til.config import DataConfig
 from dipp_til.types import DT, ObjectType
 
 logger = logging.getLogger(__name__)
+_STATE_FIELDS = attrgetter(
+    "center_x", "center_y", "heading", "velocity_x", "velocity_y", "length", "width", "height", "valid"
+)
 
 
 @dataclass
@@ -32,20 +36,7 @@ class Tracks:
         states = np.zeros((n, t_max, 8))
         valid = np.zeros((n, t_max), dtype=bool)
         for i, tr in enumerate(scenario.tracks):
-            rows = [
-                (
-                    s.center_x,
-                    s.center_y,
-                    s.heading,
-                    s.velocity_x,
-                    s.velocity_y,
-                    s.length,
-                    s.width,
-                    s.height,
-                    s.valid,
-                )
-                for s in tr.states
-            ]
+            rows = list(map(_STATE_FIELDS, tr.states))
             if rows:
                 arr = np.array(rows, dtype=np.float64)
                 valid[i, : len(rows)] = arr[:, 8] != 0

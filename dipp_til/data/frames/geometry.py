@@ -8,6 +8,8 @@ which is how DIPP marks padding.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 # Detection fan in the agent frame (upstream_reference §2.2): (0,−5), (L,−20), (L,20), (0,5).
@@ -62,9 +64,14 @@ def densify_polygon(vertices: np.ndarray) -> np.ndarray:
     return with_headings(xy)
 
 
+@functools.lru_cache(maxsize=1024)
 def resample_indices(n: int, num: int) -> np.ndarray:
-    """DIPP's resampling rule: int(linspace(0, n, num, endpoint=False)) (repeats points when n < num)."""
-    return np.linspace(0, n, num, endpoint=False).astype(np.int64)
+    """DIPP's resampling rule: int(linspace(0, n, num, endpoint=False)) (repeats points when n < num).
+
+    Cached per (n, num); the returned array is read-only."""
+    out = np.linspace(0, n, num, endpoint=False).astype(np.int64)
+    out.flags.writeable = False
+    return out
 
 
 def point_segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -77,12 +84,23 @@ def point_segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> n
     return np.linalg.norm(closest - point, axis=1)
 
 
+def _previous(vertices: np.ndarray) -> np.ndarray:
+    """Vertices shifted by one, vertex i → i − 1 (= np.roll(vertices, 1, axis=0), without its overhead)."""
+    return np.concatenate([vertices[-1:], vertices[:-1]])
+
+
+def _next(vertices: np.ndarray) -> np.ndarray:
+    """Vertex i → i + 1, wrapping (= np.roll(vertices, -1, axis=0))."""
+    return np.concatenate([vertices[1:], vertices[:1]])
+
+
 def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """Even-odd ray-casting test: bool (P,) for points (P, 2) inside polygon (m, 2)."""
     if len(polygon) < 3 or len(points) == 0:
         return np.zeros(len(points), dtype=bool)
     xi, yi = polygon[:, 0], polygon[:, 1]
-    xj, yj = np.roll(xi, 1), np.roll(yi, 1)
+    prev = _previous(polygon)
+    xj, yj = prev[:, 0], prev[:, 1]
     px, py = points[:, 0:1], points[:, 1:2]
     crosses = (yi > py) != (yj > py)
     dy = np.where(yj - yi == 0, 1e-300, yj - yi)
@@ -117,7 +135,7 @@ def polygons_intersect(p: np.ndarray, q: np.ndarray) -> bool:
         return False
     if points_in_polygon(q, p).any() or points_in_polygon(p, q).any():
         return True
-    return bool(segments_intersect(p, np.roll(p, -1, axis=0), q, np.roll(q, -1, axis=0)).any())
+    return bool(segments_intersect(p, _next(p), q, _next(q)).any())
 
 
 def detection_fan(x: float, y: float, heading: float, length: float) -> np.ndarray:

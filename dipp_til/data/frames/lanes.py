@@ -20,6 +20,7 @@ from dipp_til.data.frames.geometry import heading_difference, point_segment_dist
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.types import LANE_FEATURES, LaneCol, ObjectType
 
+BOX_MARGIN = 1e-9  # m, slack on the segment bounding-box distance bound (floating-point safety)
 MAX_DFS_DEPTH = 64  # guards against zero-length lane cycles (upstream would recurse forever)
 
 
@@ -30,11 +31,11 @@ def find_current_lanes(pose: np.ndarray, agent_type: int, m: MapData, cfg: DataC
     if agent_type == ObjectType.PEDESTRIAN:
         return _pedestrian_lanes(pose, m, cfg)
     dist = np.hypot(m.all_points[:, 0] - pose[0], m.all_points[:, 1] - pose[1])
-    ddir = heading_difference(pose[2], m.all_points[:, 2])
+    reach = np.flatnonzero(dist <= cfg.lane_search_radius * cfg.lane_search_max_tries)  # any try
+    dist = dist[reach]
+    ddir = heading_difference(pose[2], m.all_points[reach, 2])
     for k in range(1, cfg.lane_search_max_tries + 1):
-        hits = np.flatnonzero(
-            (dist <= cfg.lane_search_radius * k) & (ddir <= np.radians(cfg.lane_search_heading * k))
-        )
+        hits = reach[(dist <= cfg.lane_search_radius * k) & (ddir <= np.radians(cfg.lane_search_heading * k))]
         if hits.size:
             lanes, first = np.unique(m.point_lane[hits], return_index=True)
             return {int(m.lane_ids[li]): int(m.point_index[hits[fi]]) for li, fi in zip(lanes, first)}
@@ -43,15 +44,22 @@ def find_current_lanes(pose: np.ndarray, agent_type: int, m: MapData, cfg: DataC
 
 def _pedestrian_lanes(pose: np.ndarray, m: MapData, cfg: DataConfig) -> dict[int, int]:
     """Lanes (≥ 2 points) whose polyline distance to the pedestrian is below a growing threshold."""
-    seg = m.segments
-    if seg.size == 0:
+    if m.segments.size == 0:
         return {}
-    d = point_segment_distance(pose[:2], m.all_points[seg, :2], m.all_points[seg + 1, :2])
-    lane_of_seg = m.point_lane[seg]
-    lane_dist = np.full(len(m.lane_ids), np.inf)
-    np.minimum.at(lane_dist, lane_of_seg, d)
+    box = m.segment_boxes
+    gap_x = np.maximum(np.maximum(box[:, 0] - pose[0], pose[0] - box[:, 2]), 0.0)
+    gap_y = np.maximum(np.maximum(box[:, 1] - pose[1], pose[1] - box[:, 3]), 0.0)
+    bound = np.hypot(gap_x, gap_y) - BOX_MARGIN  # ≤ the distance to each segment
     for k in range(1, cfg.lane_search_max_tries + 1):
-        near = np.flatnonzero(lane_dist < cfg.pedestrian_search_radius * k)
+        radius = cfg.pedestrian_search_radius * k
+        cand = np.flatnonzero(bound < radius)  # only these segments can be closer than `radius`
+        if cand.size == 0:
+            continue
+        seg = m.segments[cand]
+        d = point_segment_distance(pose[:2], m.all_points[seg, :2], m.all_points[seg + 1, :2])
+        lane_dist = np.full(len(m.lane_ids), np.inf)
+        np.minimum.at(lane_dist, m.point_lane[seg], d)
+        near = np.flatnonzero(lane_dist < radius)
         if near.size:
             return {int(m.lane_ids[i]): 0 for i in near}
     return {}

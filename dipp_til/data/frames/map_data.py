@@ -11,9 +11,12 @@ missing feature are ignored; map features with no oneof set are skipped.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from operator import attrgetter
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from dipp_til.data.frames.geometry import densify_polygon, resample_indices, with_headings
 from dipp_til.types import NUM_MAP_POINTS, LaneCol
@@ -45,17 +48,62 @@ class Lane:
     right: list[Neighbor] = field(default_factory=list)
 
 
+_XY = attrgetter("x", "y")
+BRUTE_FORCE_PAIRS = 30_000  # lane points × boundary points below which the nearest search is brute force
+TIE_MARGIN = 1e-7  # relative distance gap below which two boundary points count as tied
+
+
 def _points(polyline) -> np.ndarray:
     if len(polyline) == 0:
         return np.zeros((0, 2))
-    return np.array([(p.x, p.y) for p in polyline], dtype=np.float64)
+    return np.array(list(map(_XY, polyline)), dtype=np.float64)
 
 
 def _nearest_rows(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """For each point (k, ≥2) the row of `line` (m, 3) nearest to it (first on ties): (k, 3)."""
-    dx = points[:, 0, None] - line[None, :, 0]
-    dy = points[:, 1, None] - line[None, :, 1]
-    return line[np.argmin(dx * dx + dy * dy, axis=1)]
+    """For each point (k, ≥2) the row of `line` (m, 3) nearest to it (first on ties): (k, 3).
+
+    Brute force for small k·m; otherwise a k-d tree's two nearest candidates decide every point whose
+    nearest distance is unique (beyond a 1e-7 relative margin, far above rounding), and the near-tied
+    points fall back to brute force, so the result (first index on ties) equals the brute-force argmin.
+    """
+    if len(points) * len(line) <= BRUTE_FORCE_PAIRS or len(line) < 2:
+        return line[_argmin_sq(points, line)]
+    dist, nearest = cKDTree(line[:, :2]).query(points[:, :2], k=2)
+    tied = dist[:, 1] - dist[:, 0] <= TIE_MARGIN * (1.0 + dist[:, 1])
+    index = nearest[:, 0]
+    if tied.any():
+        index[tied] = _argmin_sq(points[tied], line)
+    return line[index]
+
+
+def _argmin_sq(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """argmin over line rows of the squared distance dx² + dy² for each point (in-place temporaries)."""
+    d = np.subtract.outer(points[:, 0], line[:, 0])
+    d *= d
+    dy = np.subtract.outer(points[:, 1], line[:, 1])
+    dy *= dy
+    d += dy
+    return np.argmin(d, axis=1)
+
+
+class SignalStates(Sequence):
+    """Per-step traffic-light states [(lane, state, stop_x, stop_y), …] in proto order, converted from the
+    scenario's `dynamic_map_states` on first access of a step (a frame reads only its own step)."""
+
+    def __init__(self, dynamic_map_states) -> None:
+        self._raw = dynamic_map_states
+        self._steps: dict[int, list[tuple[int, int, float, float]]] = {}
+
+    def __len__(self) -> int:
+        return len(self._raw)
+
+    def __getitem__(self, t: int) -> list[tuple[int, int, float, float]]:
+        t = range(len(self._raw))[t]  # IndexError and negative indices as for a list
+        if t not in self._steps:
+            self._steps[t] = [
+                (int(s.lane), int(s.state), s.stop_point.x, s.stop_point.y) for s in self._raw[t].lane_states
+            ]
+        return self._steps[t]
 
 
 def _fill_boundaries(feats: np.ndarray, boundaries, roads: dict, xy_col: int, type_col: int) -> None:
@@ -87,13 +135,14 @@ class MapData:
     crosswalk_polygons: list[np.ndarray]  # (m, 2) each, map order
     crosswalk_polylines: np.ndarray  # (C, 100, 3) densified and resampled
     stop_sign_lanes: frozenset[int]
-    signals: list[list[tuple[int, int, float, float]]]  # per step: (lane, state, stop_x, stop_y)
+    signals: Sequence[list[tuple[int, int, float, float]]]  # per step: (lane, state, stop_x, stop_y)
     lane_ids: np.ndarray = field(init=False)  # (L,) map order
     all_points: np.ndarray = field(init=False)  # (P, 3) every lane point, lane-major
     point_lane: np.ndarray = field(init=False)  # (P,) index into lane_ids
     point_index: np.ndarray = field(init=False)  # (P,) index within its lane
     crosswalk_boxes: np.ndarray = field(init=False)  # (C, 4) [xmin, ymin, xmax, ymax] of each polygon
     segments: np.ndarray = field(init=False)  # (S,) index into all_points of each lane segment's start
+    segment_boxes: np.ndarray = field(init=False)  # (S, 4) [xmin, ymin, xmax, ymax] of each lane segment
 
     def __post_init__(self) -> None:
         self.lane_ids = np.array(list(self.lanes), dtype=np.int64)
@@ -104,6 +153,8 @@ class MapData:
         starts = np.cumsum(counts) - counts
         self.point_index = np.arange(int(counts.sum())) - np.repeat(starts, counts)
         self.segments = np.flatnonzero(self.point_lane[1:] == self.point_lane[:-1])
+        a, b = self.all_points[self.segments, :2], self.all_points[self.segments + 1, :2]
+        self.segment_boxes = np.concatenate([np.minimum(a, b), np.maximum(a, b)], axis=1)
         boxes = [
             np.concatenate([p.min(0), p.max(0)]) if len(p) else np.full(4, np.nan)
             for p in self.crosswalk_polygons
@@ -132,10 +183,7 @@ class MapData:
             if polylines
             else (np.zeros((0, NUM_MAP_POINTS, 3)))
         )
-        signals = [
-            [(int(s.lane), int(s.state), s.stop_point.x, s.stop_point.y) for s in dyn.lane_states]
-            for dyn in scenario.dynamic_map_states
-        ]
+        signals = SignalStates(scenario.dynamic_map_states)
         return cls(lanes, roads, polygons, cw, frozenset(stop_lanes), signals)
 
     def signal_table(self, t: int) -> dict[int, tuple[int, float, float]]:

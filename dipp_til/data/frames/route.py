@@ -31,6 +31,7 @@ RED_STATES = (1, 4, 7)  # arrow-stop, stop, flashing-stop
 WAYPOINT_STRIDE = 10  # steps between log waypoints
 SHORT_LANE_POINTS = 40  # threshold for adding an entry / exit lane
 SUBSAMPLE = 5  # prefix / suffix point stride
+WAYPOINT_NEAR = 10.0  # m, map-waypoint search looks here first (exact: falls back to the whole map)
 
 
 class RouteError(ValueError):
@@ -41,11 +42,17 @@ def map_waypoint(pose: np.ndarray, m: MapData, cfg: DataConfig) -> tuple[int, in
     """(lane id, point index) of the nearest lane point within `route_heading` degrees of pose (3,)."""
     if len(m.all_points) == 0:
         return None
-    ok = heading_difference(pose[2], m.all_points[:, 2]) <= np.radians(cfg.route_heading)
-    if not ok.any():
-        return None
     d = np.hypot(m.all_points[:, 0] - pose[0], m.all_points[:, 1] - pose[1])
-    k = int(np.argmin(np.where(ok, d, np.inf)))
+    max_turn = np.radians(cfg.route_heading)
+    near = np.flatnonzero(d <= WAYPOINT_NEAR)  # usually holds the answer: test headings only there
+    near = near[heading_difference(pose[2], m.all_points[near, 2]) <= max_turn]
+    if near.size:  # every point nearer than the best of `near` is in `near`; ties keep map order
+        k = int(near[np.argmin(d[near])])
+    else:
+        ok = heading_difference(pose[2], m.all_points[:, 2]) <= max_turn
+        if not ok.any():
+            return None
+        k = int(np.argmin(np.where(ok, d, np.inf)))
     return int(m.lane_ids[m.point_lane[k]]), int(m.point_index[k])
 
 

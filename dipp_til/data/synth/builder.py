@@ -74,11 +74,14 @@ def _build_arm(rm: RoadMap, p: LayoutParams, i: int, stop_r: float) -> Arm:
     center = geo.bent_centerline(np.zeros(2), p.angles[i], stop_r, p.lengths[i], p.bend_at[i], p.bend_curv[i])
     arm = Arm(i, stop_r, center, road.median / 2 + road.lanes * road.width)
     j = _split_index(center, stop_r, p.side_at if i == p.side_arm else p.split_at[i])
-    parts = (center[: j + 1], center[j:])
+    def parts(w: float) -> tuple[np.ndarray, np.ndarray]:  # offset first, then split: shared end points
+        off = geo.offset(center, w)
+        return off[: j + 1], off[j:]
+
     for k in range(road.lanes):
         w = road.median / 2 + (k + 0.5) * road.width
-        inb = [rm.add_lane(geo.resample(geo.offset(c, w)[::-1]), road.limit_mph) for c in parts[::-1]]
-        out = [rm.add_lane(geo.resample(geo.offset(c, -w)), road.limit_mph) for c in parts]
+        inb = [rm.add_lane(geo.resample(c[::-1]), road.limit_mph) for c in parts(w)[::-1]]
+        out = [rm.add_lane(geo.resample(c), road.limit_mph) for c in parts(-w)]
         connect(*inb)
         connect(*out)
         arm.inbound.append(inb)
@@ -87,13 +90,15 @@ def _build_arm(rm: RoadMap, p: LayoutParams, i: int, stop_r: float) -> Arm:
     return arm
 
 
-def _arm_lines(rm: RoadMap, arm: Arm, road, parts: tuple[np.ndarray, np.ndarray]) -> None:
-    """Lane dividers (broken white, solid near the stop line), the centre line or median edges."""
-    for seg, part in enumerate(parts):
+def _arm_lines(rm: RoadMap, arm: Arm, road, parts) -> None:
+    """Lane dividers (broken white, solid near the stop line), the centre line or median edges.
+
+    `parts(w)` gives the (near, far) halves of the centre line offset by w [m]."""
+    for seg in (0, 1):
         for sign, lanes in ((1, arm.inbound), (-1, arm.outbound)):
             d = seg if sign < 0 else 1 - seg  # index of this part in the lanes' driving order
             for k in range(road.lanes - 1):
-                line_pts = geo.resample(geo.offset(part, sign * (road.median / 2 + (k + 1) * road.width)))
+                line_pts = geo.resample(parts(sign * (road.median / 2 + (k + 1) * road.width))[seg])
                 left, right = lanes[k][d], lanes[k + 1][d]
                 if seg == 0 and sign > 0:  # inbound near segment: solid white before the stop line
                     cut = int(np.searchsorted(geo.arc_length(line_pts), SOLID_BEFORE_STOP))
@@ -109,7 +114,7 @@ def _arm_lines(rm: RoadMap, arm: Arm, road, parts: tuple[np.ndarray, np.ndarray]
                     bound(right, line, "left")
                 make_neighbors(left, right)
         if road.median == 0:
-            yellow = rm.add_line(geo.resample(part), SOLID_DOUBLE_YELLOW, edge=False)
+            yellow = rm.add_line(geo.resample(parts(0.0)[seg]), SOLID_DOUBLE_YELLOW, edge=False)
             bound(arm.inbound[0][1 - seg], yellow, "left")
             bound(arm.outbound[0][seg], yellow, "left")
     if road.median > 0:

@@ -2,8 +2,8 @@
 
 The ego (SDC) drives one junction manoeuvre (left / straight / right) with a style drawn from the three
 latent profiles. Its arrival at the stop line is planned at `t_arrive` and the signal cycle is shifted
-so that it either flows through on green or waits at red (`situation`), which makes stationary,
-straight and turning frames all common. Everything is drawn from `numpy.random.default_rng` seeded by
+so that it flows through on green, meets a red, or waits at red from the start (`situation`), which
+makes stationary, straight and turning frames all common. Everything is drawn from `numpy.random.default_rng` seeded by
 (seed, index), so a scenario depends on nothing else.
 """
 
@@ -24,7 +24,8 @@ from dipp_til.types import ObjectType
 
 WARM_S = 5.0  # s simulated before the first recorded step
 MOVE_WEIGHTS = {"left": 0.35, "straight": 0.3, "right": 0.35}
-STOP_PROBABILITY = 0.5  # share of scenarios where the ego meets a red light
+SITUATIONS = {"flow": 0.35, "stop": 0.3, "queued": 0.35}  # green on arrival / red on arrival / waiting at t=0
+QUEUED_GREEN_S = (7.0, 13.0)  # s, when the light turns green for an ego waiting from the start
 ARRIVE_S = (2.0, 8.0)  # s, planned ego arrival at the stop line
 WAIT_S = (4.0, 10.0)  # s, red time left when the ego arrives (situation "stop")
 
@@ -42,7 +43,7 @@ class SynthScenario:
     ego_profile: str
     ego_style: DriverStyle
     ego_move: str
-    situation: str  # "flow" | "stop"
+    situation: str  # "flow" | "stop" | "queued"
     num_steps: int
 
 
@@ -70,17 +71,21 @@ def _ego(scene: Scene, cache: RouteCache, rng: np.random.Generator, duration: fl
     t_arrive = float(rng.uniform(lo, max(lo + 0.5, ARRIVE_S[1] * duration / 20.0)))
     s0 = float(max(route.stop_s - v_des * (t_arrive + WARM_S) * 0.95, 0.0))
     plan = sample_plan(rng, tuple(r.lanes == 1 for r in scene.params.roads))
+    size, _ = vehicle_size(np.random.default_rng(rng.integers(1 << 32)))
+    size = (min(size[0], 5.2), min(size[1], 2.1), min(size[2], 1.9))  # the ego is a car
     phase = scene.roadmap.signals[route.signal].group
     k = PHASES.index(phase)
-    situation = "stop" if rng.random() < STOP_PROBABILITY else "flow"
+    situation = str(rng.choice(list(SITUATIONS), p=list(SITUATIONS.values())))
+    v0 = v_des * float(rng.uniform(0.85, 1.0))
     if situation == "stop":
         t_green = t_arrive + rng.uniform(*WAIT_S)
-    else:
+    elif situation == "flow":
         t_green = t_arrive - rng.uniform(0.5, max(plan.green[k] - 3.0, 1.0))
+    else:  # already stopped at (or queued behind) the stop line
+        t_green, v0 = rng.uniform(*QUEUED_GREEN_S), 0.0
+        s0 = float(max(route.stop_s - 0.5 * size[0] - rng.uniform(2.0, 30.0), 0.0))
     plan = _time_signals(plan, phase, t_green)
-    size, _ = vehicle_size(np.random.default_rng(rng.integers(1 << 32)))
-    size = (min(size[0], 5.2), min(size[1], 2.1), min(size[2], 1.9))
-    spec = AgentSpec(route, style, size, int(ObjectType.VEHICLE), s0, v_des * float(rng.uniform(0.85, 1.0)))
+    spec = AgentSpec(route, style, size, int(ObjectType.VEHICLE), s0, v0)
     return spec, profile, style, move.kind, situation, plan
 
 

@@ -69,7 +69,7 @@ def sample_plan(rng: np.random.Generator, split: tuple[bool, bool] = (False, Fal
             left[r], through[r] = rng.uniform(10.0, 16.0, 2)
     green = (float(left[0]), float(through[0]), float(left[1]), float(through[1]))
     yellow = (2.0, float(rng.uniform(3.0, 4.0)), 2.0, float(rng.uniform(3.0, 4.0)))
-    plan = SignalPlan(green, yellow, float(rng.uniform(1.0, 2.0)), 0.0)
+    plan = SignalPlan(green, yellow, float(rng.uniform(2.0, 3.0)), 0.0)
     return SignalPlan(green, yellow, plan.all_red, float(rng.uniform(0.0, plan.cycle)))
 
 

@@ -138,9 +138,12 @@ def _obstacle_gaps(fl, s, xy, head, v, active, obs_xy, obs_v, obs_h, obs_len, ob
     along = WINDOW[m] * DS + tan_d - (s[ii] - i0 * DS)
     rel = obs_h[jj] - path_h
     width_i = fl.size[ii, 1]
-    thr = np.where(obs_ped[jj], 0.5 * width_i + 1.0, 0.5 * (width_i + obs_wid[jj]) + 0.25)
+    cos_r, sin_r = np.abs(np.cos(rel)), np.abs(np.sin(rel))
+    across = 0.5 * (obs_len[jj] * sin_r + obs_wid[jj] * cos_r)  # obstacle half-extent across our path
+    lengthwise = 0.5 * (obs_len[jj] * cos_r + obs_wid[jj] * sin_r)
+    thr = np.where(obs_ped[jj], 0.5 * width_i + 1.0, 0.5 * width_i + across + 0.3)
     ok = (lat < thr) & (along > 0) & (obs_ped[jj] | (np.cos(rel) > -0.3))
-    g = along - 0.5 * fl.size[ii, 0] - 0.5 * obs_len[jj]
+    g = along - 0.5 * fl.size[ii, 0] - lengthwise
     # mutual conflicts between two vehicles: only the one farther from the conflict yields
     owner = obs_owner[jj]
     veh = ok & (owner >= 0)

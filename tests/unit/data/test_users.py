@@ -60,8 +60,11 @@ def test_selection_deterministic():
 def style_specs() -> list[dict]:
     """4 frames per (class, user), planted styles, plus 2 stationary frames."""
     straight = [dict(v0=5.0), dict(v0=8.0, accel=1.0), dict(v0=3.0, accel=2.0)]
-    turn = [dict(v0=6.0, curvature=1 / 15, turn_length=23.6), dict(v0=9.0, curvature=1 / 15, turn_length=23.6),
-            dict(v0=6.0, accel=1.5, curvature=-1 / 12, turn_length=18.8)]
+    turn = [
+        dict(v0=6.0, curvature=1 / 15, turn_length=23.6),
+        dict(v0=9.0, curvature=1 / 15, turn_length=23.6),
+        dict(v0=6.0, accel=1.5, curvature=-1 / 12, turn_length=18.8),
+    ]
     specs = []
     for i in range(4):
         for s in straight + turn:
@@ -98,7 +101,9 @@ def test_cli_writes_user_sets_tables_and_json(tmp_path):
     # deterministic: a second run writes the same selection
     out2 = tmp_path / "users2"
     assert users.main(argv[:3] + [str(out2)] + argv[4:]) == 0
-    assert json.loads((out2 / "user_expectations.json").read_text())["expectations"] == summary["expectations"]
+    assert (
+        json.loads((out2 / "user_expectations.json").read_text())["expectations"] == summary["expectations"]
+    )
 
 
 def test_cli_rejects_missing_folder(tmp_path):

@@ -14,8 +14,9 @@ MASK = [True] * 7 + [False] * 2
 
 def test_initialisations_in_paper_order():
     assert initial_weights("equal", DEFAULT_TERM_NAMES).tolist() == [0.5] * 6 + [5.0, 10.0, 10.0]
-    assert torch.allclose(initial_weights("human", DEFAULT_TERM_NAMES),
-                          torch.tensor([0.1, 0.5, 0.1, 0.01, 0.5, 0.5, 5, 10, 10]))
+    assert torch.allclose(
+        initial_weights("human", DEFAULT_TERM_NAMES), torch.tensor([0.1, 0.5, 0.1, 0.01, 0.5, 0.5, 5, 10, 10])
+    )
     head = torch.arange(1.0, 10.0)[None]
     assert initial_weights("pretrained", DEFAULT_TERM_NAMES, head).tolist() == head[0].tolist()
     # order follows the term list, not a fixed position

@@ -16,7 +16,8 @@ def test_irl_l1_known_answer_and_smooth_l1():
     expect = torch.zeros(7)
     assert irl_loss(feats, expect).item() == pytest.approx((0.3 + 0.35) / 7)
     assert irl_loss(feats, expect, "smooth_l1").item() == pytest.approx(
-        F.smooth_l1_loss(feats.mean(0), expect).item())
+        F.smooth_l1_loss(feats.mean(0), expect).item()
+    )
     assert irl_loss(feats, feats.mean(0)).item() == 0.0
     with pytest.raises(ValueError):
         irl_loss(feats, expect, "l2")
@@ -31,13 +32,21 @@ def test_irl_gradient_flows_to_features():
 def random_batch(b: int = 3) -> tuple[PredictorOutput, ScenarioBatch, torch.Tensor]:
     g = torch.Generator().manual_seed(0)
     gt = torch.randn(b, 11, 50, 5, generator=g)
-    batch = ScenarioBatch(ego=torch.zeros(b, 20, 8), neighbors=torch.zeros(b, 10, 20, 9),
-                          map_lanes=torch.zeros(b, 11, 6, 100, 17), map_crosswalks=torch.zeros(b, 11, 4, 100, 3),
-                          ref_line=torch.zeros(b, 1200, 5), current_state=torch.randn(b, 11, 8, generator=g),
-                          ground_truth=gt)
-    out = PredictorOutput(plans=torch.randn(b, 3, 50, 2, generator=g),
-                          predictions=torch.randn(b, 3, 10, 50, 3, generator=g),
-                          scores=torch.randn(b, 3, generator=g), cost_weights=torch.ones(1, 9))
+    batch = ScenarioBatch(
+        ego=torch.zeros(b, 20, 8),
+        neighbors=torch.zeros(b, 10, 20, 9),
+        map_lanes=torch.zeros(b, 11, 6, 100, 17),
+        map_crosswalks=torch.zeros(b, 11, 4, 100, 3),
+        ref_line=torch.zeros(b, 1200, 5),
+        current_state=torch.randn(b, 11, 8, generator=g),
+        ground_truth=gt,
+    )
+    out = PredictorOutput(
+        plans=torch.randn(b, 3, 50, 2, generator=g),
+        predictions=torch.randn(b, 3, 10, 50, 3, generator=g),
+        scores=torch.randn(b, 3, generator=g),
+        cost_weights=torch.ones(1, 9),
+    )
     return out, batch, torch.randn(b, 50, 4, generator=g)
 
 

@@ -17,7 +17,9 @@ def future(speed: float, heading_start: float = 0.0, heading_end: float | None =
     t = torch.arange(1, T + 1, dtype=torch.float32) * 0.1
     end = heading_start if heading_end is None else heading_end
     heading = heading_start + (end - heading_start) * (t - t[0]) / (t[-1] - t[0])
-    return torch.stack([speed * t, torch.zeros(T), heading, torch.full((T,), speed), torch.full((T,), 1e-3)], -1)
+    return torch.stack(
+        [speed * t, torch.zeros(T), heading, torch.full((T,), speed), torch.full((T,), 1e-3)], -1
+    )
 
 
 def cls(*rows: torch.Tensor) -> list[FrameClass]:
@@ -36,9 +38,12 @@ def test_stationary_needs_low_speed_and_small_displacement():
 
 
 def test_straight_and_turn_threshold_pi_over_6():
-    assert cls(future(8.0, 0.0, math.pi / 6 - 0.01), future(8.0, 0.0, math.pi / 6 + 0.01),
-               future(8.0, 0.0, -math.pi / 6 - 0.01), future(8.0, 0.2, 0.2 - 0.4)) == [
-        FrameClass.STRAIGHT, FrameClass.TURN, FrameClass.TURN, FrameClass.STRAIGHT]
+    assert cls(
+        future(8.0, 0.0, math.pi / 6 - 0.01),
+        future(8.0, 0.0, math.pi / 6 + 0.01),
+        future(8.0, 0.0, -math.pi / 6 - 0.01),
+        future(8.0, 0.2, 0.2 - 0.4),
+    ) == [FrameClass.STRAIGHT, FrameClass.TURN, FrameClass.TURN, FrameClass.STRAIGHT]
 
 
 def test_heading_wrap_around_is_not_a_turn():

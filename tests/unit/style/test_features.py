@@ -9,7 +9,11 @@ import torch
 
 from dipp_til.planning.kinematics import bicycle_rollout, rollout_to_states
 from dipp_til.style.features import (
-    FEATURE_NAMES, FEATURE_SCALES, PAPER_LABELS, raw_feature_sums, trajectory_features,
+    FEATURE_NAMES,
+    FEATURE_SCALES,
+    PAPER_LABELS,
+    raw_feature_sums,
+    trajectory_features,
 )
 
 T = 50
@@ -20,7 +24,11 @@ IDX = {n: i for i, n in enumerate(FEATURE_NAMES)}
 def scene(vx, vy=None, y_offset=0.0, v_lim=10.0, neighbor=None):
     """States (1, T, 5) moving along +x with the given velocity series, a straight ref line on y = 0."""
     vx = torch.as_tensor(vx, dtype=torch.float64).expand(T)
-    vy = torch.zeros(T, dtype=torch.float64) if vy is None else torch.as_tensor(vy, dtype=torch.float64).expand(T)
+    vy = (
+        torch.zeros(T, dtype=torch.float64)
+        if vy is None
+        else torch.as_tensor(vy, dtype=torch.float64).expand(T)
+    )
     x = torch.cumsum(vx * 0.1, 0)
     y = torch.cumsum(vy * 0.1, 0) + y_offset
     states = torch.stack([x, y, torch.zeros(T, dtype=torch.float64), vx, vy], -1)[None]
@@ -94,7 +102,7 @@ def test_road_offset_hand_computed():
 
 
 def test_safety_hand_computed():
-    # neighbour 4 m ahead in the same lane at every step: s_eps = (4.5 + 4.5)/2 + 5 = 9.5 → r = 5.5 at 10 steps
+    # neighbour 4 m ahead in the same lane at every step: s_eps = (4.5 + 4.5)/2 + 5 = 9.5 → r = 5.5, 10 steps
     f = features(10.0, neighbor=4.0)
     assert f[IDX["safety"]].item() == pytest.approx(0.01 * 5.5 * 10, rel=1e-5)
     assert features(10.0, neighbor=50.0)[IDX["safety"]].item() == pytest.approx(0.0)

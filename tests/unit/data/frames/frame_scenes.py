@@ -148,12 +148,17 @@ def _grid_roads(sc) -> tuple[dict, list]:
         xy = np.array([(p.x, p.y) for p in lane.polyline])
         normal = np.array([-(xy[-1, 1] - xy[0, 1]), xy[-1, 0] - xy[0, 0]]) / np.linalg.norm(xy[-1] - xy[0])
         add_road(sc, boundary, xy + 1.75 * normal, "road_line", 6 if k == 1 else 10)
-        lane.left_boundaries.add(boundary_feature_id=boundary, lane_start_index=0, lane_end_index=n - 1,
-                                 boundary_type=6)
+        lane.left_boundaries.add(
+            boundary_feature_id=boundary, lane_start_index=0, lane_end_index=n - 1, boundary_type=6
+        )
         if k == 1:
             add_road(sc, boundary + 10000, xy - 1.75 * normal, "road_edge", 1)
-            lane.right_boundaries.add(boundary_feature_id=boundary + 10000, lane_start_index=0,
-                                      lane_end_index=n - 1, boundary_type=0)
+            lane.right_boundaries.add(
+                boundary_feature_id=boundary + 10000,
+                lane_start_index=0,
+                lane_end_index=n - 1,
+                boundary_type=0,
+            )
     return ids, stops
 
 
@@ -188,8 +193,13 @@ def grid_scenario(num_steps: int = 201, seed: int = 0, vehicles: int = 60, pedes
             for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
                 mx, my = cx + 9.0 * dx, cy + 9.0 * dy
                 hx, hy = (2.0, 8.0) if dx else (8.0, 2.0)
-                add_crosswalk(sc, fid, np.array([[mx - hx, my - hy], [mx + hx, my - hy], [mx + hx, my + hy],
-                                                 [mx - hx, my + hy]]))
+                add_crosswalk(
+                    sc,
+                    fid,
+                    np.array(
+                        [[mx - hx, my - hy], [mx + hx, my - hy], [mx + hx, my + hy], [mx - hx, my + hy]]
+                    ),
+                )
                 fid += 1
     for step in range(num_steps):
         dyn = sc.dynamic_map_states.add()

@@ -1,0 +1,114 @@
+"""PP-TIL fine-tuning step time (SPEC §9.4): one Algorithm-1 step (= one straight + one turn optimiser
+step) at N = 64 frames per class step, P = 0.5, TIL, the small network (`ModelConfig.small()`), for each
+structure: `nn` (network plan) and `nn_cf` (network + Theseus planner in the loop, training settings,
+network and cost weights updated). Median over a few steps after one warm-up step; includes loading the
+expert frames from disk. Data: `tests/conftest.py::write_style_frames` (straight and turn frames).
+quick = N 16 and fewer steps.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _write_style_frames():
+    spec = importlib.util.spec_from_file_location("_dipp_tests_conftest", REPO / "tests" / "conftest.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module.write_style_frames
+
+
+def _workspace(root: Path) -> dict[str, Path]:
+    from dipp_til.config import ModelConfig
+    from dipp_til.data import users
+    from dipp_til.learning.checkpoint import build_state, save_checkpoint
+    from dipp_til.model import DIPPPredictor
+
+    write = _write_style_frames()
+    expert = [dict(v0=6.0 + 0.3 * i, accel=0.2) for i in range(16)]
+    expert += [dict(v0=6.0 + 0.3 * i, curvature=1 / 20, turn_length=31.4) for i in range(16)]
+    write(root / "train", expert, prefix="train")
+    user = [dict(v0=3.0 + 0.1 * i, accel=1.5) for i in range(8)]
+    user += [dict(v0=4.0 + 0.1 * i, accel=1.0, curvature=1 / 12, turn_length=18.8) for i in range(8)]
+    write(root / "test", user, prefix="test")
+    users.main(
+        [
+            "--test_set",
+            str(root / "test"),
+            "--save_path",
+            str(root / "users"),
+            "--num_users",
+            "1",
+            "--frames_per_user",
+            "8",
+        ]
+    )
+    small = ModelConfig.small()
+    save_checkpoint(root / "pre.pth", build_state(DIPPPredictor(small), config={"model": small.to_dict()}))
+    return {"train": root / "train", "users": root / "users", "pre": root / "pre.pth"}
+
+
+def _time_structure(ws: dict[str, Path], structure: str, batch: int, steps: int, out: Path) -> dict[str, Any]:
+    from dipp_til.config import FinetuneConfig
+    from dipp_til.learning.finetune import FineTuner, load_inputs
+    from dipp_til.learning.finetune_data import expert_classes
+    from dipp_til.learning.finetune_model import make_cost_weights, make_planner
+    from dipp_til.style.classify import STYLE_CLASSES
+
+    cfg = FinetuneConfig(
+        pretrained=str(ws["pre"]),
+        train_set=str(ws["train"]),
+        users=str(ws["users"]),
+        user="1",
+        num_users=1,
+        structure=structure,
+        update="nn_cf" if structure == "nn_cf" else "nn",
+        batch_size=batch,
+        out=str(out),
+    )
+    inputs = load_inputs(cfg)
+    files, classes = expert_classes(cfg.train_set)
+    model = inputs.pretrained.build_model()
+    planner = make_planner(cfg) if structure == "nn_cf" else None
+    tuner = FineTuner(
+        cfg, model, make_cost_weights(cfg, model, planner), planner, inputs.users[1], files, classes, 0
+    )
+    times, ok = [], 0
+    for i in range(steps + 1):
+        start = time.perf_counter()
+        results = [tuner.class_step(c) for c in STYLE_CLASSES]
+        if i:
+            times.append(time.perf_counter() - start)
+            ok += sum(int(r.get("ok", 0.0)) for r in results)
+    return {"step_s_median": statistics.median(times), "step_s_all": times, "class_steps_ok": ok}
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    batch, steps = (16, 2) if quick else (64, 3)
+    result: dict[str, Any] = {
+        "batch_size": batch,
+        "proportion": 0.5,
+        "model": "small",
+        "method": "til",
+        "threads": torch.get_num_threads(),
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        ws = _workspace(Path(tmp))
+        for structure in ("nn", "nn_cf"):
+            result[structure] = _time_structure(ws, structure, batch, steps, Path(tmp) / structure)
+    return result
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run(quick=True), indent=2))

@@ -1,0 +1,253 @@
+"""`python -m dipp_til.demo --out runs/demo`: the whole PP-TIL chain on synthetic data (`make demo`).
+
+1. synthesise WOMD-format scenarios; 2. process them into frames (train / test split by file);
+3. pretrain a small DIPP predictor; 4. extract users (k-means per class); 5. fine-tune and evaluate the
+main configurations (None, NN / TIL, NN&CF None, CF / Human, NN&CF / IL, NN&CF / TIL); 6. step curves;
+7. render a few scenes. Leaves under --out: results.md / .csv (paper layout, paper next to ours),
+style_expectations.md / .csv, steps.png / .csv, scenes/*.png, demo_summary.json. Sizes are options;
+the defaults keep the demo around 15 minutes on a 2-core CPU. Every stage is skipped when its output
+exists (rerun with --fresh to start over).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from dipp_til.config import ModelConfig, TrainConfig
+from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
+from dipp_til.evaluation.tables import DEMO_ROW_LABELS
+from dipp_til.experiments.runner import ExperimentSettings
+
+log = logging.getLogger("dipp_til.demo")
+DEMO_STEP_CURVES = ("(NN)/NN", "(NN&CF)/NN&CF")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m dipp_til.demo",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/demo"))
+    p.add_argument("--scenarios", type=int, default=24, help="synthetic scenarios (20 s each)")
+    p.add_argument("--scenarios_per_file", type=int, default=2, help="scenarios per TFRecord shard")
+    p.add_argument(
+        "--test_fraction", type=float, default=0.25, help="share of scenario files for the test split"
+    )
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--pretrain_epochs", type=int, default=3)
+    p.add_argument(
+        "--pretrain_steps", type=int, default=12, help="optimiser steps per pretraining epoch (0 = all)"
+    )
+    p.add_argument("--num_users", type=int, default=3, help="k-means users per class")
+    p.add_argument("--frames_per_user", type=int, default=8)
+    p.add_argument("--finetune_steps", type=int, default=4)
+    p.add_argument("--finetune_batch", type=int, default=8, help="N frames per class step")
+    p.add_argument("--step_grid", type=int, nargs="+", default=[0, 4, 8])
+    p.add_argument("--test_frames", type=int, default=24, help="test frames per evaluation")
+    p.add_argument("--planner_iterations", type=int, default=5, help="test-mode GN iterations (SPEC: 50)")
+    p.add_argument("--render", type=int, default=4, help="scenes to draw")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--fresh", action=argparse.BooleanOptionalAction, default=False, help="delete --out first")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=False)
+    return p
+
+
+class Stages:
+    """Timed, skippable stages (each returns what the next ones need)."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, float] = {}
+        self.cached: list[str] = []
+
+    def run(self, name: str, done: bool, fn, *args):
+        start = time.perf_counter()
+        result = None if done else fn(*args)
+        if done:
+            self.cached.append(name)
+        self.times[name] = round(time.perf_counter() - start, 1)
+        log.info("stage %s: %s in %.1f s", name, "cached" if done else "done", self.times[name])
+        return result
+
+
+def synthesise(a: argparse.Namespace, scen: Path) -> None:
+    from dipp_til.data.synth import main as synth_main
+
+    argv = [
+        "--out",
+        str(scen),
+        "--scenarios",
+        str(a.scenarios),
+        "--seed",
+        str(a.seed),
+        "--workers",
+        str(a.workers),
+        "--scenarios_per_file",
+        str(a.scenarios_per_file),
+        "--no-progress",
+    ]
+    if synth_main(argv) != 0:
+        raise RuntimeError("synthetic scenario generation failed")
+
+
+def process(a: argparse.Namespace, scen: Path, frames: Path) -> None:
+    from dipp_til.data.process import main as process_main
+
+    rc = process_main(
+        [
+            "--load_path",
+            str(scen),
+            "--save_path",
+            str(frames),
+            "--workers",
+            str(a.workers),
+            "--test_fraction",
+            str(a.test_fraction),
+        ]
+    )
+    if rc != 0 or not any((frames / "test").glob("*.npz")) or not any((frames / "train").glob("*.npz")):
+        raise RuntimeError(f"processing left no train/test frames under {frames}")
+
+
+def pretrain_model(a: argparse.Namespace, frames: Path, log_dir: Path) -> str:
+    from dipp_til.learning.pretrain import pretrain
+
+    cfg = TrainConfig(
+        name="demo",
+        train_set=str(frames / "train"),
+        valid_set=str(frames / "test"),
+        seed=a.seed,
+        num_workers=0,
+        pretrain_epochs=a.pretrain_epochs,
+        train_epochs=a.pretrain_epochs,
+        batch_size=16,
+        learning_rate=1e-3,
+        log_dir=str(log_dir),
+        max_steps_per_epoch=a.pretrain_steps,
+        model=ModelConfig.small(),
+    )
+    return str(pretrain(cfg)["last_checkpoint"])
+
+
+def make_users(a: argparse.Namespace, frames: Path, users: Path) -> None:
+    from dipp_til.data.users import build_users
+
+    build_users(
+        str(frames / "test"),
+        str(users),
+        num_users=a.num_users,
+        frames_per_user=a.frames_per_user,
+        seed=a.seed,
+    )
+
+
+def run_grids(a: argparse.Namespace, s: ExperimentSettings) -> dict:
+    """Results table (demo rows, 3 users) and the step curves (user 1, two curves)."""
+    from dipp_til.experiments.__main__ import run_experiment
+
+    rows = tuple(f"{st}: {label}" for st, label in DEMO_ROW_LABELS)
+    table = run_experiment("table", s.replace(out=str(Path(s.out) / "table")), rows)
+    steps = run_experiment(
+        "steps",
+        s.replace(out=str(Path(s.out) / "steps"), num_users=1),
+        (),
+        tuple(a.step_grid),
+        DEMO_STEP_CURVES,
+    )
+    return {"table": [str(p) for p in table], "steps": [str(p) for p in steps]}
+
+
+def render(a: argparse.Namespace, s: ExperimentSettings, out: Path) -> None:
+    """Draw scenes with the NN&CF / TIL model of user 1 (falls back to the pretrained network)."""
+    records = [json.loads(x) for x in (Path(s.out) / "table" / "cells.jsonl").read_text().splitlines() if x]
+    til = [r for r in records if r["row"]["label"] == "NN&CF / TIL" and r["row"]["user"] == 1]
+    ckpt, structure = (til[0]["checkpoints"][0], "nn_cf") if til else (s.pretrained, "nn")
+    run_open_loop(
+        OpenLoopConfig(
+            checkpoints=(ckpt,),
+            test_set=s.test_set,
+            users="",
+            out=str(out / "render_eval"),
+            structure=structure,
+            max_frames=a.render,
+            batch_size=a.render,
+            render=a.render,
+            planner_iterations=a.planner_iterations,
+        )
+    )
+    (out / "scenes").mkdir(exist_ok=True)
+    for png in (out / "render_eval" / "scenes").glob("*.png"):
+        shutil.copy(png, out / "scenes" / png.name)
+
+
+def collect(out: Path, grids: dict) -> None:
+    """Copy the headline files to the top of --out."""
+    table = Path(grids["table"][0]).parent
+    shutil.copy(table / "table.md", out / "results.md")
+    shutil.copy(table / "table.csv", out / "results.csv")
+    shutil.copy(out / "users" / "user_expectations.md", out / "style_expectations.md")
+    shutil.copy(out / "users" / "user_expectations.csv", out / "style_expectations.csv")
+    steps = Path(grids["steps"][0]).parent
+    shutil.copy(steps / "steps.png", out / "steps.png")
+    shutil.copy(steps / "steps.csv", out / "steps.csv")
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    out = a.out
+    if a.fresh and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    scen, frames, users = out / "scenarios", out / "frames", out / "users"
+    st = Stages()
+    # 1-4. data, pretraining, users
+    st.run("synthesise", any(scen.glob("*")), synthesise, a, scen)
+    st.run("process", (frames / "test").is_dir(), process, a, scen, frames)
+    ckpts = sorted((out / "training_log" / "demo").glob("model_*.pth"))
+    pretrained = st.run("pretrain", bool(ckpts), pretrain_model, a, frames, out / "training_log")
+    pretrained = pretrained or str(sorted(ckpts, key=lambda p: p.stat().st_mtime)[-1])
+    st.run("users", (users / "user_expectations.json").is_file(), make_users, a, frames, users)
+    # 5-6. fine-tune + evaluate the main configurations; step curves (cells are resumable)
+    s = ExperimentSettings(
+        pretrained=pretrained,
+        train_set=str(frames / "train"),
+        test_set=str(frames / "test"),
+        users=str(users),
+        out=str(out / "experiments"),
+        repeats=1,
+        steps=a.finetune_steps,
+        batch_size=a.finetune_batch,
+        max_frames=a.test_frames,
+        planner_iterations=a.planner_iterations,
+        seed=a.seed,
+        progress=a.progress,
+    )
+    grids = st.run("finetune+evaluate", False, run_grids, a, s)
+    # 7. scenes, then the headline files and one summary
+    st.run("render", False, render, a, s, out)
+    collect(out, grids)
+    summary = {
+        "out": str(out),
+        "pretrained": pretrained,
+        "stage_seconds": st.times,
+        "cached_stages": st.cached,
+        "total_seconds": round(sum(st.times.values()), 1),
+    }
+    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2))
+    print((out / "results.md").read_text())  # the demo is an edge: one summary on stdout
+    print(
+        f"style expectations: {out / 'style_expectations.md'}; step curves: {out / 'steps.png'}; "
+        f"scenes: {out / 'scenes'}; stage times (s): {st.times}; total {summary['total_seconds']} s"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
