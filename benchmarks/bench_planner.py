@@ -53,8 +53,9 @@ def _train_step(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights:
 def _test_solve(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights: torch.Tensor):
     def solve():
         with torch.no_grad():
-            return planner(scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"],
-                           weights).controls
+            return planner(
+                scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], weights
+            ).controls
 
     return solve
 
@@ -65,11 +66,17 @@ def run(quick: bool = False, batch: int = 32, seed: int = 0) -> dict:
     scene["controls"] = scene["controls"] * 0.5
     weights = torch.tensor([DEFAULT_WEIGHTS])
     repeats = 1 if quick else 5
-    results: dict = {"batch": batch, "threads": torch.get_num_threads(), "repeats": repeats,
-                     "statistic": "min over interleaved repeats"}
+    results: dict = {
+        "batch": batch,
+        "threads": torch.get_num_threads(),
+        "repeats": repeats,
+        "statistic": "min over interleaved repeats",
+    }
     for mode, make, key in (("train", _train_step, "train_fwd_bwd"), ("test", _test_solve, "test_solve")):
-        fns = {jac: make(MotionPlanner(config=PlannerConfig(jacobians=jac), mode=mode), scene, weights)
-               for jac in ("autodiff", "analytic")}
+        fns = {
+            jac: make(MotionPlanner(config=PlannerConfig(jacobians=jac), mode=mode), scene, weights)
+            for jac in ("autodiff", "analytic")
+        }
         wall, cpu, solutions = _timed_pair(fns, repeats)
         for jac in fns:
             results[f"{key}_{jac}_s"] = wall[jac]

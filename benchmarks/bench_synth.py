@@ -18,8 +18,12 @@ def run(quick: bool = False) -> dict:
         paths = write_dataset(tmp, n, seed=0, workers=1, per_file=10, progress=False)
         gen_s = time.perf_counter() - start
         size = sum(Path(p).stat().st_size for p in paths)
-        result = {"scenarios": n, "generate_s_per_scenario": gen_s / n, "bytes_per_scenario": size / n,
-                  "estimated_200_scenarios_2_workers_s": 200 * gen_s / n / 2}
+        result = {
+            "scenarios": n,
+            "generate_s_per_scenario": gen_s / n,
+            "bytes_per_scenario": size / n,
+            "estimated_200_scenarios_2_workers_s": 200 * gen_s / n / 2,
+        }
         try:
             from dipp_til.data.frames import scenario_frames
         except ImportError:
@@ -33,6 +37,11 @@ def run(quick: bool = False) -> dict:
                 frames += 1
                 skipped += fr.arrays is None
         proc_s = time.perf_counter() - start
-        result.update({"processed_frames": frames, "skipped_frames": skipped,
-                       "process_s_per_frame": proc_s / max(frames, 1)})
+        result.update(
+            {
+                "processed_frames": frames,
+                "skipped_frames": skipped,
+                "process_s_per_frame": proc_s / max(frames, 1),
+            }
+        )
         return result

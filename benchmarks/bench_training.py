@@ -4,7 +4,8 @@ at the default (DIPP) and the small network config; peak memory; frame-loader th
 A step is exactly what `dipp_til.learning.pretrain` runs: forward, MFMA loss (+ Theseus planner in
 train settings, plan imitation and plan cost), NaN guard, backward, clip, Adam. Each case runs in a
 fresh spawned process so that its peak RSS (resource.ru_maxrss) is its own; times are medians after
-one warm-up step, with the thread count reported. Data: the test suite's tiny synthetic frames
+one warm-up step, with the thread count reported; `step_cpu_s` (process CPU seconds per step) is
+less sensitive to other load on a shared machine. Data: the test suite's tiny synthetic frames
 (`tests/conftest.py::write_tiny_frames`), repeated to fill the batch. Upstream DIPP on the project's
 2-core machine: ≈ 10 s per step at the default without planner (SPEC §5).
 """
@@ -67,17 +68,19 @@ def _case(config_name: str, batch_size: int, planning: bool, repeats: int, threa
     batch, loader = _batch(batch_size)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 
-    def one_step() -> float:
-        start = time.perf_counter()
+    def one_step() -> tuple[float, float]:
+        start, cpu = time.perf_counter(), time.process_time()
         loss, _ = forward_losses(model, planner, batch, train=True)
         step(loss)
-        return time.perf_counter() - start
+        return time.perf_counter() - start, time.process_time() - cpu
 
     one_step()  # warm-up
-    times = [one_step() for _ in range(repeats)]
+    measured = [one_step() for _ in range(repeats)]
+    times = [wall for wall, _ in measured]
     rss_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"config": config_name, "batch": batch_size, "planner": planning, "threads": threads,
             "parameters": num_parameters(model), "step_s": statistics.median(times), "step_s_all": times,
+            "step_cpu_s": statistics.median(cpu for _, cpu in measured),
             "frames_per_s": batch_size / statistics.median(times), "skipped_steps": step.skipped,
             "peak_rss_mb": rss_peak / 1024.0, "peak_rss_before_steps_mb": rss_before / 1024.0, **loader}
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from dipp_til.evaluation.tables import write_table
 from dipp_til.experiments.figures import write_step_curves
-from dipp_til.experiments.grid import EXPERIMENTS, QUICK_STEP_GRID, STEP_GRID, build_cells
+from dipp_til.experiments.grid import EXPERIMENTS, QUICK_STEP_GRID, STEP_CURVES, STEP_GRID, build_cells
 from dipp_til.experiments.runner import ExperimentSettings, averaged_rows, run_cells
 
 log = logging.getLogger("dipp_til.experiments")

@@ -121,18 +121,10 @@ def load_checkpoint(path: str | os.PathLike, cost_terms: Sequence[str] | None = 
 
 
 def _check_terms(saved: list[str], current: list[str], path: Path) -> None:
+    from dipp_til.planning import check_term_names  # the planner's own rule (imports theseus lazily)
+
     try:
-        from dipp_til.planning import check_term_names  # the planner's own rule, when available
-    except ImportError:
-        check_term_names = None
-    if check_term_names is not None:
-        try:
-            check_term_names(saved, current)
-        except ValueError as exc:
-            raise CheckpointError(f"{path}: {exc}") from exc
-        return
-    if saved != current:
-        raise CheckpointError(
-            f"{path} was saved with cost terms {saved} but the planner has {current}; "
-            f"missing {sorted(set(saved) - set(current))}, new {sorted(set(current) - set(saved))}. "
-            "Build the planner with the checkpoint's term list or retrain.")
+        check_term_names(saved, current)
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: {exc}. Build the planner with the checkpoint's term list "
+                              "or retrain.") from exc

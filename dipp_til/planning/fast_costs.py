@@ -15,6 +15,7 @@ import torch
 from dipp_til.planning.costs.base import LinearControlTerm, RolloutTerm
 from dipp_til.planning.jacobians import RolloutLinearization
 from dipp_til.planning.kinematics import bicycle_rollout
+from dipp_til.planning.names import CURRENT_STATE
 
 
 class LinearControlCost(th.CostFunction):
@@ -43,7 +44,9 @@ class LinearControlCost(th.CostFunction):
         self._matrix = self._matrix.to(*args, **kwargs)
 
     def _copy_impl(self, new_name: str | None = None) -> LinearControlCost:
-        return LinearControlCost(self.term, self.controls.copy(), self.weight.copy(), name=new_name or self.name)
+        return LinearControlCost(
+            self.term, self.controls.copy(), self.weight.copy(), name=new_name or self.name
+        )
 
 
 class RolloutCost(th.CostFunction):
@@ -88,12 +91,13 @@ class RolloutCost(th.CostFunction):
     def error(self) -> torch.Tensor:
         u = self.controls.tensor
         aux = self._aux()
-        return self.term.traj_residual(bicycle_rollout(u.view(u.shape[0], -1, 2), aux["current_state"][..., 0, :]),
-                                       aux)
+        return self.term.traj_residual(
+            bicycle_rollout(u.view(u.shape[0], -1, 2), aux[CURRENT_STATE][..., 0, :]), aux
+        )
 
     def jacobians(self) -> tuple[list[torch.Tensor], torch.Tensor]:
         aux = self._aux()
-        traj, jac = self.linearization.get(self.controls.tensor, aux["current_state"])
+        traj, jac = self.linearization.get(self.controls.tensor, aux[CURRENT_STATE])
         r, steps, grad = self.term.traj_residual_grad(traj, aux)
         rows = jac[:, steps]  # (B, E, 5, 2T)
         return [torch.einsum("bec,becn->ben", grad, rows)], r
@@ -103,5 +107,11 @@ class RolloutCost(th.CostFunction):
 
     def _copy_impl(self, new_name: str | None = None) -> RolloutCost:
         aux = {n: getattr(self, f"aux_{i}").copy() for i, n in enumerate(self._aux_names)}
-        return RolloutCost(self.term, self.controls.copy(), aux, self.weight.copy(), RolloutLinearization(),
-                           name=new_name or self.name)
+        return RolloutCost(
+            self.term,
+            self.controls.copy(),
+            aux,
+            self.weight.copy(),
+            RolloutLinearization(),
+            name=new_name or self.name,
+        )

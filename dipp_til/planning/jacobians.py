@@ -1,4 +1,4 @@
-"""Analytic Jacobian of the bicycle rollout (kinematics.py) w.r.t. the controls, and a per-linearisation cache.
+"""Analytic Jacobian of the bicycle rollout (kinematics.py) w.r.t. the controls; a per-linearisation cache.
 
 With clipped controls a_k, δ_k (clip masks m^a_k, m^δ_k), pre-speed p_t = v0 + dt·Σ_{k≤t} a_k,
 v_t = max(0, p_t) (mask m^v_t = [p_t ≥ 0]), ω_t = v_t·tan δ_t / L:
@@ -64,10 +64,17 @@ class RolloutLinearization:
         self._value: tuple[torch.Tensor, torch.Tensor] | None = None
         self.computations = 0
 
-    def get(self, controls_flat: torch.Tensor, current_state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def get(
+        self, controls_flat: torch.Tensor, current_state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """controls (B, 2T), current_state (B, 11, 8) → (traj (B, T, 4), J (B, T, 5, 2T))."""
-        key = (controls_flat, controls_flat._version, current_state, current_state._version,
-               torch.is_grad_enabled())
+        key = (
+            controls_flat,
+            controls_flat._version,
+            current_state,
+            current_state._version,
+            torch.is_grad_enabled(),
+        )
         if self._key is None or not _same_key(self._key, key):
             controls = controls_flat.view(controls_flat.shape[0], -1, 2)
             ego = current_state[..., 0, :]
@@ -83,4 +90,6 @@ class RolloutLinearization:
 
 
 def _same_key(old: tuple, new: tuple) -> bool:
-    return old[0] is new[0] and old[1] == new[1] and old[2] is new[2] and old[3] == new[3] and old[4] == new[4]
+    return (
+        old[0] is new[0] and old[1] == new[1] and old[2] is new[2] and old[3] == new[3] and old[4] == new[4]
+    )

@@ -54,4 +54,6 @@ def rollout_to_states(traj: torch.Tensor) -> torch.Tensor:
     """(..., T, 4) [x, y, θ, v] → (..., T, 5) [x, y, θ, vx, vy] (the ground-truth column layout)."""
     v = traj[..., 3]
     theta = traj[..., 2]
-    return torch.stack([traj[..., 0], traj[..., 1], theta, v * torch.cos(theta), v * torch.sin(theta)], dim=-1)
+    return torch.stack(
+        [traj[..., 0], traj[..., 1], theta, v * torch.cos(theta), v * torch.sin(theta)], dim=-1
+    )

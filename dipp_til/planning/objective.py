@@ -15,16 +15,15 @@ import torch
 from dipp_til.planning.costs.base import Aux, CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.fast_costs import LinearControlCost, RolloutCost
 from dipp_til.planning.jacobians import RolloutLinearization
+from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, PREDICTIONS, REF_LINE
 from dipp_til.types import FUTURE_LEN, NUM_AGENTS, NUM_NEIGHBORS, REF_LINE_LEN
 
-CONTROLS = "control_variables"
-PREDICTIONS = "predictions"
-REF_LINE = "ref_line_info"
-CURRENT_STATE = "current_state"
-AUX_NAMES = (PREDICTIONS, REF_LINE, CURRENT_STATE)
 # Per-sample shapes of the auxiliaries (batch dimension excluded).
-AUX_SHAPES = {PREDICTIONS: (NUM_NEIGHBORS, FUTURE_LEN, 3), REF_LINE: (REF_LINE_LEN, 5),
-              CURRENT_STATE: (NUM_AGENTS, 8)}
+AUX_SHAPES = {
+    PREDICTIONS: (NUM_NEIGHBORS, FUTURE_LEN, 3),
+    REF_LINE: (REF_LINE_LEN, 5),
+    CURRENT_STATE: (NUM_AGENTS, 8),
+}
 
 
 def weight_name(term: CostTerm) -> str:
@@ -40,7 +39,9 @@ def check_terms(terms: Sequence[CostTerm]) -> None:
     for t in terms:
         unknown = set(t.aux_names) - set(AUX_NAMES)
         if unknown:
-            raise ValueError(f"term {t.name!r} reads unknown auxiliaries {sorted(unknown)}; valid: {AUX_NAMES}")
+            raise ValueError(
+                f"term {t.name!r} reads unknown auxiliaries {sorted(unknown)}; valid: {AUX_NAMES}"
+            )
         if isinstance(t, RolloutTerm) and CURRENT_STATE not in t.aux_names:
             raise ValueError(f"rollout term {t.name!r} must list {CURRENT_STATE!r} in aux_names")
 
@@ -68,8 +69,15 @@ def _autodiff_cost(term, controls, aux_vars, weight, mode) -> th.AutoDiffCostFun
         aux: Aux = {n: v.tensor for n, v in zip(aux_names, aux_vars)}
         return term.residual(u.view(u.shape[0], -1, 2), aux)
 
-    return th.AutoDiffCostFunction([controls], err_fn, term.error_dim, weight, list(aux_vars.values()),
-                                   name=term.name, autograd_mode=mode)
+    return th.AutoDiffCostFunction(
+        [controls],
+        err_fn,
+        term.error_dim,
+        weight,
+        list(aux_vars.values()),
+        name=term.name,
+        autograd_mode=mode,
+    )
 
 
 def build_objective(

@@ -42,15 +42,21 @@ def term_signature(terms: Sequence[CostTerm]) -> list[str]:
 def check_term_names(saved: Sequence[str], current: Sequence[str]) -> None:
     """Raise ValueError if a checkpoint's term list differs from the current one (names and order)."""
     if list(saved) != list(current):
-        raise ValueError(f"checkpoint was saved with cost terms {list(saved)} but the planner has "
-                         f"{list(current)}; weights are per term and in term order, so they cannot be reused")
+        raise ValueError(
+            f"checkpoint was saved with cost terms {list(saved)} but the planner has "
+            f"{list(current)}; weights are per term and in term order, so they cannot be reused"
+        )
 
 
 class MotionPlanner(nn.Module):
     """Differentiable planner. terms: list of cost-term objects (default: the nine of SPEC §7)."""
 
-    def __init__(self, terms: Sequence[CostTerm] | None = None, config: PlannerConfig = PlannerConfig(),
-                 mode: str = "train"):
+    def __init__(
+        self,
+        terms: Sequence[CostTerm] | None = None,
+        config: PlannerConfig = PlannerConfig(),
+        mode: str = "train",
+    ):
         super().__init__()
         if mode not in ("train", "test"):
             raise ValueError(f"mode must be 'train' or 'test', got {mode!r}")
@@ -93,23 +99,40 @@ class MotionPlanner(nn.Module):
                 **kwargs,
             )
             layer = th.TheseusLayer(optimizer, vectorize=False).to(device)
-            log.debug("built %s planner (%s) with terms %s, analytic %s", self.mode, cfg.jacobians,
-                      self.term_names, built.analytic)
+            log.debug(
+                "built %s planner (%s) with terms %s, analytic %s",
+                self.mode,
+                cfg.jacobians,
+                self.term_names,
+                built.analytic,
+            )
             self._built[key] = (built, layer)
         return self._built[key]
 
-    def forward(self, init_controls: torch.Tensor, predictions: torch.Tensor, ref_line: torch.Tensor,
-                current_state: torch.Tensor, weights: torch.Tensor) -> PlannerOutput:
+    def forward(
+        self,
+        init_controls: torch.Tensor,
+        predictions: torch.Tensor,
+        ref_line: torch.Tensor,
+        current_state: torch.Tensor,
+        weights: torch.Tensor,
+    ) -> PlannerOutput:
         """init_controls (B, 50, 2) [m/s², rad]; predictions (B, 10, 50, 3) neighbour x, y, θ;
         ref_line (B, 1200, 5); current_state (B, 11, 8); weights (1|B, K) in term order."""
         if weights.ndim != 2 or weights.shape[-1] != self.num_terms:
-            raise ValueError(f"weights must be (1|B, {self.num_terms}) for terms {self.term_names}, "
-                             f"got {tuple(weights.shape)}")
+            raise ValueError(
+                f"weights must be (1|B, {self.num_terms}) for terms {self.term_names}, "
+                f"got {tuple(weights.shape)}"
+            )
         if init_controls.ndim != 3 or init_controls.shape[1:] != (FUTURE_LEN, 2):
             raise ValueError(f"init_controls must be (B, {FUTURE_LEN}, 2), got {tuple(init_controls.shape)}")
-        inputs = {CONTROLS: init_controls.reshape(init_controls.shape[0], -1),
-                  PREDICTIONS: predictions, REF_LINE: ref_line, CURRENT_STATE: current_state}
-        inputs.update({weight_name(t): weights[:, k:k + 1] for k, t in enumerate(self.terms)})
+        inputs = {
+            CONTROLS: init_controls.reshape(init_controls.shape[0], -1),
+            PREDICTIONS: predictions,
+            REF_LINE: ref_line,
+            CURRENT_STATE: current_state,
+        }
+        inputs.update({weight_name(t): weights[:, k : k + 1] for k, t in enumerate(self.terms)})
         return self.solve(inputs)
 
     def solve(self, inputs: Mapping[str, torch.Tensor]) -> PlannerOutput:
@@ -122,7 +145,9 @@ class MotionPlanner(nn.Module):
         unknown = sorted(set(inputs) - known)
         missing = sorted(set(built.input_names) - set(inputs))
         if unknown or missing:
-            raise ValueError(f"planner inputs: unknown {unknown}, missing {missing}; expected {built.input_names}")
+            raise ValueError(
+                f"planner inputs: unknown {unknown}, missing {missing}; expected {built.input_names}"
+            )
         feed = {n: inputs[n] for n in built.input_names}
         self._check_shapes(feed)
         kwargs = {"backward_mode": "unroll", "track_best_solution": self.mode == "test"}
@@ -139,13 +164,14 @@ class MotionPlanner(nn.Module):
         traj = bicycle_rollout(controls, feed[CURRENT_STATE][:, 0]) if CURRENT_STATE in feed else None
         return PlannerOutput(controls=controls, trajectory=traj, cost=cost, info=info)
 
-    def objective_cost(self, controls: torch.Tensor, aux: Mapping[str, torch.Tensor],
-                       weights: torch.Tensor) -> torch.Tensor:
+    def objective_cost(
+        self, controls: torch.Tensor, aux: Mapping[str, torch.Tensor], weights: torch.Tensor
+    ) -> torch.Tensor:
         """Σ_k ||w_k · r_k(controls)||² → (B,), differentiable w.r.t. controls, weights and aux."""
         total = 0.0
         for k, term in enumerate(self.terms):
             r = term.residual(controls, aux)
-            total = total + ((weights[:, k:k + 1] * r) ** 2).sum(dim=-1)
+            total = total + ((weights[:, k : k + 1] * r) ** 2).sum(dim=-1)
         return total  # type: ignore[return-value]
 
     def plan_cost(self, output: PlannerOutput) -> torch.Tensor:
@@ -157,4 +183,6 @@ class MotionPlanner(nn.Module):
         batch = feed[CONTROLS].shape[0]
         for name, shape in AUX_SHAPES.items():
             if name in feed and (feed[name].shape[1:] != shape or feed[name].shape[0] not in (1, batch)):
-                raise ValueError(f"{name} must be (B, {', '.join(map(str, shape))}), got {tuple(feed[name].shape)}")
+                raise ValueError(
+                    f"{name} must be (B, {', '.join(map(str, shape))}), got {tuple(feed[name].shape)}"
+                )

@@ -66,8 +66,11 @@ def red_light_stop(ref_line: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     is_red = (ref_line[..., RefCol.INFO] == RED_LIGHT) & (idx >= start)
     first = torch.where(is_red, idx, torch.full_like(idx, rows)).amin(dim=-1)
     has_stop = first < rows
-    dist = torch.where(has_stop, (first - start[..., 0]).to(ref_line.dtype) * REF_LINE_SPACING,
-                       torch.zeros_like(first, dtype=ref_line.dtype))
+    dist = torch.where(
+        has_stop,
+        (first - start[..., 0]).to(ref_line.dtype) * REF_LINE_SPACING,
+        torch.zeros_like(first, dtype=ref_line.dtype),
+    )
     return dist, has_stop
 
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import torch
 
 from dipp_til.planning.costs.safety import safety_residual
-from dipp_til.planning.reference import nearest_distance, speed_limit
+from dipp_til.planning.reference import gather_rows, speed_limit
 from dipp_til.types import DT, GTCol
 
 FEATURE_NAMES: tuple[str, ...] = ("acc_x", "acc_y", "jerk_x", "jerk_y", "speed_gap", "ref_offset", "safety")
@@ -43,6 +43,18 @@ FEATURE_STEPS = 47  # leading values of each series that enter the sums
 SAFETY_STEPS: tuple[int, ...] = (0, 2, 5, 9, 14, 19, 24, 29, 39, 46)
 ACC_CLAMP = (-200.0, 200.0)  # m/s²
 JERK_CLAMP = (-4000.0, 2000.0)  # m/s³
+
+
+def ref_distance(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
+    """Distance (B, K) m from points (B, K, 2) to the nearest ref-line row (B, R, 5).
+
+    Same value and gradient as `reference.nearest_distance`; the nearest row is found without grad
+    (cdist), so the backward pass does not hold the (B, K, R) distance matrix.
+    """
+    with torch.no_grad():
+        idx = torch.cdist(points.detach(), ref_line[..., :2].detach()).argmin(dim=-1)
+    nearest = gather_rows(ref_line, idx)[..., :2]
+    return torch.sqrt(((points - nearest) ** 2).sum(dim=-1) + 1e-12)
 
 
 def raw_feature_sums(
@@ -65,7 +77,7 @@ def raw_feature_sums(
     jerk = jerk.clamp(*JERK_CLAMP).sum(dim=1)
     speed = torch.hypot(vx[:, :k], vy[:, :k])
     gap = (speed_limit(ref_line)[:, None] - speed).abs().mean(dim=-1)
-    offset = nearest_distance(states[:, :k, :2], ref_line).sum(dim=-1)
+    offset = ref_distance(states[:, :k, :2], ref_line).sum(dim=-1)
     safety = safety_residual(states, neighbor_future, current_state, ref_line, SAFETY_STEPS).sum(dim=-1)
     return torch.stack([acc[:, 0], acc[:, 1], jerk[:, 0], jerk[:, 1], gap, offset, safety], dim=-1)
 

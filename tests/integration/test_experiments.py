@@ -64,27 +64,24 @@ def _argv(root: Path, experiment: str, *extra: str) -> list[str]:
 
 
 def test_table_rows_are_resumable(data, monkeypatch):
-    rows = ["NN: None", "NN: NN / TIL", "NN&CF: CF / Human"]
+    rows = ["NN: None", "NN&CF: CF / Human"]
     assert main(_argv(data, "table", "--rows", *rows)) == 0
     out = data / "runs" / "table"
-    lines = (out / "cells.jsonl").read_text().splitlines()
-    assert len(lines) == 3  # one untrained cell each for the two "None"-type rows, user 1 for NN / TIL
-    records = [json.loads(line) for line in lines]
-    trained = next(r for r in records if r["row"]["label"] == "NN / TIL")
-    assert trained["command"].startswith("python finetune_til.py") and "--method til" in trained["command"]
-    assert all(Path(p).is_file() for p in trained["checkpoints"])
+    records = [json.loads(line) for line in (out / "cells.jsonl").read_text().splitlines()]
+    assert len(records) == 2  # untrained rows: one cell each (user 0, compared with every user)
+    assert all(r["command"] == "" and r["checkpoints"] == [str(data / "pre.pth")] for r in records)
     table = (out / "table.md").read_text()
-    assert table.count("| ours |") == 3 and table.count("| paper |") == 3
+    assert table.count("| ours |") == 2 and table.count("| paper |") == 2
     got = list(csv.DictReader((out / "table.csv").open()))
-    assert [r["label"] for r in got] == ["None", "NN / TIL", "CF / Human"]
-    assert float(got[2]["paper_collision"]) == 1.94
+    assert [r["label"] for r in got] == ["None", "CF / Human"]
+    assert float(got[1]["paper_collision"]) == 1.94 and got[1]["structure"] == "NN&CF"
 
     def fail(*_a, **_k):
         raise AssertionError("a finished cell was run again")
 
     monkeypatch.setattr(runner, "run_cell", fail)
     assert main(_argv(data, "table", "--rows", *rows)) == 0
-    assert len((out / "cells.jsonl").read_text().splitlines()) == 3
+    assert len((out / "cells.jsonl").read_text().splitlines()) == 2
 
 
 def test_step_curves_figure(data):
@@ -94,6 +91,10 @@ def test_step_curves_figure(data):
     pts = list(csv.DictReader((out / "steps.csv").open()))
     assert [(p["curve"], p["steps"]) for p in pts] == [("(NN)/NN", "0"), ("(NN)/NN", "1")]
     assert all(float(p["style_error_out"]) >= 0 for p in pts)
+    records = [json.loads(line) for line in (out / "cells.jsonl").read_text().splitlines()]
+    trained = next(r for r in records if r["row"]["x"] == 1)
+    assert trained["command"].startswith("python finetune_til.py") and "--method til" in trained["command"]
+    assert "--steps 1" in trained["command"] and all(Path(p).is_file() for p in trained["checkpoints"])
 
 
 def test_bad_rows_exit_2(data):

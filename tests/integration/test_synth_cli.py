@@ -20,7 +20,15 @@ KINDS = {"lane", "road_line", "road_edge", "stop_sign", "crosswalk", "speed_bump
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
     one, two = tmp_path_factory.mktemp("w1"), tmp_path_factory.mktemp("w2")
-    args = ["--scenarios", str(N), "--seed", str(SEED), "--scenarios_per_file", str(PER_FILE), "--no-progress"]
+    args = [
+        "--scenarios",
+        str(N),
+        "--seed",
+        str(SEED),
+        "--scenarios_per_file",
+        str(PER_FILE),
+        "--no-progress",
+    ]
     assert main(["--out", str(one), "--workers", "1", *args]) == 0
     assert main(["--out", str(two), "--workers", "2", *args]) == 0
     return one, two
@@ -57,7 +65,9 @@ def test_womd_scenario_content(scenarios):
         lanes = {f.id: f.lane for f in sc.map_features if f.WhichOneof("feature_data") == "lane"}
         for lane in lanes.values():
             assert set(lane.exit_lanes) <= lanes.keys() and set(lane.entry_lanes) <= lanes.keys()
-            assert all(b.boundary_feature_id in ids for b in list(lane.left_boundaries) + list(lane.right_boundaries))
+            assert all(
+                b.boundary_feature_id in ids for b in list(lane.left_boundaries) + list(lane.right_boundaries)
+            )
         assert len({lane.speed_limit_mph for lane in lanes.values()}) >= 2
         sdc = sc.tracks[sc.sdc_track_index]
         assert sdc.object_type == 1 and all(s.valid for s in sdc.states)

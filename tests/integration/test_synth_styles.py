@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from dipp_til.data.synth import generate
-from dipp_til.data.synth.routes import DS
 from dipp_til.data.synth.sim import DT
 from dipp_til.data.synth.styles import PROFILE_NAMES
 
@@ -18,14 +17,19 @@ CORNER_CURVATURE = 0.03  # 1/m
 
 
 def ego_metrics(sc) -> dict[str, float]:
-    """Cruise speed / limit (90th percentile), peak longitudinal acceleration [m/s²], cornering speed [m/s]."""
+    """Cruise speed / limit (90th percentile), peak longitudinal acceleration [m/s²], cornering
+    speed [m/s]."""
     r, route = sc.result, sc.agents[0].route
     speed = np.linalg.norm(r.vel[0], axis=1)
     idx = np.linalg.norm(route.points[None] - r.xy[0][:, None], axis=2).argmin(axis=1)
     corner = route.curvature[idx] > CORNER_CURVATURE
-    return {"speed_ratio": float(np.percentile(speed / route.limit[idx], 90)),
-            "peak_accel": float((np.diff(speed) / DT).max()),
-            "corner_speed": float(speed[corner & (speed > 0.5)].mean()) if (corner & (speed > 0.5)).any() else np.nan}
+    return {
+        "speed_ratio": float(np.percentile(speed / route.limit[idx], 90)),
+        "peak_accel": float((np.diff(speed) / DT).max()),
+        "corner_speed": float(speed[corner & (speed > 0.5)].mean())
+        if (corner & (speed > 0.5)).any()
+        else np.nan,
+    }
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +56,11 @@ def test_forcing_a_profile_changes_only_the_ego_style():
 def test_profiles_are_ordered_and_separated(metrics, metric):
     means = {p: float(np.nanmean(metrics[p][metric])) for p in PROFILE_NAMES}
     cautious, moderate, assertive = (means[p] for p in ("cautious", "moderate", "assertive"))
-    report = (f"{metric}: cautious {cautious:.3f}, moderate {moderate:.3f}, assertive {assertive:.3f}; "
-              f"moderate/cautious {moderate / cautious - 1:+.0%}, assertive/moderate {assertive / moderate - 1:+.0%}")
+    report = (
+        f"{metric}: cautious {cautious:.3f}, moderate {moderate:.3f}, assertive {assertive:.3f}; "
+        f"moderate/cautious {moderate / cautious - 1:+.0%}, "
+        f"assertive/moderate {assertive / moderate - 1:+.0%}"
+    )
     LOG.info(report)
     print(report)
     assert cautious < moderate < assertive, report

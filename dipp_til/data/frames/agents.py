@@ -111,22 +111,25 @@ def future(tracks: Tracks, agents: np.ndarray, t: int, cfg: DataConfig) -> np.nd
 
 
 def impute(traj: np.ndarray) -> np.ndarray:
-    """Fill steps with x == 0 (absent) backwards from the next present step (copy of (H, ≥5) rows).
+    """Fill steps with x == 0 (absent) backwards from the next present step (copy of (..., H, ≥5) rows).
 
     Velocity and heading are copied from the next present step k; position = x_k − (k − i)·v_k·dt, i.e.
     DIPP's recursive "next position − velocity·0.1". Steps after the last present step stay zero.
+    Leading dimensions are independent tracks (vectorised; no loop over tracks or steps).
     """
     out = np.array(traj, dtype=np.float64)
-    present = out[:, 0] != 0
-    if present.all() or not present.any():
-        return out
-    h = len(out)
+    present = out[..., 0] != 0
+    h = out.shape[-2]
     idx = np.where(present, np.arange(h), h)
-    nxt = np.minimum.accumulate(idx[::-1])[::-1]  # next present step at or after i (h if none)
+    nxt = np.flip(np.minimum.accumulate(np.flip(idx, -1), axis=-1), -1)  # next present step ≥ i (h: none)
     fill = ~present & (nxt < h)
+    if not fill.any():
+        return out
+    *lead, step = np.nonzero(fill)
     k = nxt[fill]
-    lag = (k - np.flatnonzero(fill)) * DT
-    out[fill, 2:5] = out[k, 2:5]
-    out[fill, 0] = out[k, 0] - lag * out[k, 3]
-    out[fill, 1] = out[k, 1] - lag * out[k, 4]
+    lag = (k - step) * DT
+    src = out[(*lead, k)]  # (F, ≥5) rows of the next present steps
+    out[(*lead, step, slice(2, 5))] = src[:, 2:5]
+    out[(*lead, step, 0)] = src[:, 0] - lag * src[:, 3]
+    out[(*lead, step, 1)] = src[:, 1] - lag * src[:, 4]
     return out

@@ -129,8 +129,7 @@ def _normalise(ego, neighbors, lanes, cws, ref_line, gt, pose, num_nbrs: int) ->
     """Everything into the ego frame at `pose` (upstream_reference §2.2, normalisation); float32."""
     center, angle = pose[:2], float(pose[2])
     ego = geo.normalise_agents(ego, center, angle)
-    for i in range(num_nbrs):
-        neighbors[i, :, :5] = impute(neighbors[i, :, :5])
+    neighbors[:num_nbrs, :, :5] = impute(neighbors[:num_nbrs, :, :5])
     neighbors[:num_nbrs] = geo.normalise_agents(neighbors[:num_nbrs], center, angle)
     gt[: 1 + num_nbrs] = geo.normalise_agents(gt[: 1 + num_nbrs], center, angle)
     arrays = {

@@ -74,6 +74,7 @@ def _build_arm(rm: RoadMap, p: LayoutParams, i: int, stop_r: float) -> Arm:
     center = geo.bent_centerline(np.zeros(2), p.angles[i], stop_r, p.lengths[i], p.bend_at[i], p.bend_curv[i])
     arm = Arm(i, stop_r, center, road.median / 2 + road.lanes * road.width)
     j = _split_index(center, stop_r, p.side_at if i == p.side_arm else p.split_at[i])
+
     def parts(w: float) -> tuple[np.ndarray, np.ndarray]:  # offset first, then split: shared end points
         off = geo.offset(center, w)
         return off[: j + 1], off[j:]
@@ -119,7 +120,9 @@ def _arm_lines(rm: RoadMap, arm: Arm, road, parts) -> None:
             bound(arm.outbound[0][seg], yellow, "left")
     if road.median > 0:
         for sign, lanes in ((1, arm.inbound), (-1, arm.outbound)):
-            edge = rm.add_line(geo.resample(geo.offset(arm.center, sign * road.median / 2)), EDGE_MEDIAN, edge=True)
+            edge = rm.add_line(
+                geo.resample(geo.offset(arm.center, sign * road.median / 2)), EDGE_MEDIAN, edge=True
+            )
             for lane in lanes[0]:
                 bound(lane, edge, "left")
 
@@ -195,18 +198,26 @@ def build_scene(p: LayoutParams) -> Scene:
 
     rm = RoadMap()
     widest = max(r.median / 2 + r.lanes * r.width for r in p.roads)
-    stop_r = 1.3 * widest + p.crosswalk_width + 2.5
+    nominal = p.angles[0] + np.arange(4) * np.pi / 2
+    skew = float(np.abs(geo.wrap(np.asarray(p.angles) - nominal)).max())
+    stop_r = 1.3 * widest + p.crosswalk_width + 2.5 + 15.0 * skew  # skewed arms need a larger junction
     arms = [_build_arm(rm, p, i, stop_r) for i in range(4)]
     moves = _junction(rm, p, arms)
     pieces = _edges(rm, p, arms)
     for arm in arms:
         u = arm.stop_r - 1.0 - p.crosswalk_width / 2
-        poly = geo.rect_polygon(u * geo.unit(p.angles[arm.index]), p.angles[arm.index], p.crosswalk_width,
-                                2 * arm.half_width + 2.0)
+        poly = geo.rect_polygon(
+            u * geo.unit(p.angles[arm.index]),
+            p.angles[arm.index],
+            p.crosswalk_width,
+            2 * arm.half_width + 2.0,
+        )
         arm.crosswalk = rm.add_area(poly, "crosswalk")
     side_routes, side_stop = build_side_street(rm, p, arms, pieces, moves)
     bump_arm = arms[p.bump_arm]
     idx = _split_index(bump_arm.center, bump_arm.stop_r, p.bump_at)
     heading = geo.headings(bump_arm.center)[idx]
-    bump = rm.add_area(geo.rect_polygon(bump_arm.center[idx], heading, 0.9, 2 * bump_arm.half_width), "speed_bump")
+    bump = rm.add_area(
+        geo.rect_polygon(bump_arm.center[idx], heading, 0.9, 2 * bump_arm.half_width), "speed_bump"
+    )
     return Scene(p, rm, arms, moves, side_routes, side_stop, bump)

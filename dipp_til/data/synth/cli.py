@@ -38,23 +38,39 @@ def _write_shard(job: tuple[str, int, int, int, int, float]) -> list[dict]:
     for i in range(start, stop):
         sc = generate(seed, i, duration)
         protos.append(to_proto(sc))
-        entries.append({
-            "index": i, "scenario_id": sc.scenario_id, "file": Path(path).name,
-            "template": sc.scene.params.template, "ego_profile": sc.ego_profile, "ego_move": sc.ego_move,
-            "situation": sc.situation, "ego_style": dataclasses.asdict(sc.ego_style),
-        })
+        entries.append(
+            {
+                "index": i,
+                "scenario_id": sc.scenario_id,
+                "file": Path(path).name,
+                "template": sc.scene.params.template,
+                "ego_profile": sc.ego_profile,
+                "ego_move": sc.ego_move,
+                "situation": sc.situation,
+                "ego_style": dataclasses.asdict(sc.ego_style),
+            }
+        )
     write_scenarios(path, protos)
     return entries
 
 
-def write_dataset(out: str | os.PathLike, scenarios: int, seed: int, duration: float = 20.0,
-                  workers: int = 1, per_file: int = 10, progress: bool = True) -> list[Path]:
+def write_dataset(
+    out: str | os.PathLike,
+    scenarios: int,
+    seed: int,
+    duration: float = 20.0,
+    workers: int = 1,
+    per_file: int = 10,
+    progress: bool = True,
+) -> list[Path]:
     """Write `scenarios` scenarios in shards of `per_file`; returns the shard paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     n = math.ceil(scenarios / per_file)
-    jobs = [(str(out / shard_name(k, n)), seed, k * per_file, min((k + 1) * per_file, scenarios), k, duration)
-            for k in range(n)]
+    jobs = [
+        (str(out / shard_name(k, n)), seed, k * per_file, min((k + 1) * per_file, scenarios), k, duration)
+        for k in range(n)
+    ]
     entries: list[dict] = []
     bar = tqdm(total=scenarios, desc="synth", unit="scenario", disable=not progress)
     if workers > 1:
@@ -68,7 +84,13 @@ def write_dataset(out: str | os.PathLike, scenarios: int, seed: int, duration: f
             entries += part
             bar.update(len(part))
     bar.close()
-    meta = {"seed": seed, "scenarios": scenarios, "duration": duration, "per_file": per_file, "entries": entries}
+    meta = {
+        "seed": seed,
+        "scenarios": scenarios,
+        "duration": duration,
+        "per_file": per_file,
+        "entries": entries,
+    }
     (out / MANIFEST).write_text(json.dumps(meta, indent=1, sort_keys=True))
     LOG.info("wrote %d scenarios in %d files to %s", scenarios, n, out)
     return [Path(j[0]) for j in jobs]
@@ -99,6 +121,13 @@ def main(argv: list[str] | None = None) -> int:
     if not 9.0 <= args.duration <= 30.0:
         build_parser().error(f"--duration must be in [9, 30] s, got {args.duration}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    write_dataset(args.out, args.scenarios, args.seed, args.duration, args.workers, args.scenarios_per_file,
-                  args.progress)
+    write_dataset(
+        args.out,
+        args.scenarios,
+        args.seed,
+        args.duration,
+        args.workers,
+        args.scenarios_per_file,
+        args.progress,
+    )
     return 0

@@ -41,13 +41,22 @@ def _points(field, pts: np.ndarray, z: float) -> None:
 
 
 def _boundary(msg, b: Boundary) -> None:
-    msg.add(lane_start_index=b.start, lane_end_index=b.end, boundary_feature_id=b.feature_id,
-            boundary_type=b.line_type)
+    msg.add(
+        lane_start_index=b.start,
+        lane_end_index=b.end,
+        boundary_feature_id=b.feature_id,
+        boundary_type=b.line_type,
+    )
 
 
 def _neighbor(field, n: Neighbor) -> None:
-    msg = field.add(feature_id=n.feature_id, self_start_index=n.self_start, self_end_index=n.self_end,
-                    neighbor_start_index=n.neighbor_start, neighbor_end_index=n.neighbor_end)
+    msg = field.add(
+        feature_id=n.feature_id,
+        self_start_index=n.self_start,
+        self_end_index=n.self_end,
+        neighbor_start_index=n.neighbor_start,
+        neighbor_end_index=n.neighbor_end,
+    )
     for b in n.boundaries:
         _boundary(msg.boundaries, b)
 
@@ -108,8 +117,18 @@ def _track(scenario, track_id, obj_type, size, xy, heading, vel, valid, z) -> No
     length, width, height = (float(x) for x in size)
     for (x, y), h, (vx, vy), ok in zip(xy.tolist(), heading.tolist(), vel.tolist(), valid.tolist()):
         if ok:
-            track.states.add(center_x=x, center_y=y, center_z=z + height / 2, length=length, width=width,
-                             height=height, heading=h, velocity_x=vx, velocity_y=vy, valid=True)
+            track.states.add(
+                center_x=x,
+                center_y=y,
+                center_z=z + height / 2,
+                length=length,
+                width=width,
+                height=height,
+                heading=h,
+                velocity_x=vx,
+                velocity_y=vy,
+                valid=True,
+            )
         else:
             track.states.add(valid=False)
 
@@ -158,8 +177,16 @@ def to_proto(sc: SynthScenario) -> schema.Scenario:
         vel = peds.obstacles.vel[j, warm:]
         heading = _ped_heading(vel, float(rng.uniform(-np.pi, np.pi))) + tf.angle
         heading = (heading + np.pi) % (2 * np.pi) - np.pi
-        rows.append((int(ObjectType.PEDESTRIAN), peds.sizes[j], tf.xy(peds.obstacles.xy[j, warm:]), heading,
-                     tf.vec(vel), sc.ped_valid[j]))
+        rows.append(
+            (
+                int(ObjectType.PEDESTRIAN),
+                peds.sizes[j],
+                tf.xy(peds.obstacles.xy[j, warm:]),
+                heading,
+                tf.vec(vel),
+                sc.ped_valid[j],
+            )
+        )
     for k in np.argsort(order):
         _track(scenario, int(ids[k]), *rows[k], tf.z)
     scenario.sdc_track_index = int(order[0])

@@ -26,8 +26,15 @@ def _map(ax, sc: SynthScenario) -> None:
     for lane in rm.lanes.values():
         ax.plot(*lane.points.T, color="0.75", lw=0.5, zorder=1)
     for line in rm.lines.values():
-        style = dict(color="k", lw=0.9) if line.edge else dict(
-            color="gold" if line.line_type >= 4 else "0.55", lw=0.7, ls="-" if line.line_type != 1 else "--")
+        style = (
+            dict(color="k", lw=0.9)
+            if line.edge
+            else dict(
+                color="gold" if line.line_type >= 4 else "0.55",
+                lw=0.7,
+                ls="-" if line.line_type != 1 else "--",
+            )
+        )
         ax.plot(*line.points.T, zorder=2, **style)
     for area in rm.areas.values():
         poly = np.vstack([area.polygon, area.polygon[:1]])
@@ -72,7 +79,9 @@ def draw(ax, sc: SynthScenario) -> None:
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    ax.set_title(f"{sc.scene.params.template}: ego {sc.ego_profile}, {sc.ego_move}, {sc.situation}", fontsize=9)
+    ax.set_title(
+        f"{sc.scene.params.template}: ego {sc.ego_profile}, {sc.ego_move}, {sc.situation}", fontsize=9
+    )
 
 
 def find_examples(seed: int, per_template: int = 1, limit: int = 200) -> list[SynthScenario]:

@@ -81,7 +81,13 @@ def pedestrians(scene: Scene, plan: SignalPlan, rng: np.random.Generator, times:
     xy = np.stack([t[0] for t in tracks])
     valid = np.stack([t[1] for t in tracks])
     vel = np.gradient(xy, DT, axis=1)
-    sizes = np.stack([rng.uniform(0.5, 0.9, len(tracks)), rng.uniform(0.5, 0.9, len(tracks)),
-                      rng.uniform(1.5, 1.9, len(tracks))], axis=1)
+    sizes = np.stack(
+        [
+            rng.uniform(0.5, 0.9, len(tracks)),
+            rng.uniform(0.5, 0.9, len(tracks)),
+            rng.uniform(1.5, 1.9, len(tracks)),
+        ],
+        axis=1,
+    )
     on_road = np.stack([t[2] for t in tracks])
     return PedestrianSet(Obstacles(xy, vel, valid, on_road), sizes)

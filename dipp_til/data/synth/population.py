@@ -29,14 +29,20 @@ class RouteCache:
 def vehicle_size(rng: np.random.Generator) -> tuple[tuple[float, float, float], bool]:
     """(length, width, height) [m] of a car, or of a truck / bus (8 %), and whether it is heavy."""
     if rng.random() < 0.08:
-        return (float(rng.uniform(7.5, 11.0)), float(rng.uniform(2.4, 2.6)), float(rng.uniform(2.8, 3.4))), True
+        return (
+            float(rng.uniform(7.5, 11.0)),
+            float(rng.uniform(2.4, 2.6)),
+            float(rng.uniform(2.8, 3.4)),
+        ), True
     return (float(rng.uniform(4.2, 5.3)), float(rng.uniform(1.8, 2.1)), float(rng.uniform(1.4, 1.9))), False
 
 
 def _vehicle(rng, route: Route, s0: float, spawn_step: int = 0) -> AgentSpec:
     size, heavy = vehicle_size(rng)
     style = background_style(rng, heavy=heavy)
-    v0 = float(style.speed_factor * route.limit[min(int(s0 / 0.5), len(route.limit) - 1)] * rng.uniform(0.7, 1.0))
+    v0 = float(
+        style.speed_factor * route.limit[min(int(s0 / 0.5), len(route.limit) - 1)] * rng.uniform(0.7, 1.0)
+    )
     return AgentSpec(route, style, size, int(ObjectType.VEHICLE), s0, v0, spawn_step)
 
 
@@ -86,8 +92,11 @@ def background(
         place(_vehicle(rng, route, float(rng.uniform(0.0, max(route.sign_s - 12.0, 1.0)))))
     for _ in range(int(rng.choice([0, 1, 1, 2]))):
         arm = scene.arms[int(rng.integers(4))]
-        move = next(m for m in scene.movements if m.arm == arm.index and m.kind == "straight"
-                    and m.lanes[0] == arm.inbound[-1][0].id)
+        move = next(
+            m
+            for m in scene.movements
+            if m.arm == arm.index and m.kind == "straight" and m.lanes[0] == arm.inbound[-1][0].id
+        )
         if move.lanes[0] == ego.route.lane_ids[0]:
             continue  # keep the ego's own lane free of cyclists (it cannot overtake)
         route = cache.get(move.lanes, CYCLIST_OFFSET)

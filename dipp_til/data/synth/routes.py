@@ -62,5 +62,14 @@ def build_route(scene: Scene, lane_ids: list[int], lateral: float = 0.0) -> Rout
         for lane in sign.lanes:
             if lane in lane_ids:
                 sign_s = float(s_raw[starts[lane_ids.index(lane) + 1] - 1])
-    return Route(lane_ids, points, geo.headings(points), limit, kappa, d_bump < BUMP_HALF_LENGTH, stop_s,
-                 signal, sign_s)
+    return Route(
+        lane_ids,
+        points,
+        geo.headings(points),
+        limit,
+        kappa,
+        d_bump < BUMP_HALF_LENGTH,
+        stop_s,
+        signal,
+        sign_s,
+    )

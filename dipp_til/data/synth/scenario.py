@@ -3,7 +3,8 @@
 The ego (SDC) drives one junction manoeuvre (left / straight / right) with a style drawn from the three
 latent profiles. Its arrival at the stop line is planned at `t_arrive` and the signal cycle is shifted
 so that it flows through on green, meets a red, or waits at red from the start (`situation`), which
-makes stationary, straight and turning frames all common. Everything is drawn from `numpy.random.default_rng` seeded by
+makes stationary, straight and turning frames all common. Everything is drawn from
+`numpy.random.default_rng` seeded by
 (seed, index), so a scenario depends on nothing else.
 """
 
@@ -109,5 +110,18 @@ def generate(seed: int, index: int, duration: float = 20.0, profile: str | None 
     sig = scene.roadmap.signals
     states = lane_states(plan, [s.group for s in sig], [s.arrow for s in sig], times)
     result = simulate(agents, peds.obstacles, states, warm, scene.side_stop)
-    return SynthScenario(scenario_id, scene, plan, agents, result, peds, peds.obstacles.valid[:, warm:],
-                         states[warm:], profile, style, move, situation, num_steps)
+    return SynthScenario(
+        scenario_id,
+        scene,
+        plan,
+        agents,
+        result,
+        peds,
+        peds.obstacles.valid[:, warm:],
+        states[warm:],
+        profile,
+        style,
+        move,
+        situation,
+        num_steps,
+    )

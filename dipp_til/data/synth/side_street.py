@@ -48,5 +48,7 @@ def build_side_street(
     if sg < 0:
         return [head + [near_dir[-1][1].id]], stop
     target = near_dir[-1][1].id
-    routes = [head + m.lanes[1:] for m in moves if m.arm == arm.index and m.lanes[1] == target and m.kind != "left"]
+    routes = [
+        head + m.lanes[1:] for m in moves if m.arm == arm.index and m.lanes[1] == target and m.kind != "left"
+    ]
     return routes, stop

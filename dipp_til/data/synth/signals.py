@@ -22,7 +22,10 @@ from dipp_til.data.schema import (
 
 PHASES = ("A_left", "A_through", "B_left", "B_through")  # on single-lane roads: approach 0/1 then 2/3
 GREEN, YELLOW, RED = 0, 1, 2
-_CODES = {True: (SIGNAL_ARROW_GO, SIGNAL_ARROW_CAUTION, SIGNAL_ARROW_STOP), False: (SIGNAL_GO, SIGNAL_CAUTION, SIGNAL_STOP)}
+_CODES = {
+    True: (SIGNAL_ARROW_GO, SIGNAL_ARROW_CAUTION, SIGNAL_ARROW_STOP),
+    False: (SIGNAL_GO, SIGNAL_CAUTION, SIGNAL_STOP),
+}
 STOP_STATES = (SIGNAL_ARROW_STOP, SIGNAL_STOP)
 CAUTION_STATES = (SIGNAL_ARROW_CAUTION, SIGNAL_CAUTION)
 
@@ -43,7 +46,9 @@ class SignalPlan:
         k = PHASES.index(phase)
         start = sum(self.green[:k]) + sum(self.yellow[:k]) + k * self.all_red
         local = (np.asarray(times) + self.offset - start) % self.cycle
-        return np.where(local < self.green[k], GREEN, np.where(local < self.green[k] + self.yellow[k], YELLOW, RED))
+        return np.where(
+            local < self.green[k], GREEN, np.where(local < self.green[k] + self.yellow[k], YELLOW, RED)
+        )
 
     def green_remaining(self, phase: str, times: np.ndarray) -> np.ndarray:
         """Seconds of green left for `phase` at `times` (0 when not green)."""

@@ -53,7 +53,8 @@ class Obstacles:
 
 @dataclass
 class SimResult:
-    """Per agent and recorded step: xy (N, T, 2), heading (N, T), vel (N, T, 2), valid (N, T), accel (N, T)."""
+    """Per agent and recorded step: xy (N, T, 2), heading (N, T), vel (N, T, 2), valid (N, T), accel (N, T)
+    [m, rad, m/s, -, m/s²]."""
 
     xy: np.ndarray
     heading: np.ndarray
@@ -73,8 +74,11 @@ class _Fleet:
         self.cap = np.zeros((n, p))
         for i, a in enumerate(agents):
             r, k = a.route, len(a.route.points)
-            self.pts[i, :k], self.pts[i, k:] = r.points, r.points[-1] + np.outer(np.arange(1, p - k + 1) * DS,
-                                                                              [np.cos(r.heading[-1]), np.sin(r.heading[-1])])
+            self.pts[i, :k], self.pts[i, k:] = (
+                r.points,
+                r.points[-1]
+                + np.outer(np.arange(1, p - k + 1) * DS, [np.cos(r.heading[-1]), np.sin(r.heading[-1])]),
+            )
             self.head[i, :k], self.head[i, k:] = np.unwrap(r.heading), np.unwrap(r.heading)[-1]
             self.cap[i, :k], self.cap[i, k:] = a.route.cap(a.style), a.route.cap(a.style)[-1]
         self.length = np.array([a.route.length for a in agents])
@@ -142,19 +146,25 @@ def _obstacle_gaps(fl, s, xy, head, v, active, obs_xy, obs_v, obs_h, obs_len, ob
     across = 0.5 * (obs_len[jj] * sin_r + obs_wid[jj] * cos_r)  # obstacle half-extent across our path
     lengthwise = 0.5 * (obs_len[jj] * cos_r + obs_wid[jj] * sin_r)
     thr = np.where(obs_ped[jj], 0.5 * width_i + 1.0, 0.5 * width_i + across + 0.3)
-    ok = (lat < thr) & (along > 0) & (obs_ped[jj] | (np.cos(rel) > -0.3))
+    ok = (lat < thr) & (along > 0)  # oncoming traffic in its own lane is farther than thr
     g = along - 0.5 * fl.size[ii, 0] - lengthwise
-    # mutual conflicts between two vehicles: only the one farther from the conflict yields
+    # mutual conflicts between two vehicles: the one reaching the other later (time = gap / speed) yields
     owner = obs_owner[jj]
     veh = ok & (owner >= 0)
     if veh.any():
+        ttc = g / np.maximum(v[ii], 0.5)
         seen = np.full((n, n), np.nan)
-        seen[ii[veh], owner[veh]] = g[veh]
+        seen[ii[veh], owner[veh]] = ttc[veh]
         back = seen[owner[veh], ii[veh]]
         closer = np.zeros_like(ok)
-        closer[np.nonzero(veh)[0]] = g[veh] < back  # NaN (not mutual) compares False
+        # NaN (not mutual) compares False; a standing vehicle is always yielded to
+        closer[np.nonzero(veh)[0]] = (ttc[veh] < back) & (obs_v[jj[veh]] > 0.5)
         ok &= ~closer
-    ii, g, lv = ii[ok], g[ok], np.where(obs_ped[jj[ok]], 0.0, np.maximum(obs_v[jj[ok]] * np.cos(rel[ok]), 0.0))
+    ii, g, lv = (
+        ii[ok],
+        g[ok],
+        np.where(obs_ped[jj[ok]], 0.0, np.maximum(obs_v[jj[ok]] * np.cos(rel[ok]), 0.0)),
+    )
     order = np.argsort(g, kind="stable")
     first = np.unique(ii[order], return_index=True)[1]
     sel = order[first]
@@ -183,8 +193,7 @@ def _sign_gap(fl, s, v, xy, head, active, served, wait, merge_xy):
     dist = fl.sign_s - (s + 0.5 * fl.size[:, 0])
     wait[:] = np.where(has & (v < 0.2) & (dist < fl.st["min_gap"] + 2.5), wait + 1, 0)
     d = np.linalg.norm(xy - merge_xy, axis=1)
-    to_merge = np.einsum("ij,ij->i", merge_xy - xy, np.stack(
-        [np.cos(head), np.sin(head)], axis=1))
+    to_merge = np.einsum("ij,ij->i", merge_xy - xy, np.stack([np.cos(head), np.sin(head)], axis=1))
     blocker = active & ~has & ((d < 8.0) | ((d < 45.0) & (v > 0.5) & (to_merge > 0)))
     served |= has & (wait >= SIGN_WAIT_STEPS) & (blocker.sum() == 0)
     return np.where(has & ~served, dist + 1.5, BIG)
@@ -193,7 +202,9 @@ def _sign_gap(fl, s, v, xy, head, active, served, wait, merge_xy):
 def _idm(fl, v, a, v0, gap, lead_v):
     """Jerk-limited IDM acceleration (N,) [m/s²]."""
     st = fl.st
-    s_star = st["min_gap"] + np.maximum(0.0, v * st["headway"] + v * (v - lead_v) / (2 * np.sqrt(st["accel"] * st["brake"])))
+    s_star = st["min_gap"] + np.maximum(
+        0.0, v * st["headway"] + v * (v - lead_v) / (2 * np.sqrt(st["accel"] * st["brake"]))
+    )
     a_des = np.maximum(st["accel"] * (1.0 - (v / v0) ** 4), -st["brake"]) - st["accel"] * (s_star / gap) ** 2
     # jerk limit, relaxed smoothly towards EMERGENCY_JERK as the demand exceeds comfortable braking
     jerk = np.minimum(st["jerk"] * (1.0 + 4.0 * np.maximum(-a_des - st["brake"], 0.0)), EMERGENCY_JERK)
@@ -224,8 +235,13 @@ def simulate(
     active, done, committed = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
     served, wait = ~np.isfinite(fl.sign_s), np.zeros(n, int)
     obj_len, obj_wid = fl.size[:, 0], fl.size[:, 1]
-    res = SimResult(np.zeros((n, total - warm, 2)), np.zeros((n, total - warm)), np.zeros((n, total - warm, 2)),
-                    np.zeros((n, total - warm), bool), np.zeros((n, total - warm)))
+    res = SimResult(
+        np.zeros((n, total - warm, 2)),
+        np.zeros((n, total - warm)),
+        np.zeros((n, total - warm, 2)),
+        np.zeros((n, total - warm), bool),
+        np.zeros((n, total - warm)),
+    )
     for step in range(total):
         xy, head = fl.pose(s)
         _admit(fl, ~active & ~done & (spawn <= step), active, s, xy)
@@ -236,11 +252,15 @@ def simulate(
         pv = peds.valid[:, step] & peds.on_road[:, step]
         p_xy = np.concatenate([peds.xy[pv, step], peds.xy[pv, step] + 1.0 * peds.vel[pv, step]])
         k = len(p_xy)
-        obs = (np.concatenate([xy[active], p_xy]), np.concatenate([v[active], np.zeros(k)]),
-               np.concatenate([head[active], np.zeros(k)]), np.concatenate([obj_len[active], np.full(k, 0.5)]),
-               np.concatenate([obj_wid[active], np.full(k, 0.5)]),
-               np.concatenate([np.nonzero(active)[0], np.full(k, -1)]),
-               np.concatenate([np.zeros(active.sum(), bool), np.ones(k, bool)]))
+        obs = (
+            np.concatenate([xy[active], p_xy]),
+            np.concatenate([v[active], np.zeros(k)]),
+            np.concatenate([head[active], np.zeros(k)]),
+            np.concatenate([obj_len[active], np.full(k, 0.5)]),
+            np.concatenate([obj_wid[active], np.full(k, 0.5)]),
+            np.concatenate([np.nonzero(active)[0], np.full(k, -1)]),
+            np.concatenate([np.zeros(active.sum(), bool), np.ones(k, bool)]),
+        )
         gap, lead_v = _obstacle_gaps(fl, s, xy, head, v, active, *obs)
         state = signal_states[step, np.maximum(fl.signal, 0)]
         g_sig = _signal_gap(fl, state, s, v, committed)
@@ -250,8 +270,8 @@ def simulate(
         gap = np.minimum(gap, stop_line)
         a_new = _idm(fl, v, a, _free_speed(fl, s), gap, lead_v)
         v_next = v + a_new * DT
-        ds = np.where(v_next < 0, v**2 / (2 * np.maximum(-a_new, 1e-6)), v * DT + 0.5 * a_new * DT**2)
-        a_new = np.maximum(a_new, -v / DT)
+        a_new = np.maximum(a_new, -v / DT)  # come to rest exactly at the end of the step
+        ds = v * DT + 0.5 * a_new * DT**2
         s = np.where(active, s + ds, s)
         v = np.where(active, np.maximum(v_next, 0.0), v)
         a = np.where(active, a_new, a)

@@ -10,11 +10,29 @@ from dipp_til.planning.costs.registry import get_term, register_term, registered
 from dipp_til.planning.costs.safety import SafetyTerm, safety_residual
 from dipp_til.planning.costs.speed import SpeedTerm
 
-DEFAULT_TERM_NAMES = ("speed", "acceleration", "jerk", "steering", "steering_change",
-                      "lane_xy", "lane_theta", "red_light", "safety")
+DEFAULT_TERM_NAMES = (
+    "speed",
+    "acceleration",
+    "jerk",
+    "steering",
+    "steering_change",
+    "lane_xy",
+    "lane_theta",
+    "red_light",
+    "safety",
+)
 
-for _cls in (SpeedTerm, AccelerationTerm, JerkTerm, SteeringTerm, SteeringChangeTerm,
-             LaneXYTerm, LaneThetaTerm, RedLightTerm, SafetyTerm):
+for _cls in (
+    SpeedTerm,
+    AccelerationTerm,
+    JerkTerm,
+    SteeringTerm,
+    SteeringChangeTerm,
+    LaneXYTerm,
+    LaneThetaTerm,
+    RedLightTerm,
+    SafetyTerm,
+):
     register_term(_cls)
 
 
@@ -24,7 +42,22 @@ def default_terms() -> list[CostTerm]:
 
 
 __all__ = [
-    "AccelerationTerm", "CostTerm", "DEFAULT_TERM_NAMES", "JerkTerm", "LaneThetaTerm", "LaneXYTerm",
-    "LinearControlTerm", "RedLightTerm", "RolloutTerm", "SafetyTerm", "SpeedTerm", "SteeringChangeTerm",
-    "SteeringTerm", "default_terms", "get_term", "register_term", "registered_names", "safety_residual",
+    "AccelerationTerm",
+    "CostTerm",
+    "DEFAULT_TERM_NAMES",
+    "JerkTerm",
+    "LaneThetaTerm",
+    "LaneXYTerm",
+    "LinearControlTerm",
+    "RedLightTerm",
+    "RolloutTerm",
+    "SafetyTerm",
+    "SpeedTerm",
+    "SteeringChangeTerm",
+    "SteeringTerm",
+    "default_terms",
+    "get_term",
+    "register_term",
+    "registered_names",
+    "safety_residual",
 ]

@@ -17,6 +17,7 @@ from typing import ClassVar, Literal
 import torch
 
 from dipp_til.planning.kinematics import DT, bicycle_rollout
+from dipp_til.planning.names import CURRENT_STATE
 
 Group = Literal["style", "constraint"]
 Aux = Mapping[str, torch.Tensor]
@@ -70,8 +71,10 @@ class LinearControlTerm(CostTerm):
         select[torch.arange(horizon), 2 * torch.arange(horizon) + self.channel] = 1.0
         if self.order == 0:
             return select
-        diff = (torch.eye(horizon, dtype=dtype, device=device)[1:] -
-                torch.eye(horizon, dtype=dtype, device=device)[:-1]) / DT
+        diff = (
+            torch.eye(horizon, dtype=dtype, device=device)[1:]
+            - torch.eye(horizon, dtype=dtype, device=device)[:-1]
+        ) / DT
         return diff @ select
 
     @property
@@ -88,7 +91,7 @@ class RolloutTerm(CostTerm):
     """
 
     def residual(self, controls: torch.Tensor, aux: Aux) -> torch.Tensor:
-        traj = bicycle_rollout(controls, aux["current_state"][..., 0, :])
+        traj = bicycle_rollout(controls, aux[CURRENT_STATE][..., 0, :])
         return self.traj_residual(traj, aux)
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
@@ -96,7 +99,7 @@ class RolloutTerm(CostTerm):
         raise NotImplementedError
 
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
-        """Optional constants of the auxiliaries alone (no gradient), computed once per solve by the fast path.
+        """Optional aux-only constants (no gradient), computed once per solve by the fast path.
 
         Returned tensors are merged into `aux` (keys must not clash with variable names); `traj_residual`
         must give the same result with or without them (the reference path never calls `prepare`).
@@ -112,9 +115,11 @@ class RolloutTerm(CostTerm):
     @property
     def has_analytic_jacobian(self) -> bool:
         cls = type(self)
-        return (_owner(cls, "traj_residual_grad") is not RolloutTerm
-                and _defined_with(cls, "traj_residual_grad", "traj_residual")
-                and _owner(cls, "residual") is RolloutTerm)
+        return (
+            _owner(cls, "traj_residual_grad") is not RolloutTerm
+            and _defined_with(cls, "traj_residual_grad", "traj_residual")
+            and _owner(cls, "residual") is RolloutTerm
+        )
 
 
 def _owner(cls: type, attr: str) -> type:

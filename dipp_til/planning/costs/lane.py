@@ -10,6 +10,7 @@ import torch
 
 from dipp_til.planning.costs.base import EXT_THETA, EXT_X, EXT_Y, Aux, RolloutTerm, channel_grad
 from dipp_til.planning.kinematics import wrap_angle
+from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import gather_rows, nearest_index
 from dipp_til.types import RefCol
 
@@ -26,12 +27,12 @@ def _nearest_rows(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
 class LaneXYTerm(RolloutTerm):
     name = "lane_xy"
     group = "style"
-    aux_names = ("ref_line_info", "current_state")
+    aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         odd = traj[..., 1::2, :]
-        ref = _nearest_rows(odd, aux["ref_line_info"])
+        ref = _nearest_rows(odd, aux[REF_LINE])
         return torch.cat([odd[..., 0] - ref[..., RefCol.X], odd[..., 1] - ref[..., RefCol.Y]], dim=-1)
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
@@ -45,12 +46,12 @@ class LaneXYTerm(RolloutTerm):
 class LaneThetaTerm(RolloutTerm):
     name = "lane_theta"
     group = "style"
-    aux_names = ("ref_line_info", "current_state")
+    aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 25
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         odd = traj[..., 1::2, :]
-        ref = _nearest_rows(odd, aux["ref_line_info"])
+        ref = _nearest_rows(odd, aux[REF_LINE])
         return wrap_angle(odd[..., 2] - ref[..., RefCol.YAW])
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):

@@ -11,6 +11,7 @@ import torch
 
 from dipp_til.planning.costs.base import EXT_S, Aux, RolloutTerm, channel_grad
 from dipp_til.planning.kinematics import DT
+from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import red_light_stop
 
 STOP_MARGIN = 3.0  # m before the stop row
@@ -19,13 +20,13 @@ STOP_MARGIN = 3.0  # m before the stop row
 class RedLightTerm(RolloutTerm):
     name = "red_light"
     group = "constraint"
-    aux_names = ("ref_line_info", "current_state")
+    aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
 
     @staticmethod
     def _parts(traj: torch.Tensor, aux: Aux) -> tuple[torch.Tensor, torch.Tensor]:
         s = torch.cumsum(traj[..., 3] * DT, dim=-1)
-        stop, has_stop = red_light_stop(aux["ref_line_info"])
+        stop, has_stop = red_light_stop(aux[REF_LINE])
         excess = s - (stop - STOP_MARGIN)[..., None]
         active = (excess > 0) & has_stop[..., None]
         return excess, active.to(traj.dtype)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import torch
 
 from dipp_til.planning.costs.base import EXT_CHANNELS, Aux, RolloutTerm
+from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
 from dipp_til.planning.reference import frenet
 from dipp_til.types import AgentCol
 
@@ -75,17 +76,17 @@ def safety_residual(
 class SafetyTerm(RolloutTerm):
     name = "safety"
     group = "constraint"
-    aux_names = ("predictions", "current_state", "ref_line_info")
+    aux_names = (PREDICTIONS, CURRENT_STATE, REF_LINE)
     error_dim = len(KEY_STEPS)
     steps: tuple[int, ...] = KEY_STEPS
 
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
-        s_nbr, l_nbr = neighbor_frenet(aux["predictions"], aux["ref_line_info"], self.steps)
+        s_nbr, l_nbr = neighbor_frenet(aux[PREDICTIONS], aux[REF_LINE], self.steps)
         return {_NBR_S: s_nbr, _NBR_L: l_nbr}
 
     def _parts(self, traj: torch.Tensor, aux: Aux):
         pre = (aux[_NBR_S], aux[_NBR_L]) if _NBR_S in aux else None
-        return _safety_parts(traj, aux["predictions"], aux["current_state"], aux["ref_line_info"], self.steps, pre)
+        return _safety_parts(traj, aux[PREDICTIONS], aux[CURRENT_STATE], aux[REF_LINE], self.steps, pre)
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         return self._parts(traj, aux)[0]

@@ -5,17 +5,18 @@ from __future__ import annotations
 import torch
 
 from dipp_til.planning.costs.base import EXT_V, Aux, RolloutTerm, channel_grad
+from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import speed_limit
 
 
 class SpeedTerm(RolloutTerm):
     name = "speed"
     group = "style"
-    aux_names = ("ref_line_info", "current_state")
+    aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
-        return traj[..., 3] - speed_limit(aux["ref_line_info"])[..., None]
+        return traj[..., 3] - speed_limit(aux[REF_LINE])[..., None]
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)

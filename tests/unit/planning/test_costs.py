@@ -5,7 +5,6 @@ from __future__ import annotations
 import pytest
 import theseus as th
 import torch
-from dipp_til.planning.scenes import current_state, ref_line, static_predictions
 
 from dipp_til.planning.costs import (
     DEFAULT_TERM_NAMES,
@@ -17,6 +16,7 @@ from dipp_til.planning.costs import (
     safety_residual,
 )
 from dipp_til.planning.objective import build_objective
+from dipp_til.planning.scenes import current_state, ref_line, static_predictions
 
 B = 2
 F64 = torch.float64
@@ -27,8 +27,12 @@ def _scene(speed: float = 5.0, neighbor_xy: torch.Tensor | None = None, ref: tor
     cs = current_state(B, speed, F64, nxy)
     if neighbor_xy is None:
         cs[:, 1:, 5:8] = 0.0  # no valid neighbours
-    return {"control_variables": torch.zeros(B, 100, dtype=F64), "predictions": static_predictions(nxy),
-            "ref_line_info": ref if ref is not None else ref_line(B), "current_state": cs}
+    return {
+        "control_variables": torch.zeros(B, 100, dtype=F64),
+        "predictions": static_predictions(nxy),
+        "ref_line_info": ref if ref is not None else ref_line(B),
+        "current_state": cs,
+    }
 
 
 def _evaluate(name: str, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -56,8 +60,9 @@ def test_comfort_residual_values():
     inputs["control_variables"] = controls.reshape(B, 100)
     assert _evaluate("acceleration", inputs)[0, 10] == 2.0
     torch.testing.assert_close(_evaluate("jerk", inputs)[0, 9:11], torch.tensor([20.0, -20.0], dtype=F64))
-    torch.testing.assert_close(_evaluate("steering_change", inputs)[0, 19:21], torch.tensor([1.0, -1.0],
-                                                                                            dtype=F64))
+    torch.testing.assert_close(
+        _evaluate("steering_change", inputs)[0, 19:21], torch.tensor([1.0, -1.0], dtype=F64)
+    )
 
 
 def test_speed_at_limit_is_zero_and_below_is_negative():
@@ -67,8 +72,9 @@ def test_speed_at_limit_is_zero_and_below_is_negative():
 
 def test_on_reference_line_zero_lane_residuals():
     for name in ("lane_xy", "lane_theta"):
-        torch.testing.assert_close(_evaluate(name, _scene()), torch.zeros(B, get_term(name).error_dim,
-                                                                          dtype=F64), atol=1e-9, rtol=0)
+        torch.testing.assert_close(
+            _evaluate(name, _scene()), torch.zeros(B, get_term(name).error_dim, dtype=F64), atol=1e-9, rtol=0
+        )
 
 
 def test_lateral_offset_lane_residual():
@@ -127,8 +133,9 @@ def test_safety_residual_shared_function_custom_steps():
     inputs = _one_neighbor(6.0, 0.0)
     traj = torch.zeros(B, 50, 2, dtype=F64)
     traj[..., 0] = torch.arange(50, dtype=F64) * 0.1
-    r = safety_residual(traj, inputs["predictions"], inputs["current_state"], inputs["ref_line_info"],
-                        steps=(0, 2, 46))
+    r = safety_residual(
+        traj, inputs["predictions"], inputs["current_state"], inputs["ref_line_info"], steps=(0, 2, 46)
+    )
     torch.testing.assert_close(r, torch.tensor([[3.5, 3.7, 8.1]] * B, dtype=F64))
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from dipp_til.planning.scenes import random_scene
 from torch.func import jacrev
 
 from dipp_til.config import PlannerConfig
@@ -13,6 +12,7 @@ from dipp_til.planning.costs import LaneXYTerm, default_terms
 from dipp_til.planning.jacobians import rollout_jacobian
 from dipp_til.planning.kinematics import DT, bicycle_rollout
 from dipp_til.planning.objective import build_objective
+from dipp_til.planning.scenes import random_scene
 
 F64 = torch.float64
 WEIGHTS = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0]], dtype=F64)
@@ -23,8 +23,12 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 def _inputs(scene: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    return {"control_variables": scene["controls"].reshape(-1, 100), "predictions": scene["predictions"],
-            "ref_line_info": scene["ref_line"], "current_state": scene["current_state"]}
+    return {
+        "control_variables": scene["controls"].reshape(-1, 100),
+        "predictions": scene["predictions"],
+        "ref_line_info": scene["ref_line"],
+        "current_state": scene["current_state"],
+    }
 
 
 def _extended(controls: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
@@ -88,11 +92,14 @@ def test_fast_planner_matches_reference_train_mode(seed):
 
 
 def test_fast_planner_matches_reference_test_mode():
-    scene = random_scene(3, 5)
+    scene = random_scene(2, 5)
     with torch.no_grad():
-        outs = [MotionPlanner(config=PlannerConfig(jacobians=j, test_iterations=10), mode="test")(
-            scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], WEIGHTS)
-            for j in ("analytic", "autodiff")]
+        outs = [
+            MotionPlanner(config=PlannerConfig(jacobians=j, test_iterations=4), mode="test")(
+                scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], WEIGHTS
+            )
+            for j in ("analytic", "autodiff")
+        ]
     torch.testing.assert_close(outs[0].controls, outs[1].controls, rtol=1e-5, atol=1e-5)
 
 

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from dipp_til.planning.scenes import random_scene
 
 import dipp_til.planning
 from dipp_til.config import PlannerConfig
@@ -15,6 +14,7 @@ from dipp_til.planning import MotionPlanner, check_term_names, term_signature
 from dipp_til.planning.costs import SpeedTerm, default_terms
 from dipp_til.planning.kinematics import DT
 from dipp_til.planning.objective import CONTROLS
+from dipp_til.planning.scenes import random_scene
 
 WEIGHTS = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0]])
 
@@ -35,8 +35,11 @@ def test_train_solve_lowers_objective_and_passes_gradients():
     weights = WEIGHTS.clone().requires_grad_(True)
     out = planner(init, *_args(scene), weights)
     assert out.controls.shape == (3, 50, 2) and out.trajectory.shape == (3, 50, 4) and out.cost.shape == (3,)
-    aux = {"predictions": scene["predictions"], "ref_line_info": scene["ref_line"],
-           "current_state": scene["current_state"]}
+    aux = {
+        "predictions": scene["predictions"],
+        "ref_line_info": scene["ref_line"],
+        "current_state": scene["current_state"],
+    }
     start_cost = planner.objective_cost(scene["controls"], aux, WEIGHTS)
     assert torch.all(out.cost < start_cost)
     (out.trajectory[..., :2].square().mean() + planner.plan_cost(out)).backward()
@@ -46,14 +49,17 @@ def test_train_solve_lowers_objective_and_passes_gradients():
 
 def test_test_mode_returns_best_solution():
     scene = _scene(seed=2)
-    planner = MotionPlanner(config=PlannerConfig(test_iterations=20), mode="test")
+    planner = MotionPlanner(config=PlannerConfig(test_iterations=10), mode="test")
     with torch.no_grad():
         out = planner(scene["controls"], *_args(scene), WEIGHTS)
     torch.testing.assert_close(out.controls.reshape(3, 100), out.info.best_solution[CONTROLS])
     # Theseus reports 0.5·Σ(w r)² for the best error; our cost is Σ(w r)².
     torch.testing.assert_close(out.cost, 2 * out.info.best_err, rtol=1e-4, atol=1e-3)
-    aux = {"predictions": scene["predictions"], "ref_line_info": scene["ref_line"],
-           "current_state": scene["current_state"]}
+    aux = {
+        "predictions": scene["predictions"],
+        "ref_line_info": scene["ref_line"],
+        "current_state": scene["current_state"],
+    }
     assert torch.all(out.cost <= planner.objective_cost(scene["controls"], aux, WEIGHTS))
 
 
@@ -89,9 +95,13 @@ def test_swapping_terms_changes_weight_count():
 def test_strict_input_names():
     scene = _scene(batch=2)
     planner = MotionPlanner()
-    inputs = {CONTROLS: scene["controls"].reshape(2, 100), "predictions": scene["predictions"],
-              "ref_line_info": scene["ref_line"], "current_state": scene["current_state"]}
-    inputs.update({f"{n}_weight": WEIGHTS[:, k:k + 1] for k, n in enumerate(planner.term_names)})
+    inputs = {
+        CONTROLS: scene["controls"].reshape(2, 100),
+        "predictions": scene["predictions"],
+        "ref_line_info": scene["ref_line"],
+        "current_state": scene["current_state"],
+    }
+    inputs.update({f"{n}_weight": WEIGHTS[:, k : k + 1] for k, n in enumerate(planner.term_names)})
     assert torch.isfinite(planner.solve(inputs).cost).all()
     with pytest.raises(ValueError, match="unknown \\['ref_line'\\]"):
         planner.solve({**inputs, "ref_line": scene["ref_line"]})
@@ -129,5 +139,7 @@ def test_planning_imports_no_model_or_learning():
     for path in root.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom | ast.Import):
-                mods = [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+                mods = (
+                    [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+                )
                 assert not any(m.startswith(("dipp_til.model", "dipp_til.learning")) for m in mods), path

@@ -130,3 +130,19 @@ def test_batched_equals_per_row_and_differentiable():
     f.sum().backward()
     assert torch.isfinite(states.grad).all() and states.grad.abs().sum() > 0
     assert not math.isnan(float(f.detach().sum()))
+
+
+def test_ref_distance_matches_reference_nearest_distance():
+    from dipp_til.planning.reference import nearest_distance
+    from dipp_til.style.features import ref_distance
+
+    g = torch.Generator().manual_seed(0)
+    ref = torch.zeros(3, 1200, 5, dtype=torch.float64)
+    ref[..., 0] = -20.0 + 0.1 * torch.arange(1200, dtype=torch.float64)
+    ref[..., 1] = torch.sin(ref[..., 0] / 10.0)
+    pts = (torch.rand(3, 47, 2, generator=g, dtype=torch.float64) * 40.0).requires_grad_(True)
+    a = ref_distance(pts, ref)
+    (ga,) = torch.autograd.grad(a.sum(), pts)
+    b = nearest_distance(pts, ref)
+    (gb,) = torch.autograd.grad(b.sum(), pts)
+    assert torch.allclose(a, b) and torch.allclose(ga, gb)

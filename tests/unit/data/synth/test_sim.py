@@ -18,15 +18,28 @@ def _route(signal: int = 0) -> Route:
     s = np.arange(0.0, 400.0, 0.5)
     pts = np.stack([s, np.zeros_like(s)], axis=1)
     n = len(s)
-    return Route([1], pts, np.zeros(n), np.full(n, LIMIT), np.zeros(n), np.zeros(n, bool),
-                 STOP_S if signal >= 0 else np.nan, signal, np.nan)
+    return Route(
+        [1],
+        pts,
+        np.zeros(n),
+        np.full(n, LIMIT),
+        np.zeros(n),
+        np.zeros(n, bool),
+        STOP_S if signal >= 0 else np.nan,
+        signal,
+        np.nan,
+    )
 
 
 def _run(agents, state: int = 6, peds: Obstacles | None = None):
     states = np.full((STEPS, 1), state)
     if peds is None:
-        peds = Obstacles(np.zeros((0, STEPS, 2)), np.zeros((0, STEPS, 2)), np.zeros((0, STEPS), bool),
-                         np.zeros((0, STEPS), bool))
+        peds = Obstacles(
+            np.zeros((0, STEPS, 2)),
+            np.zeros((0, STEPS, 2)),
+            np.zeros((0, STEPS), bool),
+            np.zeros((0, STEPS), bool),
+        )
     return simulate(agents, peds, states, 0, np.array([1e4, 1e4]))
 
 

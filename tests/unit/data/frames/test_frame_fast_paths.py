@@ -1,0 +1,125 @@
+"""The pruned / vectorised searches give exactly the brute-force answers (ties and fallbacks included)."""
+
+import numpy as np
+import pytest
+from frame_scenes import grid_scenario
+
+from dipp_til.config import DataConfig
+from dipp_til.data import schema
+from dipp_til.data.frames import map_data as md
+from dipp_til.data.frames.agents import impute
+from dipp_til.data.frames.geometry import heading_difference, point_segment_distance, resample_indices
+from dipp_til.data.frames.lanes import find_current_lanes
+from dipp_til.data.frames.route import WAYPOINT_NEAR, map_waypoint
+
+CFG = DataConfig()
+
+
+@pytest.fixture(scope="module")
+def grid_map() -> md.MapData:
+    return md.MapData.from_scenario(grid_scenario(num_steps=31, seed=1, vehicles=2, pedestrians=0))
+
+
+def _brute_rows(points, line):
+    d = (points[:, None, 0] - line[None, :, 0]) ** 2 + (points[:, None, 1] - line[None, :, 1]) ** 2
+    return line[np.argmin(d, axis=1)]
+
+
+@pytest.mark.parametrize("k, m", [(5, 40), (300, 400), (1000, 60)])
+def test_nearest_rows_equals_brute_force_with_ties(k, m):
+    rng = np.random.default_rng(k + m)
+    line = np.column_stack([np.cumsum(rng.uniform(0.0, 1.0, m)), rng.normal(0, 0.2, m), rng.normal(size=m)])
+    line[m // 2] = line[m // 2 - 1] * [1, 1, 0] + [0, 0, 7.0]  # duplicate position, other heading: a tie
+    points = np.column_stack([rng.uniform(-5, line[-1, 0] + 5, k), rng.normal(0, 3, k)])
+    points[0] = line[m // 2, :2]  # exactly on the duplicated point: the first copy wins
+    out = md._nearest_rows(points, line)
+    np.testing.assert_array_equal(out, _brute_rows(points, line))
+    assert out[0, 2] == line[m // 2 - 1, 2]
+
+
+def test_impute_batched_equals_per_track():
+    rng = np.random.default_rng(0)
+    traj = rng.normal(size=(6, 20, 9))
+    traj[rng.random((6, 20)) < 0.4] = 0.0
+    traj[1] = 0.0  # an absent track stays zero
+    out = impute(traj[..., :5])
+    for i in range(6):
+        np.testing.assert_array_equal(out[i], impute(traj[i, :, :5]))
+    np.testing.assert_array_equal(out[1], 0.0)
+
+
+def _brute_waypoint(pose, m):
+    ok = heading_difference(pose[2], m.all_points[:, 2]) <= np.radians(CFG.route_heading)
+    if not ok.any():
+        return None
+    d = np.hypot(m.all_points[:, 0] - pose[0], m.all_points[:, 1] - pose[1])
+    k = int(np.argmin(np.where(ok, d, np.inf)))
+    return int(m.lane_ids[m.point_lane[k]]), int(m.point_index[k])
+
+
+def test_map_waypoint_near_and_fallback(grid_map):
+    rng = np.random.default_rng(1)
+    poses = np.column_stack([rng.uniform(-150, 350, 40), rng.uniform(-150, 350, 40), rng.uniform(-3, 3, 40)])
+    far = np.array([500.0, 500.0, 0.3])  # > WAYPOINT_NEAR from every lane point: the whole-map fallback
+    assert np.hypot(*(grid_map.all_points[:, :2] - far[:2]).T).min() > WAYPOINT_NEAR
+    for pose in [*poses, far]:
+        assert map_waypoint(pose, grid_map, CFG) == _brute_waypoint(pose, grid_map)
+
+
+def _brute_vehicle_lanes(pose, m):
+    dist = np.hypot(m.all_points[:, 0] - pose[0], m.all_points[:, 1] - pose[1])
+    ddir = heading_difference(pose[2], m.all_points[:, 2])
+    for k in range(1, CFG.lane_search_max_tries + 1):
+        hits = np.flatnonzero((dist <= 3.5 * k) & (ddir <= np.radians(10.0 * k)))
+        if hits.size:
+            lanes, first = np.unique(m.point_lane[hits], return_index=True)
+            return {int(m.lane_ids[li]): int(m.point_index[hits[fi]]) for li, fi in zip(lanes, first)}
+    return {}
+
+
+def _brute_pedestrian_lanes(pose, m):
+    seg = m.segments
+    d = point_segment_distance(pose[:2], m.all_points[seg, :2], m.all_points[seg + 1, :2])
+    lane_dist = np.full(len(m.lane_ids), np.inf)
+    np.minimum.at(lane_dist, m.point_lane[seg], d)
+    for k in range(1, CFG.lane_search_max_tries + 1):
+        near = np.flatnonzero(lane_dist < 5.0 * k)
+        if near.size:
+            return {int(m.lane_ids[i]): 0 for i in near}
+    return {}
+
+
+def test_lane_searches_equal_brute_force(grid_map):
+    rng = np.random.default_rng(2)
+    # inside the grid, between roads (several tries) and far outside (many tries or none)
+    xy = np.concatenate([rng.uniform(-120, 320, (30, 2)), [[50.0, 50.0], [-60.0, 420.0], [900.0, 900.0]]])
+    poses = np.column_stack([xy, rng.uniform(-3, 3, len(xy))])
+    found_far = False
+    for pose in poses:
+        assert find_current_lanes(pose, 1, grid_map, CFG) == _brute_vehicle_lanes(pose, grid_map)
+        ped = find_current_lanes(pose, 2, grid_map, CFG)
+        assert ped == _brute_pedestrian_lanes(pose, grid_map)
+        found_far |= bool(ped) and pose[0] == 50.0
+    assert found_far  # the 50-m gap point needs grown pedestrian radii and still finds lanes
+    assert find_current_lanes(np.array([900.0, 900.0, 0.0]), 1, grid_map, CFG) == {}
+
+
+def test_signal_states_lazy_sequence():
+    sc = schema.Scenario(scenario_id="s")
+    for t in range(3):
+        dyn = sc.dynamic_map_states.add()
+        dyn.lane_states.add(lane=7, state=t + 1, stop_point=schema.MapPoint(x=1.0 * t, y=2.0))
+    signals = md.SignalStates(sc.dynamic_map_states)
+    assert len(signals) == 3
+    assert signals[1] == [(7, 2, 1.0, 2.0)]
+    assert signals[-1] == [(7, 3, 2.0, 2.0)]
+    with pytest.raises(IndexError):
+        signals[3]
+
+
+def test_resample_indices_cached_and_read_only():
+    idx = resample_indices(250, 100)
+    np.testing.assert_array_equal(idx, np.linspace(0, 250, 100, endpoint=False).astype(np.int64))
+    assert resample_indices(250, 100) is idx
+    with pytest.raises(ValueError):
+        idx[0] = 1
