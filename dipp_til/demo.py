@@ -49,8 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames_per_user", type=int, default=8)
     p.add_argument("--finetune_steps", type=int, default=4)
     p.add_argument("--finetune_batch", type=int, default=8, help="N frames per class step")
-    p.add_argument("--step_grid", type=int, nargs="+", default=[0, 4, 8])
-    p.add_argument("--test_frames", type=int, default=24, help="test frames per evaluation")
+    p.add_argument("--step_grid", type=int, nargs="+", default=[0, 2, 4])
+    p.add_argument("--test_frames", type=int, default=16, help="test frames per evaluation")
     p.add_argument("--planner_iterations", type=int, default=5, help="test-mode GN iterations (SPEC: 50)")
     p.add_argument("--render", type=int, default=4, help="scenes to draw")
     p.add_argument("--workers", type=int, default=2)
@@ -221,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         test_set=str(frames / "test"),
         users=str(users),
         out=str(out / "experiments"),
+        num_users=a.num_users,
         repeats=1,
         steps=a.finetune_steps,
         batch_size=a.finetune_batch,

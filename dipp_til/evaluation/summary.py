@@ -54,7 +54,8 @@ def cell_style_errors(
 
 
 def summarise(records: Sequence[dict], expectations: dict[tuple[int, str], Sequence[float]]) -> dict:
-    """{domain: {"frames", "metrics": {key: mean}, "style_error", "style_cells", "class_counts"}}."""
+    """{domain: {"frames", "class_counts", "metrics": {key: mean}, "style_error", "style_cells",
+    "per_class": {class: {key: mean}}}}."""
     out = {}
     for domain in DOMAINS:
         rows = [r for r in records if r["domain"] == domain]
@@ -68,6 +69,12 @@ def summarise(records: Sequence[dict], expectations: dict[tuple[int, str], Seque
             "metrics": {k: _nanmean([r.get(k, math.nan) for r in rows]) for k in METRIC_KEYS},
             "style_error": _nanmean(list(cells.values())),
             "style_cells": cells,
+            "per_class": {
+                cls: {
+                    k: _nanmean([r.get(k, math.nan) for r in rows if r["class"] == cls]) for k in METRIC_KEYS
+                }
+                for cls in sorted(counts)
+            },
         }
     return out
 

@@ -18,7 +18,9 @@ from _frames import write_frames  # noqa: E402
 import open_loop_test  # noqa: E402
 from dipp_til.config import FinetuneConfig, ModelConfig  # noqa: E402
 from dipp_til.data.users import build_users  # noqa: E402
-from dipp_til.learning.checkpoint import build_state, save_checkpoint  # noqa: E402
+from dipp_til.evaluation.models import load_eval_model  # noqa: E402
+from dipp_til.evaluation.open_loop import make_planner  # noqa: E402
+from dipp_til.learning.checkpoint import build_state, load_checkpoint, save_checkpoint  # noqa: E402
 from dipp_til.model import DIPPPredictor  # noqa: E402
 
 
@@ -41,12 +43,15 @@ def setup(tmp_path_factory):
         structure="nn_cf",
         update="nn_cf",
         method="til",
-        steps=1,
+        steps=0,
         batch_size=2,
         out=str(root / "ft"),
         planner=FinetuneConfig().planner,
     )
-    run_finetuning(ft, progress=False)
+    (path,) = run_finetuning(ft, progress=False)
+    state = load_checkpoint(path)  # give each class distinct learned-looking weights
+    state["cost_weights"] = state["cost_weights"] * torch.tensor([[2.0], [3.0]])
+    save_checkpoint(path, state)
     return root, pre
 
 
@@ -122,6 +127,19 @@ def test_finetuned_run_dir_with_planner(setup, tmp_path):
     assert {r["user"] for r in rows} == {"1"}
     assert report["row"]["structure"] == "NN&CF" and report["row"]["label"] == "NN&CF / TIL"
     assert len([r for r in rows if r["domain"] == "out"]) + report["stationary_frames"] == 4
+
+
+def test_finetuned_checkpoint_keeps_its_class_weights(setup):
+    root, pre = setup
+    planner = make_planner("cpu", 1)
+    ckpt = root / "ft" / "user1_rep0.pth"
+    model = load_eval_model(ckpt, planner=planner)
+    saved = load_checkpoint(ckpt)["cost_weights"]
+    assert model.structure == "nn_cf" and model.user == 1
+    assert torch.allclose(model.class_weights, saved) and not torch.allclose(saved[0], saved[1])
+    human = load_eval_model(ckpt, cost_weights="human", planner=planner).class_weights
+    assert torch.allclose(human[0], human[1]) and human[0, 0].item() == pytest.approx(0.1)
+    assert load_eval_model(pre, planner=planner).structure == "nn"
 
 
 def test_bad_arguments_exit_2_and_write_nothing(setup, tmp_path):

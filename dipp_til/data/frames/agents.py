@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from itertools import compress
 from operator import attrgetter
 
 import numpy as np
@@ -17,8 +18,9 @@ from dipp_til.types import DT, ObjectType
 
 logger = logging.getLogger(__name__)
 _STATE_FIELDS = attrgetter(
-    "center_x", "center_y", "heading", "velocity_x", "velocity_y", "length", "width", "height", "valid"
+    "center_x", "center_y", "heading", "velocity_x", "velocity_y", "length", "width", "height"
 )
+_VALID = attrgetter("valid")
 
 
 @dataclass
@@ -36,11 +38,12 @@ class Tracks:
         states = np.zeros((n, t_max, 8))
         valid = np.zeros((n, t_max), dtype=bool)
         for i, tr in enumerate(scenario.tracks):
-            rows = list(map(_STATE_FIELDS, tr.states))
-            if rows:
-                arr = np.array(rows, dtype=np.float64)
-                valid[i, : len(rows)] = arr[:, 8] != 0
-                states[i, : len(rows)] = np.where(valid[i, : len(rows), None], arr[:, :8], 0.0)
+            # read `valid` first: invalid states (most steps of many WOMD tracks) stay zero unread
+            ok = np.fromiter(map(_VALID, tr.states), dtype=bool, count=len(tr.states))
+            valid[i, : len(ok)] = ok
+            if ok.any():
+                rows = list(map(_STATE_FIELDS, compress(tr.states, ok)))
+                states[i, np.flatnonzero(ok)] = np.array(rows, dtype=np.float64)
         types = np.array([tr.object_type for tr in scenario.tracks], dtype=np.int64)
         return cls(states, valid, types)
 

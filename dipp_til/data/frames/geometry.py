@@ -105,7 +105,7 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     crosses = (yi > py) != (yj > py)
     dy = np.where(yj - yi == 0, 1e-300, yj - yi)
     x_cross = xi + (py - yi) * (xj - xi) / dy
-    return (np.count_nonzero(crosses & (px < x_cross), axis=1) % 2) == 1
+    return (np.sum(crosses & (px < x_cross), axis=1) % 2) == 1  # odd crossing count
 
 
 def _orientation(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:

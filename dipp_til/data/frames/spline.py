@@ -44,7 +44,10 @@ class CubicSpline1D:
 
     def __call__(self, t: np.ndarray, order: int = 0) -> np.ndarray:
         """Value (order 0), first (1) or second (2) derivative at t (k,)."""
-        i, dx = self._segment(np.asarray(t, dtype=np.float64))
+        return self.at_segments(*self._segment(np.asarray(t, dtype=np.float64)), order)
+
+    def at_segments(self, i: np.ndarray, dx: np.ndarray, order: int = 0) -> np.ndarray:
+        """Like `__call__` for precomputed segments i (k,) and offsets dx = t − s[i] (k,)."""
         if order == 0:
             return self.a[i] + self.b[i] * dx + self.c[i] * dx**2 + self.d[i] * dx**3
         if order == 1:
@@ -68,9 +71,10 @@ def spline_course(x: np.ndarray, y: np.ndarray, ds: float = 0.1) -> np.ndarray:
     s = chord_length(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
     sx, sy = CubicSpline1D(s, x), CubicSpline1D(s, y)
     t = np.arange(0.0, s[-1], ds)
-    dx, dy = sx(t, 1), sy(t, 1)
-    ddx, ddy = sx(t, 2), sy(t, 2)
+    seg = sx._segment(t)  # both splines share the knots: one segment search for all six evaluations
+    dx, dy = sx.at_segments(*seg, 1), sy.at_segments(*seg, 1)
+    ddx, ddy = sx.at_segments(*seg, 2), sy.at_segments(*seg, 2)
     yaw = np.arctan2(dy, dx)
     with np.errstate(divide="ignore", invalid="ignore"):
         curvature = (ddy * dx - ddx * dy) / (dx**2 + dy**2) ** 1.5
-    return np.column_stack([sx(t), sy(t), yaw, curvature])
+    return np.column_stack([sx.at_segments(*seg), sy.at_segments(*seg), yaw, curvature])

@@ -32,6 +32,8 @@ def test_summary_pools_metrics_and_averages_style_cells():
     assert s["in"]["style_cells"] == pytest.approx({"u1/straight": 0.0, "u1/turn": 0.5})
     assert s["in"]["style_error"] == pytest.approx(0.25)
     assert s["out"]["style_cells"] == pytest.approx({"u1/straight": 0.1, "u2/straight": 0.1})
+    assert s["in"]["per_class"]["straight"]["plan_error_1s"] == pytest.approx(2.0)
+    assert math.isnan(s["in"]["per_class"]["turn"]["plan_error_1s"])
     row = summary.table_row(s, "NN", "None")
     assert row["collision"] == pytest.approx(50.0)
     assert row["style_error_in"] == pytest.approx(0.25)

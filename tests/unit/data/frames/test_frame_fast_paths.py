@@ -7,7 +7,7 @@ from frame_scenes import grid_scenario
 from dipp_til.config import DataConfig
 from dipp_til.data import schema
 from dipp_til.data.frames import map_data as md
-from dipp_til.data.frames.agents import impute
+from dipp_til.data.frames.agents import Tracks, impute
 from dipp_til.data.frames.geometry import heading_difference, point_segment_distance, resample_indices
 from dipp_til.data.frames.lanes import find_current_lanes
 from dipp_til.data.frames.route import WAYPOINT_NEAR, map_waypoint
@@ -123,3 +123,22 @@ def test_resample_indices_cached_and_read_only():
     assert resample_indices(250, 100) is idx
     with pytest.raises(ValueError):
         idx[0] = 1
+
+
+def test_tracks_read_valid_states_and_zero_the_rest():
+    sc = schema.Scenario(scenario_id="t")
+    tr = sc.tracks.add(id=0, object_type=1)
+    tr.states.add(center_x=1.0, center_y=2.0, heading=0.5, velocity_x=3.0, velocity_y=-1.0, length=4.5,
+                  width=2.0, height=1.5, valid=True)  # fmt: skip
+    tr.states.add(center_x=-1.0, center_y=-1.0, length=-1.0, valid=False)  # WOMD-style invalid state
+    tr.states.add(center_x=7.0, valid=True)
+    short = sc.tracks.add(id=1, object_type=2)
+    short.states.add(center_x=9.0, valid=True)
+    tracks = Tracks.from_scenario(sc)
+    assert tracks.states.shape == (2, 3, 8)
+    np.testing.assert_array_equal(tracks.valid, [[True, False, True], [True, False, False]])
+    np.testing.assert_allclose(tracks.states[0, 0], [1.0, 2.0, 0.5, 3.0, -1.0, 4.5, 2.0, 1.5])
+    np.testing.assert_array_equal(tracks.states[0, 1], 0.0)
+    np.testing.assert_array_equal(tracks.states[0, 2], [7.0, 0, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(tracks.states[1], [[9.0, 0, 0, 0, 0, 0, 0, 0], [0] * 8, [0] * 8])
+    np.testing.assert_array_equal(tracks.types, [1, 2])

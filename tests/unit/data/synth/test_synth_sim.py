@@ -86,3 +86,14 @@ def test_yields_to_pedestrian_on_the_road():
     assert front.max() < 80.0 - 0.25
     standing = Obstacles(xy, np.zeros_like(xy), np.ones((1, STEPS), bool), np.zeros((1, STEPS), bool))
     assert _run([_car(10.0, 10.0, signal=-1)], peds=standing).xy[0, -1, 0] > 200  # not on the road
+
+
+def test_stop_sign_full_stop_then_proceeds_when_clear():
+    route = _route(-1)
+    route.sign_s = STOP_S
+    res = _run([AgentSpec(route, PROFILES["moderate"], (4.5, 1.9, 1.5), 1, 20.0, 10.0)])
+    speed = np.linalg.norm(res.vel[0], axis=1)
+    front = res.xy[0, :, 0] + 2.25
+    stopped = np.nonzero((speed < 0.2) & (front < STOP_S) & (front > STOP_S - 5.0))[0]
+    assert len(stopped) >= 10  # at least 1 s at a standstill before the line
+    assert res.xy[0, -1, 0] > STOP_S + 20  # then goes on
