@@ -21,13 +21,15 @@ log = logging.getLogger(__name__)
 DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0)
 
 
-def _timed_pair(fns: dict[str, Callable[[], torch.Tensor]], repeats: int) -> tuple[dict, dict, dict]:
-    """Interleaved timing of several callables (one warm-up each, then `repeats` alternating rounds).
+def _timed_pair(
+    fns: dict[str, Callable[[], torch.Tensor]], repeats: int, warmup: bool = True
+) -> tuple[dict, dict, dict]:
+    """Interleaved timing of several callables (one warm-up each if asked, then `repeats` alternating rounds).
 
     Returns (min wall s, min CPU s of this process, last result) per name; minima are the robust
     statistic on a shared machine, interleaving keeps both planners under the same load.
     """
-    results = {name: fn() for name, fn in fns.items()}
+    results = {name: fn() for name, fn in fns.items()} if warmup else {}
     wall: dict[str, list[float]] = {name: [] for name in fns}
     cpu: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
@@ -65,8 +67,9 @@ def run(quick: bool = False, batch: int = 32, seed: int = 0) -> dict:
     scene = {k: v.float() for k, v in random_scene(batch, seed).items()}
     scene["controls"] = scene["controls"] * 0.5
     weights = torch.tensor([DEFAULT_WEIGHTS])
-    repeats = 1 if quick else 5
+    repeats = 1 if quick else 3
     results: dict = {
+        "quick": quick,
         "batch": batch,
         "threads": torch.get_num_threads(),
         "repeats": repeats,
@@ -77,7 +80,7 @@ def run(quick: bool = False, batch: int = 32, seed: int = 0) -> dict:
             jac: make(MotionPlanner(config=PlannerConfig(jacobians=jac), mode=mode), scene, weights)
             for jac in ("autodiff", "analytic")
         }
-        wall, cpu, solutions = _timed_pair(fns, repeats)
+        wall, cpu, solutions = _timed_pair(fns, repeats, warmup=not quick)
         for jac in fns:
             results[f"{key}_{jac}_s"] = wall[jac]
             results[f"{key}_{jac}_cpu_s"] = cpu[jac]

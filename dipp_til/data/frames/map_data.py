@@ -98,6 +98,8 @@ class SignalStates(Sequence):
         return len(self._raw)
 
     def __getitem__(self, t: int) -> list[tuple[int, int, float, float]]:
+        if not isinstance(t, (int, np.integer)):
+            raise TypeError(f"SignalStates takes an integer step, got {type(t).__name__}")
         t = range(len(self._raw))[t]  # IndexError and negative indices as for a list
         if t not in self._steps:
             self._steps[t] = [

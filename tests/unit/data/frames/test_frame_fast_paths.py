@@ -115,6 +115,8 @@ def test_signal_states_lazy_sequence():
     assert signals[-1] == [(7, 3, 2.0, 2.0)]
     with pytest.raises(IndexError):
         signals[3]
+    with pytest.raises(TypeError):
+        signals[0:2]
 
 
 def test_resample_indices_cached_and_read_only():
