@@ -199,7 +199,8 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[s
         if isinstance(default, bool):
             parser.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, default=default)
         else:
-            parser.add_argument(f"--{f.name}", type=type(default) if default is not None else str, default=default)
+            kind = type(default) if default is not None else str
+            parser.add_argument(f"--{f.name}", type=kind, default=default)
 
 
 FINETUNE_USERS = ("1", "2", "3", "all")
