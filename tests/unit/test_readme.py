@@ -28,5 +28,6 @@ def test_swap_cost_term_example_runs(capsys):
     term = namespace["CautiousSpeed"]()
     state = namespace["state"].clone()
     state[:, 0, 3] = 8.0
-    r = term.residual(namespace["torch"].zeros(2, 50, 2), {"current_state": state, "ref_line_info": namespace["ref"]})
+    aux = {"current_state": state, "ref_line_info": namespace["ref"]}
+    r = term.residual(namespace["torch"].zeros(2, 50, 2), aux)
     assert float(r.abs().max()) < 1e-5
