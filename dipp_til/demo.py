@@ -175,8 +175,8 @@ def render(a: argparse.Namespace, s: ExperimentSettings, out: Path) -> None:
             users="",
             out=str(out / "render_eval"),
             structure=structure,
-            max_frames=a.render,
-            batch_size=a.render,
+            max_frames=4 * a.render,  # some frames are stationary (not drawn)
+            batch_size=4 * a.render,
             render=a.render,
             planner_iterations=a.planner_iterations,
         )

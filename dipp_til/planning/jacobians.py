@@ -33,22 +33,19 @@ def rollout_jacobian(controls: torch.Tensor, current_state: torch.Tensor) -> tor
     theta = current_state[..., 2:3] + torch.cumsum(v * tan / WHEELBASE * DT, dim=-1)
     horizon = controls.shape[-2]
     tril = torch.ones(horizon, horizon, dtype=controls.dtype, device=controls.device).tril()
-    # (B, t, k) blocks
+    # Blocks indexed (B, t, k, u) with u = [a, δ].
     jv_a = DT * (pre >= 0).to(v.dtype)[..., :, None] * tril * _in_range(a_raw, MAX_ACCELERATION)[..., None, :]
     jth_a = DT / WHEELBASE * torch.cumsum(tan[..., :, None] * jv_a, dim=-2)
     dw_dd = v * (1.0 + tan * tan) * _in_range(d_raw, MAX_STEERING) / WHEELBASE
     jth_d = DT * tril * dw_dd[..., None, :]
-    cos, sin = torch.cos(theta)[..., :, None], torch.sin(theta)[..., :, None]
-    vcol = v[..., :, None]
-    jx_a = DT * torch.cumsum(cos * jv_a - vcol * sin * jth_a, dim=-2)
-    jy_a = DT * torch.cumsum(sin * jv_a + vcol * cos * jth_a, dim=-2)
-    jx_d = DT * torch.cumsum(-vcol * sin * jth_d, dim=-2)
-    jy_d = DT * torch.cumsum(vcol * cos * jth_d, dim=-2)
-    js_a = DT * torch.cumsum(jv_a, dim=-2)
-    zeros = torch.zeros_like(jv_a)
-    j_a = torch.stack([jx_a, jy_a, jth_a, jv_a, js_a], dim=-2)  # (B, t, 5, k)
-    j_d = torch.stack([jx_d, jy_d, jth_d, zeros, zeros], dim=-2)
-    return torch.stack([j_a, j_d], dim=-1)
+    jv = torch.stack([jv_a, torch.zeros_like(jv_a)], dim=-1)
+    jth = torch.stack([jth_a, jth_d], dim=-1)
+    cos, sin = torch.cos(theta)[..., :, None, None], torch.sin(theta)[..., :, None, None]
+    vcol = v[..., :, None, None]
+    jx = DT * torch.cumsum(cos * jv - vcol * sin * jth, dim=-3)
+    jy = DT * torch.cumsum(sin * jv + vcol * cos * jth, dim=-3)
+    js = DT * torch.cumsum(jv, dim=-3)
+    return torch.stack([jx, jy, jth, jv, js], dim=-3)
 
 
 class RolloutLinearization:

@@ -74,10 +74,13 @@ def red_light_stop(ref_line: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return dist, has_stop
 
 
-def frenet(points: torch.Tensor, ref_line: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def frenet(
+    points: torch.Tensor, ref_line: torch.Tensor, ego_row: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Project points (..., T, 2) onto the ref line: (s, l), each (..., T).
 
     s = 0.1·(k − ego_index) along the line (m); l = signed lateral offset (left positive, m).
+    ego_row: `ego_index(ref_line)` (...) if already known (saves a search).
     """
     k = nearest_index(points, ref_line)
     ref = gather_rows(ref_line, k)
@@ -86,5 +89,6 @@ def frenet(points: torch.Tensor, ref_line: torch.Tensor) -> tuple[torch.Tensor, 
     yaw = ref[..., RefCol.YAW]
     side = torch.sign(dy * torch.cos(yaw) - dx * torch.sin(yaw))
     l = side * torch.sqrt(dx * dx + dy * dy + 1e-12)
-    s = (k - ego_index(ref_line)[..., None]).to(points.dtype) * REF_LINE_SPACING
+    ego_row = ego_index(ref_line) if ego_row is None else ego_row
+    s = (k - ego_row[..., None]).to(points.dtype) * REF_LINE_SPACING
     return s, l

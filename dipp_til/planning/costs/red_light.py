@@ -15,6 +15,7 @@ from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import red_light_stop
 
 STOP_MARGIN = 3.0  # m before the stop row
+_STOP, _HAS_STOP = "red_light.stop", "red_light.has_stop"  # prepared (aux-only) keys
 
 
 class RedLightTerm(RolloutTerm):
@@ -23,10 +24,14 @@ class RedLightTerm(RolloutTerm):
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
 
+    def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
+        stop, has_stop = red_light_stop(aux[REF_LINE])
+        return {_STOP: stop, _HAS_STOP: has_stop}
+
     @staticmethod
     def _parts(traj: torch.Tensor, aux: Aux) -> tuple[torch.Tensor, torch.Tensor]:
         s = torch.cumsum(traj[..., 3] * DT, dim=-1)
-        stop, has_stop = red_light_stop(aux[REF_LINE])
+        stop, has_stop = (aux[_STOP], aux[_HAS_STOP]) if _STOP in aux else red_light_stop(aux[REF_LINE])
         excess = s - (stop - STOP_MARGIN)[..., None]
         active = (excess > 0) & has_stop[..., None]
         return excess, active.to(traj.dtype)

@@ -12,33 +12,39 @@ import torch
 
 from dipp_til.planning.costs.base import EXT_CHANNELS, Aux, RolloutTerm
 from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
-from dipp_til.planning.reference import frenet
+from dipp_til.planning.reference import ego_index, frenet
 from dipp_til.types import AgentCol
 
 KEY_STEPS = (0, 2, 5, 9, 14, 19, 24, 29, 39, 49)
 LATERAL_MARGIN = 0.5  # m
 LONGITUDINAL_MARGIN = 5.0  # m
 FAR = 100.0  # m, distance used for non-interactive neighbours
-_NBR_S, _NBR_L = "safety.neighbor_s", "safety.neighbor_l"  # prepared (aux-only) keys
+_EGO_ROW, _NBR_S, _NBR_L = "safety.ego_row", "safety.neighbor_s", "safety.neighbor_l"  # prepared keys
 
 
-def neighbor_frenet(neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: tuple[int, ...]):
+def neighbor_frenet(neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: tuple[int, ...], ego_row=None):
     """Detached Frenet (s, l) of the neighbours at `steps`: each (B, N, S). Independent of the ego."""
     idx = torch.as_tensor(steps, device=neighbors_xy.device)
     nbr = neighbors_xy[..., idx, :2].detach()
     ref = ref_line.detach()
-    return frenet(nbr, ref[..., None, :, :].expand(*nbr.shape[:-2], *ref.shape[-2:]))
+    ego_row = ego_index(ref) if ego_row is None else ego_row
+    expanded = ref[..., None, :, :].expand(*nbr.shape[:-2], *ref.shape[-2:])
+    return frenet(nbr, expanded, ego_row[..., None].expand(nbr.shape[:-2]))
 
 
-def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, nbr_frenet=None):
+def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=None):
     """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S))."""
     idx = torch.as_tensor(steps, device=traj.device)
     ego = traj[..., idx, :2]  # (B, S, 2)
     nbr = neighbors_xy[..., idx, :2]  # (B, N, S, 2)
     ego_row, nbr_rows = current_state[..., 0, :], current_state[..., 1:, :]
     valid = nbr_rows[..., AgentCol.HEIGHT] != 0  # (B, N)
-    s_ego, l_ego = frenet(ego.detach(), ref_line.detach())
-    s_nbr, l_nbr = nbr_frenet if nbr_frenet is not None else neighbor_frenet(neighbors_xy, ref_line, steps)
+    if prepared is None:
+        ego_k = ego_index(ref_line.detach())
+        s_nbr, l_nbr = neighbor_frenet(neighbors_xy, ref_line, steps, ego_k)
+    else:
+        ego_k, s_nbr, l_nbr = prepared
+    s_ego, l_ego = frenet(ego.detach(), ref_line.detach(), ego_k)
     l_eps = (ego_row[..., None, AgentCol.WIDTH] + nbr_rows[..., AgentCol.WIDTH]) / 2 + LATERAL_MARGIN
     ahead = s_nbr > s_ego[..., None, :]
     close = (l_ego[..., None, :] - l_nbr).abs() < l_eps[..., None]
@@ -81,11 +87,12 @@ class SafetyTerm(RolloutTerm):
     steps: tuple[int, ...] = KEY_STEPS
 
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
-        s_nbr, l_nbr = neighbor_frenet(aux[PREDICTIONS], aux[REF_LINE], self.steps)
-        return {_NBR_S: s_nbr, _NBR_L: l_nbr}
+        ego_row = ego_index(aux[REF_LINE])
+        s_nbr, l_nbr = neighbor_frenet(aux[PREDICTIONS], aux[REF_LINE], self.steps, ego_row)
+        return {_EGO_ROW: ego_row, _NBR_S: s_nbr, _NBR_L: l_nbr}
 
     def _parts(self, traj: torch.Tensor, aux: Aux):
-        pre = (aux[_NBR_S], aux[_NBR_L]) if _NBR_S in aux else None
+        pre = (aux[_EGO_ROW], aux[_NBR_S], aux[_NBR_L]) if _NBR_S in aux else None
         return _safety_parts(traj, aux[PREDICTIONS], aux[CURRENT_STATE], aux[REF_LINE], self.steps, pre)
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
