@@ -57,6 +57,13 @@ def ref_distance(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
     return torch.sqrt(((points - nearest) ** 2).sum(dim=-1) + 1e-12)
 
 
+def _safe_hypot(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """hypot(x, y) with a zero (not NaN) gradient at the origin, e.g. for a plan that has stopped."""
+    sq = x * x + y * y
+    moving = sq > 0
+    return torch.where(moving, torch.sqrt(torch.where(moving, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+
+
 def raw_feature_sums(
     states: torch.Tensor,
     ref_line: torch.Tensor,
@@ -75,7 +82,7 @@ def raw_feature_sums(
     jerk = torch.stack([torch.diff(vx, n=2, dim=-1), torch.diff(vy, n=2, dim=-1)], dim=-1)[:, :k] / DT**2
     acc = acc.clamp(*ACC_CLAMP).sum(dim=1)
     jerk = jerk.clamp(*JERK_CLAMP).sum(dim=1)
-    speed = torch.hypot(vx[:, :k], vy[:, :k])
+    speed = _safe_hypot(vx[:, :k], vy[:, :k])
     gap = (speed_limit(ref_line)[:, None] - speed).abs().mean(dim=-1)
     offset = ref_distance(states[:, :k, :2], ref_line).sum(dim=-1)
     safety = safety_residual(states, neighbor_future, current_state, ref_line, SAFETY_STEPS).sum(dim=-1)

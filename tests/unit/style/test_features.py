@@ -146,3 +146,18 @@ def test_ref_distance_matches_reference_nearest_distance():
     b = nearest_distance(pts, ref)
     (gb,) = torch.autograd.grad(b.sum(), pts)
     assert torch.allclose(a, b) and torch.allclose(ga, gb)
+
+
+def test_stopped_plan_has_finite_feature_gradients():
+    """A plan that brakes to a standstill (v = 0, so vx = vy = 0) must not give NaN gradients."""
+    controls = torch.zeros(1, T, 2, dtype=torch.float64)
+    controls[..., 0] = -5.0  # stops after 1 s from 5 m/s
+    controls.requires_grad_(True)
+    start = torch.tensor([[0.0, 0.0, 0.0, 5.0, 0.0]], dtype=torch.float64)
+    plan = rollout_to_states(bicycle_rollout(controls, start))
+    _, ref, nbrs, cs = scene(5.0)
+    f = trajectory_features(plan, ref, nbrs, cs)
+    # speeds 4.5, 4.0, …, 0.5, then 0 for the rest of the 47 feature steps: Σv = 22.5 m/s
+    assert f[0, IDX["speed_gap"]].item() == pytest.approx(0.004 * (10.0 - 22.5 / 47))
+    (grad,) = torch.autograd.grad(f.sum(), controls)
+    assert torch.isfinite(grad).all() and grad.abs().sum() > 0
