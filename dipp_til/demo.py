@@ -35,23 +35,24 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("runs/demo"))
-    p.add_argument("--scenarios", type=int, default=24, help="synthetic scenarios (20 s each)")
+    p.add_argument("--scenarios", type=int, default=48, help="synthetic scenarios (20 s each)")
     p.add_argument("--scenarios_per_file", type=int, default=2, help="scenarios per TFRecord shard")
     p.add_argument(
-        "--test_fraction", type=float, default=0.25, help="share of scenario files for the test split"
+        "--test_fraction", type=float, default=0.4, help="share of scenario files for the test split"
     )
     p.add_argument("--seed", type=int, default=7)
-    p.add_argument("--pretrain_epochs", type=int, default=3)
+    p.add_argument("--pretrain_epochs", type=int, default=12)
+    p.add_argument("--pretrain_batch", type=int, default=32)
     p.add_argument(
-        "--pretrain_steps", type=int, default=12, help="optimiser steps per pretraining epoch (0 = all)"
+        "--pretrain_steps", type=int, default=0, help="optimiser steps per pretraining epoch (0 = all)"
     )
     p.add_argument("--num_users", type=int, default=3, help="k-means users per class")
-    p.add_argument("--frames_per_user", type=int, default=8)
-    p.add_argument("--finetune_steps", type=int, default=4)
-    p.add_argument("--finetune_batch", type=int, default=8, help="N frames per class step")
-    p.add_argument("--step_grid", type=int, nargs="+", default=[0, 2, 4])
-    p.add_argument("--test_frames", type=int, default=16, help="test frames per evaluation")
-    p.add_argument("--planner_iterations", type=int, default=5, help="test-mode GN iterations (SPEC: 50)")
+    p.add_argument("--frames_per_user", type=int, default=16)
+    p.add_argument("--finetune_steps", type=int, default=10)
+    p.add_argument("--finetune_batch", type=int, default=16, help="N frames per class step")
+    p.add_argument("--step_grid", type=int, nargs="+", default=[0, 5, 10])
+    p.add_argument("--test_frames", type=int, default=64, help="test frames per evaluation")
+    p.add_argument("--planner_iterations", type=int, default=10, help="test-mode GN iterations (SPEC: 50)")
     p.add_argument("--render", type=int, default=4, help="scenes to draw")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--fresh", action=argparse.BooleanOptionalAction, default=False, help="delete --out first")
@@ -126,7 +127,7 @@ def pretrain_model(a: argparse.Namespace, frames: Path, log_dir: Path) -> str:
         num_workers=0,
         pretrain_epochs=a.pretrain_epochs,
         train_epochs=a.pretrain_epochs,
-        batch_size=16,
+        batch_size=a.pretrain_batch,
         learning_rate=1e-3,
         log_dir=str(log_dir),
         max_steps_per_epoch=a.pretrain_steps,

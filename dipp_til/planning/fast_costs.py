@@ -12,10 +12,9 @@ from collections.abc import Mapping
 import theseus as th
 import torch
 
-from dipp_til.planning.costs.base import LinearControlTerm, RolloutTerm
+from dipp_til.planning.costs.base import NEAREST_INDEX, LinearControlTerm, RolloutTerm
 from dipp_til.planning.jacobians import RolloutLinearization
-from dipp_til.planning.kinematics import bicycle_rollout
-from dipp_til.planning.names import CURRENT_STATE
+from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 
 
 class LinearControlCost(th.CostFunction):
@@ -88,17 +87,22 @@ class RolloutCost(th.CostFunction):
     def clear_cache(self) -> None:
         self._prepared_key, self._prepared = None, {}
 
+    def _with_nearest(self, traj: torch.Tensor, aux: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Add the shared nearest-row search of this rollout when the term declares its steps."""
+        steps = self.term.nearest_steps
+        if steps is not None and REF_LINE in aux:
+            aux[NEAREST_INDEX] = self.linearization.nearest(traj, aux[REF_LINE], tuple(steps))
+        return aux
+
     def error(self) -> torch.Tensor:
-        u = self.controls.tensor
         aux = self._aux()
-        return self.term.traj_residual(
-            bicycle_rollout(u.view(u.shape[0], -1, 2), aux[CURRENT_STATE][..., 0, :]), aux
-        )
+        traj = self.linearization.rollout(self.controls.tensor, aux[CURRENT_STATE])
+        return self.term.traj_residual(traj, self._with_nearest(traj, aux))
 
     def jacobians(self) -> tuple[list[torch.Tensor], torch.Tensor]:
         aux = self._aux()
         traj, jac = self.linearization.get(self.controls.tensor, aux[CURRENT_STATE])
-        r, steps, grad = self.term.traj_residual_grad(traj, aux)
+        r, steps, grad = self.term.traj_residual_grad(traj, self._with_nearest(traj, aux))
         rows = jac[:, steps]  # (B, E, 5, 2T)
         return [torch.einsum("bec,becn->ben", grad, rows)], r
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 
 from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE, bicycle_rollout
+from dipp_til.planning.reference import nearest_index
 
 
 def _in_range(u: torch.Tensor, bound: float) -> torch.Tensor:
@@ -49,22 +50,28 @@ def rollout_jacobian(controls: torch.Tensor, current_state: torch.Tensor) -> tor
 
 
 class RolloutLinearization:
-    """Computes (rollout, rollout Jacobian) once per linearisation and shares it between cost functions.
+    """Per-linearisation cache shared by the rollout cost functions of one objective (fast path only).
 
-    Keyed on the identity and in-place version of the control and current-state tensors: a Gauss-Newton
-    step produces a new control tensor, so each iteration recomputes exactly once. Holds strong
-    references to the keyed tensors so their ids cannot be reused while cached; `clear()` after a solve.
+    Holds, for the current control tensor: the rollout, its Jacobian (computed lazily, only when a
+    cost's `jacobians()` asks) and the nearest ref-line rows of the rollout at given step sets (so
+    lane_xy and lane_theta share one search). Keyed on the identity and in-place version of the control
+    and current-state tensors and on the grad mode: a Gauss-Newton step produces a new control tensor,
+    so each iteration recomputes exactly once, and `error()` after a step shares the rollout with the
+    next `jacobians()`. Holds strong references to the keyed tensors so their ids cannot be reused
+    while cached; `clear()` after a solve.
     """
 
     def __init__(self) -> None:
         self._key: tuple | None = None
-        self._value: tuple[torch.Tensor, torch.Tensor] | None = None
-        self.computations = 0
+        self._traj: torch.Tensor | None = None
+        self._jac: torch.Tensor | None = None
+        self._nearest: dict[tuple[int, ...], torch.Tensor] = {}
+        self._nearest_ref: tuple[torch.Tensor, int] | None = None
+        self.computations = 0  # rollout Jacobians computed since construction
+        self.rollouts = 0  # rollouts computed since construction
+        self.searches = 0  # nearest-row searches computed since construction
 
-    def get(
-        self, controls_flat: torch.Tensor, current_state: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """controls (B, 2T), current_state (B, 11, 8) → (traj (B, T, 4), J (B, T, 5, 2T))."""
+    def _refresh(self, controls_flat: torch.Tensor, current_state: torch.Tensor) -> None:
         key = (
             controls_flat,
             controls_flat._version,
@@ -74,16 +81,55 @@ class RolloutLinearization:
         )
         if self._key is None or not _same_key(self._key, key):
             controls = controls_flat.view(controls_flat.shape[0], -1, 2)
-            ego = current_state[..., 0, :]
-            jac = rollout_jacobian(controls, ego)
-            self._value = (bicycle_rollout(controls, ego), jac.flatten(-2))
+            self._traj = bicycle_rollout(controls, current_state[..., 0, :])
+            self._jac = None
+            if self._key is None or not _same_key(self._key[:4] + key[4:], key):
+                self._nearest = {}  # the detached search only depends on the values, not the grad mode
             self._key = key
+            self.rollouts += 1
+
+    def rollout(self, controls_flat: torch.Tensor, current_state: torch.Tensor) -> torch.Tensor:
+        """controls (B, 2T), current_state (B, 11, 8) → traj (B, T, 4)."""
+        self._refresh(controls_flat, current_state)
+        return self._traj  # type: ignore[return-value]
+
+    def get(
+        self, controls_flat: torch.Tensor, current_state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """controls (B, 2T), current_state (B, 11, 8) → (traj (B, T, 4), J (B, T, 5, 2T))."""
+        self._refresh(controls_flat, current_state)
+        if self._jac is None:
+            controls = controls_flat.view(controls_flat.shape[0], -1, 2)
+            self._jac = rollout_jacobian(controls, current_state[..., 0, :]).flatten(-2)
             self.computations += 1
-        return self._value  # type: ignore[return-value]
+        return self._traj, self._jac  # type: ignore[return-value]
+
+    def nearest(self, traj: torch.Tensor, ref_line: torch.Tensor, steps: tuple[int, ...]) -> torch.Tensor:
+        """Index (B, S) of the ref-line row nearest to traj[:, steps, :2], once per rollout and step set.
+
+        traj must be this cache's current rollout (the one `rollout`/`get` returned)."""
+        if traj is not self._traj:
+            raise ValueError("nearest() must be called with the cached rollout")
+        # Cached indices are reused across a grad-mode change at the same controls (same values).
+        if (
+            self._nearest_ref is None
+            or self._nearest_ref[0] is not ref_line
+            or self._nearest_ref[1] != ref_line._version
+        ):
+            self._nearest, self._nearest_ref = {}, (ref_line, ref_line._version)
+        hit = self._nearest.get(steps)
+        if hit is None:
+            idx = torch.as_tensor(steps, device=traj.device)
+            hit = nearest_index(traj[..., idx, :2].detach(), ref_line.detach())
+            self._nearest[steps] = hit
+            self.searches += 1
+        return hit
 
     def clear(self) -> None:
         self._key = None
-        self._value = None
+        self._traj = None
+        self._jac = None
+        self._nearest, self._nearest_ref = {}, None
 
 
 def _same_key(old: tuple, new: tuple) -> bool:

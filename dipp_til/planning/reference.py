@@ -75,14 +75,18 @@ def red_light_stop(ref_line: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def frenet(
-    points: torch.Tensor, ref_line: torch.Tensor, ego_row: torch.Tensor | None = None
+    points: torch.Tensor,
+    ref_line: torch.Tensor,
+    ego_row: torch.Tensor | None = None,
+    index: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Project points (..., T, 2) onto the ref line: (s, l), each (..., T).
 
     s = 0.1·(k − ego_index) along the line (m); l = signed lateral offset (left positive, m).
-    ego_row: `ego_index(ref_line)` (...) if already known (saves a search).
+    ego_row: `ego_index(ref_line)` (...) if already known (saves a search); index: the points'
+    `nearest_index` (..., T) if already known.
     """
-    k = nearest_index(points, ref_line)
+    k = nearest_index(points, ref_line) if index is None else index
     ref = gather_rows(ref_line, k)
     dx = points[..., 0] - ref[..., RefCol.X]
     dy = points[..., 1] - ref[..., RefCol.Y]

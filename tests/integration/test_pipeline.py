@@ -26,6 +26,8 @@ def test_demo_chain_writes_every_output(tmp_path):
         "1",
         "--pretrain_steps",
         "2",
+        "--pretrain_batch",
+        "4",
         "--num_users",
         "1",
         "--frames_per_user",

@@ -25,6 +25,9 @@ Aux = Mapping[str, torch.Tensor]
 # Channels of the extended rollout used by analytic Jacobians: x, y, θ, v and travelled distance s.
 EXT_X, EXT_Y, EXT_THETA, EXT_V, EXT_S = range(5)
 EXT_CHANNELS = 5
+# Fast-path-only aux key: (B, S) nearest ref-line rows of the rollout at the term's `nearest_steps`,
+# shared between terms through the objective's `RolloutLinearization` (the reference path never sets it).
+NEAREST_INDEX = "rollout.nearest_index"
 
 
 class CostTerm:
@@ -89,6 +92,10 @@ class RolloutTerm(CostTerm):
     (E,) and its derivative w.r.t. the extended rollout channels (B, E, 5) [x, y, θ, v, s] at that step
     (s_t = dt·Σ_{k≤t} v_k). The planner chains it with one shared rollout Jacobian.
     """
+
+    # Steps at which `traj_residual` searches the nearest ref-line row of the rollout; when set, the fast
+    # path may pass that search's result as aux[NEAREST_INDEX] (same values, computed once per rollout).
+    nearest_steps: ClassVar[tuple[int, ...] | None] = None
 
     def residual(self, controls: torch.Tensor, aux: Aux) -> torch.Tensor:
         traj = bicycle_rollout(controls, aux[CURRENT_STATE][..., 0, :])

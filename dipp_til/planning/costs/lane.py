@@ -8,20 +8,36 @@ from __future__ import annotations
 
 import torch
 
-from dipp_til.planning.costs.base import EXT_THETA, EXT_X, EXT_Y, Aux, RolloutTerm, channel_grad
+from dipp_til.planning.costs.base import (
+    EXT_THETA,
+    EXT_X,
+    EXT_Y,
+    NEAREST_INDEX,
+    Aux,
+    RolloutTerm,
+    channel_grad,
+)
 from dipp_til.planning.kinematics import wrap_angle
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import gather_rows, nearest_index
-from dipp_til.types import RefCol
+from dipp_til.types import FUTURE_LEN, RefCol
+
+ODD_STEPS = tuple(range(1, FUTURE_LEN, 2))
 
 
 def _odd_steps(traj: torch.Tensor) -> torch.Tensor:
     return torch.arange(1, traj.shape[-2], 2, device=traj.device)
 
 
-def _nearest_rows(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
-    """Ref rows (B, S, 5) nearest to points (B, S, ≥2); the search itself is not differentiated."""
-    return gather_rows(ref_line, nearest_index(points[..., :2].detach(), ref_line))
+def _nearest_rows(points: torch.Tensor, aux: Aux) -> torch.Tensor:
+    """Ref rows (B, S, 5) nearest to points (B, S, ≥2); the search itself is not differentiated.
+
+    Uses the fast path's shared search aux[NEAREST_INDEX] when given (same index), else searches."""
+    ref_line = aux[REF_LINE]
+    index = aux.get(NEAREST_INDEX)
+    if index is None:
+        index = nearest_index(points[..., :2].detach(), ref_line)
+    return gather_rows(ref_line, index)
 
 
 class LaneXYTerm(RolloutTerm):
@@ -29,10 +45,11 @@ class LaneXYTerm(RolloutTerm):
     group = "style"
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
+    nearest_steps = ODD_STEPS
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         odd = traj[..., 1::2, :]
-        ref = _nearest_rows(odd, aux[REF_LINE])
+        ref = _nearest_rows(odd, aux)
         return torch.cat([odd[..., 0] - ref[..., RefCol.X], odd[..., 1] - ref[..., RefCol.Y]], dim=-1)
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
@@ -48,10 +65,11 @@ class LaneThetaTerm(RolloutTerm):
     group = "style"
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 25
+    nearest_steps = ODD_STEPS
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         odd = traj[..., 1::2, :]
-        ref = _nearest_rows(odd, aux[REF_LINE])
+        ref = _nearest_rows(odd, aux)
         return wrap_angle(odd[..., 2] - ref[..., RefCol.YAW])
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from dipp_til.planning.costs.base import EXT_CHANNELS, Aux, RolloutTerm
+from dipp_til.planning.costs.base import EXT_CHANNELS, NEAREST_INDEX, Aux, RolloutTerm
 from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
 from dipp_til.planning.reference import ego_index, frenet
 from dipp_til.types import AgentCol
@@ -32,7 +32,7 @@ def neighbor_frenet(neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: t
     return frenet(nbr, expanded, ego_row[..., None].expand(nbr.shape[:-2]))
 
 
-def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=None):
+def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=None, ego_nearest=None):
     """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S))."""
     idx = torch.as_tensor(steps, device=traj.device)
     ego = traj[..., idx, :2]  # (B, S, 2)
@@ -44,7 +44,7 @@ def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=N
         s_nbr, l_nbr = neighbor_frenet(neighbors_xy, ref_line, steps, ego_k)
     else:
         ego_k, s_nbr, l_nbr = prepared
-    s_ego, l_ego = frenet(ego.detach(), ref_line.detach(), ego_k)
+    s_ego, l_ego = frenet(ego.detach(), ref_line.detach(), ego_k, ego_nearest)
     l_eps = (ego_row[..., None, AgentCol.WIDTH] + nbr_rows[..., AgentCol.WIDTH]) / 2 + LATERAL_MARGIN
     ahead = s_nbr > s_ego[..., None, :]
     close = (l_ego[..., None, :] - l_nbr).abs() < l_eps[..., None]
@@ -86,6 +86,10 @@ class SafetyTerm(RolloutTerm):
     error_dim = len(KEY_STEPS)
     steps: tuple[int, ...] = KEY_STEPS
 
+    @property
+    def nearest_steps(self) -> tuple[int, ...]:  # type: ignore[override]
+        return tuple(self.steps)
+
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
         ego_row = ego_index(aux[REF_LINE])
         s_nbr, l_nbr = neighbor_frenet(aux[PREDICTIONS], aux[REF_LINE], self.steps, ego_row)
@@ -93,7 +97,9 @@ class SafetyTerm(RolloutTerm):
 
     def _parts(self, traj: torch.Tensor, aux: Aux):
         pre = (aux[_EGO_ROW], aux[_NBR_S], aux[_NBR_L]) if _NBR_S in aux else None
-        return _safety_parts(traj, aux[PREDICTIONS], aux[CURRENT_STATE], aux[REF_LINE], self.steps, pre)
+        return _safety_parts(
+            traj, aux[PREDICTIONS], aux[CURRENT_STATE], aux[REF_LINE], self.steps, pre, aux.get(NEAREST_INDEX)
+        )
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         return self._parts(traj, aux)[0]

@@ -11,7 +11,7 @@ from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import LaneXYTerm, default_terms
 from dipp_til.planning.jacobians import rollout_jacobian
 from dipp_til.planning.kinematics import DT, bicycle_rollout
-from dipp_til.planning.objective import build_objective
+from dipp_til.planning.objective import CONTROLS, build_objective
 from dipp_til.planning.scenes import random_scene
 
 F64 = torch.float64
@@ -65,6 +65,25 @@ def test_each_term_jacobian_matches_autodiff(seed):
         else:
             assert j_fast.abs().sum() == 0, term.name
     assert fast.linearization.computations == 1  # one rollout Jacobian shared by the five rollout terms
+
+
+def test_rollout_and_search_shared_between_error_and_jacobians():
+    scene = random_scene(3, 1)
+    fast = build_objective(default_terms(), "analytic", dtype=F64)
+    ref = build_objective(default_terms(), "autodiff", dtype=F64)
+    for built in (fast, ref):
+        built.objective.update(_inputs(scene))
+    lin = fast.linearization
+    errors = fast.objective.error()
+    for cost in fast.objective.cost_functions.values():
+        cost.jacobians()
+    torch.testing.assert_close(errors, ref.objective.error(), rtol=1e-10, atol=1e-10)
+    # one rollout for all errors and Jacobians; one search for lane_xy + lane_theta, one for safety
+    assert (lin.rollouts, lin.computations, lin.searches) == (1, 1, 2)
+    moved = {CONTROLS: _inputs(scene)[CONTROLS] + 0.01}
+    fast.objective.update(moved)
+    torch.testing.assert_close(fast.objective.error(), ref.objective.error(moved), rtol=1e-10, atol=1e-10)
+    assert (lin.rollouts, lin.computations, lin.searches) == (2, 1, 4)
 
 
 def _solve(jacobians: str, scene: dict[str, torch.Tensor], mode: str = "train"):
