@@ -13,8 +13,8 @@ The steps are the library's own: `learning.pretrain.forward_losses` + `learning.
 (resource.ru_maxrss, MB, includes the interpreter and imports) is separable; `peak_rss_steps_mb` is the
 growth during the measured steps. Times: median wall seconds per step after one warm-up, with process
 CPU seconds, thread count and load average. Data: the tests' synthetic frames (see bench_training,
-bench_finetune). Quick: small config, B = 8 / N = 16, 1 repeat; full: the pretraining step also at the
-default config, B = 32 / N = 64, 2 repeats.
+bench_finetune). B = 32 and N = 64 always; quick: small config, 1 measured step per case; full: 2 steps,
+and the pretraining step also at the default config.
 """
 
 from __future__ import annotations
@@ -126,12 +126,14 @@ def _finetune_case(variant: str, ws: dict[str, str], structure: str, batch: int,
         model = _LiteralDIPP(model, inputs.pretrained.model_config)
     tuner = FineTuner(cfg, model, weights, planner, inputs.users[1], files, classes, 0)
 
-    def step() -> None:
-        for c in STYLE_CLASSES:
-            tuner.class_step(c)
+    ok: list[float] = []
 
+    def step() -> None:
+        ok.extend(tuner.class_step(c).get("ok", 0.0) for c in STYLE_CLASSES)
+
+    timing = _measure(step, repeats)
     return {"kind": "finetune", "variant": variant, "structure": structure, "batch": batch,
-            "threads": threads, **_measure(step, repeats)}
+            "threads": threads, "class_steps_ok": int(sum(ok)), "class_steps": len(ok), **timing}
 
 
 def _run_case(fn, *args) -> dict[str, Any]:
@@ -162,7 +164,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     from benchmarks.bench_finetune import _workspace
 
     threads = torch.get_num_threads()
-    batch, n, repeats = (8, 16, 1) if quick else (32, 64, 2)
+    batch, n, repeats = 32, 64, (1 if quick else 2)
     configs = ("small",) if quick else ("small", "default")
     cases = []
     for config_name in configs:

@@ -2,7 +2,8 @@
 
 `LinearControlCost`: r = A·u with a constant matrix A (acceleration, jerk, steering, steering change).
 `RolloutCost`: a rollout-based term whose Jacobian is (∂r/∂rollout)·(∂rollout/∂u), the second factor
-shared by all rollout terms through one `RolloutLinearization` per objective.
+shared by all rollout terms through one `RolloutLinearization` per objective (which also shares the
+rollout between `error()` and `jacobians()` and the nearest ref-row searches between terms).
 """
 
 from __future__ import annotations

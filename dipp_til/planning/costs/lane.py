@@ -1,7 +1,8 @@
 """Lane-keeping terms at the odd steps 1, 3, …, 49 against the nearest reference-line row.
 
 lane_xy: r = [x_t − x_ref (25), y_t − y_ref (25)] (m); lane_theta: r = wrap(θ_t − yaw_ref) (rad).
-Nearest rows are recomputed inside each term (argmin: no gradient through the index).
+Each term searches its nearest rows itself (argmin: no gradient through the index); the fast path may
+pass one shared search of the same rollout as aux[NEAREST_INDEX] instead (identical index).
 """
 
 from __future__ import annotations
