@@ -50,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames_per_user", type=int, default=16)
     p.add_argument("--finetune_steps", type=int, default=10)
     p.add_argument("--finetune_batch", type=int, default=16, help="N frames per class step")
+    p.add_argument("--finetune_lr", type=float, default=1e-4, help="network lr (paper: 1e-5 over 100+ steps)")
+    p.add_argument("--finetune_cf_lr", type=float, default=1e-2, help="cost-weight lr (paper: 1e-3)")
     p.add_argument("--step_grid", type=int, nargs="+", default=[0, 5, 10])
     p.add_argument("--test_frames", type=int, default=64, help="test frames per evaluation")
     p.add_argument("--planner_iterations", type=int, default=10, help="test-mode GN iterations (SPEC: 50)")
@@ -226,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
         repeats=1,
         steps=a.finetune_steps,
         batch_size=a.finetune_batch,
+        lr=a.finetune_lr,
+        cf_lr=a.finetune_cf_lr,
         max_frames=a.test_frames,
         planner_iterations=a.planner_iterations,
         seed=a.seed,

@@ -43,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("eval_batch_size", int),
         ("planner_iterations", int),
         ("seed", int),
+        ("lr", float),
+        ("cf_lr", float),
     ):
         p.add_argument(
             f"--{name}", type=kind, default=None, help=f"default {getattr(d, name)} (smaller with --quick)"
@@ -96,6 +98,8 @@ def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, E
             "eval_batch_size",
             "planner_iterations",
             "seed",
+            "lr",
+            "cf_lr",
         )
         if getattr(a, k) is not None
     }

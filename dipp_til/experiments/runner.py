@@ -38,6 +38,8 @@ class ExperimentSettings(ConfigBase):
     repeats: int = 3
     steps: int = 100  # fine-tuning steps of table / ablation cells
     batch_size: int = 64  # fine-tuning N per class step
+    lr: float = 1e-5  # fine-tuning network learning rate (paper)
+    cf_lr: float = 1e-3  # fine-tuning cost-weight learning rate (paper)
     max_frames: int = 0  # test frames per evaluation (0 = all)
     eval_batch_size: int = 32
     planner_iterations: int = 0  # test-mode GN iterations (0 = 50)
@@ -59,6 +61,8 @@ def finetune_config(cell: Cell, s: ExperimentSettings, out: Path) -> FinetuneCon
         user=str(cell.user),
         repeats=s.repeats,
         batch_size=s.batch_size,
+        lr=s.lr,
+        cf_lr=s.cf_lr,
         device=s.device,
         seed=s.seed,
         num_users=s.num_users,
@@ -81,6 +85,8 @@ def command_line(cfg: FinetuneConfig) -> str:
         "proportion",
         "steps",
         "batch_size",
+        "lr",
+        "cf_lr",
         "cost_weights",
         "repeats",
         "seed",
