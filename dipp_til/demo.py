@@ -215,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     st.run("process", (frames / "test").is_dir(), process, a, scen, frames)
     ckpts = sorted((out / "training_log" / "demo").glob("model_*.pth"))
     pretrained = st.run("pretrain", bool(ckpts), pretrain_model, a, frames, out / "training_log")
-    pretrained = pretrained or str(sorted(ckpts, key=lambda p: p.stat().st_mtime)[-1])
+    # the last epoch's checkpoint (names are model_{epoch}_{valADE}.pth; file times change when copied)
+    pretrained = pretrained or str(max(ckpts, key=lambda p: int(p.stem.split("_")[1])))
     st.run("users", (users / "user_expectations.json").is_file(), make_users, a, frames, users)
     # 5-6. fine-tune + evaluate the main configurations; step curves (cells are resumable)
     s = ExperimentSettings(
