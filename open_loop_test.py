@@ -5,8 +5,10 @@
     python open_loop_test.py --run_dir finetune_log/nn_til --test_set FRAMES/test --users USERS \
         --out testing_log/nn_til --label "NN / TIL" --render 4
 
-Writes frames.csv (per frame), summary.json and results.md / results.csv (the paper's table layout,
-our row next to the paper's). In domain: the user's frames; out of domain: the test split.
+Writes frames.csv (per frame), summary.json, results.md / results.csv (the paper's table layout,
+our row next to the paper's) and dipp_results.md / .csv (DIPP's open-loop metrics and layout, on the
+test split). In domain: the user's frames; out of domain: the test split. Exit code 1 without test
+frames, 3 when any plan is non-finite (the count is printed; such plans count in no metric).
 """
 
 from __future__ import annotations
@@ -102,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     cfg = parse_config(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     report = run_open_loop(cfg)
+    if report["nonfinite_plans"]:
+        print(f"error: {report['nonfinite_plans']} plan(s) are non-finite (NaN / inf)", file=sys.stderr)
+        return 3
     return 0 if report["summary"]["out"]["frames"] else 1
 
 

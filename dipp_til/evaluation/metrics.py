@@ -7,6 +7,10 @@ example). Metric names are stable string keys (`METRIC_KEYS`) used in CSV/JSON o
 Conventions: trajectories `traj` (B, T, ≥3) [x m, y m, θ rad, ...]; `current_state` (B, 11, 8)
 [x, y, θ, vx, vy, length, width, height] of ego then neighbours; `gt` = `ground_truth`
 (B, 11, T, 5); a neighbour step is valid where its ground-truth x ≠ 0 (DIPP's padding rule).
+
+Non-finite plans never count as success: every metric of a plan is invalid where the plan (x, y, θ)
+holds a NaN or inf (`finite_plan`), so a flag computed by a comparison with NaN is never read as "no
+collision" / "on route"; callers count such plans (`open_loop.run_open_loop`).
 """
 
 from __future__ import annotations
@@ -42,6 +46,16 @@ class MetricResult(NamedTuple):
 
     value: torch.Tensor
     valid: torch.Tensor
+
+
+def finite_plan(traj: torch.Tensor) -> torch.Tensor:
+    """(B, T, ≥3) plan → (B,) bool: every x, y, θ of the plan is finite."""
+    return torch.isfinite(traj[..., :3]).flatten(1).all(dim=1)
+
+
+def finite_checked(value: torch.Tensor, valid: torch.Tensor, traj: torch.Tensor) -> MetricResult:
+    """MetricResult with validity also requiring a finite plan and a finite value."""
+    return MetricResult(value, valid & finite_plan(traj) & torch.isfinite(value))
 
 
 def neighbor_valid(gt: torch.Tensor) -> torch.Tensor:
@@ -91,7 +105,7 @@ def collision(traj: torch.Tensor, current_state: torch.Tensor, gt: torch.Tensor)
     threshold = ((ego_w[:, None] + nbr_w) / COLLISION_DIVISOR)[..., None]  # (B, N, 1)
     hit = (dist < threshold) & neighbor_valid(gt)[:, :, :steps]
     value = hit.flatten(1).any(dim=1).to(traj.dtype)
-    return MetricResult(value, torch.ones_like(value, dtype=torch.bool))
+    return finite_checked(value, torch.ones_like(value, dtype=torch.bool), traj)
 
 
 def path_length(traj: torch.Tensor, start_xy: torch.Tensor | None = None) -> torch.Tensor:
@@ -113,7 +127,7 @@ def red_light_overshoot(
     stop, has_stop = reference.red_light_stop(ref_line)
     travelled = path_length(traj, current_state[:, 0, :2])[:, -1]
     value = torch.where(has_stop, (travelled - stop).clamp(min=0.0), torch.zeros_like(travelled))
-    return MetricResult(value, torch.ones_like(has_stop))
+    return finite_checked(value, torch.ones_like(has_stop), traj)
 
 
 def red_light(traj: torch.Tensor, ref_line: torch.Tensor, current_state: torch.Tensor) -> MetricResult:
@@ -125,7 +139,7 @@ def red_light(traj: torch.Tensor, ref_line: torch.Tensor, current_state: torch.T
 def route_distance(traj: torch.Tensor, ref_line: torch.Tensor) -> MetricResult:
     """Minimum over steps of the distance (m) from the plan (B, T, ≥2) to the nearest ref-line row."""
     d = reference.nearest_distance(traj[..., :2], ref_line[..., :2]).amin(dim=-1)
-    return MetricResult(d, torch.ones_like(d, dtype=torch.bool))
+    return finite_checked(d, torch.ones_like(d, dtype=torch.bool), traj)
 
 
 def off_route(traj: torch.Tensor, ref_line: torch.Tensor) -> MetricResult:
@@ -137,7 +151,7 @@ def off_route(traj: torch.Tensor, ref_line: torch.Tensor) -> MetricResult:
 def plan_error(traj: torch.Tensor, gt: torch.Tensor, step: int) -> MetricResult:
     """L2 (m) between plan (B, T, ≥2) and ground-truth ego (gt (B, 11, T, 5)) at index `step`."""
     err = torch.linalg.vector_norm(traj[:, step, :2] - gt[:, 0, step, :2], dim=-1)
-    return MetricResult(err, torch.ones_like(err, dtype=torch.bool))
+    return finite_checked(err, torch.ones_like(err, dtype=torch.bool), traj)
 
 
 def prediction_errors(predictions: torch.Tensor, gt: torch.Tensor) -> tuple[MetricResult, MetricResult]:
@@ -155,7 +169,11 @@ def prediction_errors(predictions: torch.Tensor, gt: torch.Tensor) -> tuple[Metr
     ade = _masked_mean(ade_nbr, counted)
     fde_counted = counted & mask[:, :, -1]
     fde = _masked_mean(err[:, :, -1], fde_counted)
-    return MetricResult(ade, counted.any(dim=1)), MetricResult(fde, fde_counted.any(dim=1))
+    ok = torch.isfinite(predictions[..., :2]).flatten(1).all(dim=1)  # a NaN prediction is no score
+    return (
+        MetricResult(ade, counted.any(dim=1) & ok & torch.isfinite(ade)),
+        MetricResult(fde, fde_counted.any(dim=1) & ok & torch.isfinite(fde)),
+    )
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

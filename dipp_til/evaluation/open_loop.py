@@ -5,8 +5,10 @@ For each model (one checkpoint, or every user's checkpoint of a fine-tuning run)
    style error against that user's class expectation;
 2. out of domain: the test split → red light %, off route %, collision %, prediction ADE/FDE @5s and
    the style error against the user's (or every user's) class expectations;
-3. write `frames.csv` (one row per frame), `summary.json`, `results.md` / `results.csv` (paper layout)
-   and, with `render > 0`, PNG scenes under `scenes/`.
+3. write `frames.csv` (one row per frame), `summary.json`, `results.md` / `results.csv` (paper layout),
+   `dipp_results.md` / `.csv` (DIPP's metrics and layout, test split) and, with `render > 0`, PNG
+   scenes under `scenes/`. Plans with a non-finite value are counted (`nonfinite_plans`) and left
+   out of every metric.
 """
 
 from __future__ import annotations
@@ -26,10 +28,10 @@ from tqdm import tqdm
 from dipp_til.config import ConfigBase, PlannerConfig
 from dipp_til.data.dataset import FrameDataset, collate_frames
 from dipp_til.data.users import EXPECTATIONS_JSON, class_name, load_user_set
-from dipp_til.evaluation import metrics, summary
+from dipp_til.evaluation import dipp_metrics, metrics, summary
 from dipp_til.evaluation.inference import CLASSIFY_BY, EvalModel, run_batch
 from dipp_til.evaluation.models import load_eval_model
-from dipp_til.evaluation.tables import write_table
+from dipp_til.evaluation.tables import write_dipp_table, write_table
 from dipp_til.style import FEATURE_NAMES, STYLE_CLASSES
 from dipp_til.types import ScenarioBatch
 
@@ -122,6 +124,9 @@ def batch_records(
     values = metrics.open_loop_metrics(
         res.traj, res.predictions, sub.ref_line, sub.current_state, sub.ground_truth
     )
+    gt = sub.ground_truth
+    values.update(dipp_metrics.dipp_metrics(res.traj, res.predictions, sub.ref_line, sub.current_state, gt))
+    finite = metrics.finite_plan(res.traj)
     rows = []
     for i in range(len(res.kept)):
         cls = class_name(int(res.classes[i]))
@@ -132,6 +137,7 @@ def batch_records(
             "user": user,
             "class": cls,
             "frame_id": sub.frame_ids[i],
+            "finite_plan": int(finite[i]),
         }
         row.update({k: float(v.value[i]) if bool(v.valid[i]) else math.nan for k, v in values.items()})
         row.update({f"f_{n}": f for n, f in zip(FEATURE_NAMES, feats)})
@@ -195,6 +201,9 @@ def _render(out_dir: Path, model: EvalModel, batch: ScenarioBatch, res, limit: i
     return n
 
 
+DIPP_ONLY_KEYS = tuple(k for k in dipp_metrics.DIPP_METRIC_KEYS if k not in metrics.METRIC_KEYS)
+
+
 def write_records(path: Path, records: Sequence[dict]) -> None:
     """Per-frame CSV (columns: identity, metric keys, features, frame style error)."""
     fields = [
@@ -206,6 +215,8 @@ def write_records(path: Path, records: Sequence[dict]) -> None:
         *metrics.METRIC_KEYS,
         *summary.FEATURE_KEYS,
         "style_error_frame",
+        *DIPP_ONLY_KEYS,
+        "finite_plan",
     ]
     with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
@@ -244,12 +255,20 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
     structure = cfg.structure_label or ("NN&CF" if models and models[0].structure == "nn_cf" else "NN")
     row = summary.table_row(result, structure, cfg.label or "None")
     write_table([row], out / "results")
+    test_records = [r for r in records if r["domain"] == "out"]
+    dipp_row = summary.dipp_row(test_records, cfg.label or ", ".join(m.name for m in models))
+    write_dipp_table([dipp_row], out / "dipp_results")
+    nonfinite = sum(1 - r["finite_plan"] for r in records)
+    if nonfinite:
+        log.error("%d of %d plans are non-finite (NaN / inf), in no metric", nonfinite, len(records))
     report = {
         "config": cfg.to_dict(),
         "models": [m.name for m in models],
         "stationary_frames": stationary,
+        "nonfinite_plans": nonfinite,
         "summary": result,
         "row": row,
+        "dipp_row": dipp_row,
     }
     (out / "summary.json").write_text(json.dumps(summary.json_safe(report), indent=2, default=str))
     log.info(

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from dipp_til.evaluation.dipp_metrics import DIPP_FLAG_KEYS, DIPP_METRIC_KEYS
 from dipp_til.evaluation.metrics import METRIC_KEYS
 from dipp_til.style import FEATURE_NAMES
 
@@ -25,7 +26,8 @@ IN_DOMAIN_KEYS = ("plan_error_1s", "plan_error_3s", "plan_error_5s")
 OUT_DOMAIN_KEYS = ("red_light", "off_route", "collision", "prediction_ade", "prediction_fde")
 
 
-def _nanmean(values: Sequence[float]) -> float:
+def nanmean(values: Sequence[float]) -> float:
+    """Mean of the finite values (NaN when there are none)."""
     arr = np.asarray(values, dtype=np.float64)
     arr = arr[np.isfinite(arr)]
     return float(arr.mean()) if arr.size else math.nan
@@ -66,12 +68,12 @@ def summarise(records: Sequence[dict], expectations: dict[tuple[int, str], Seque
         out[domain] = {
             "frames": len(rows),
             "class_counts": counts,
-            "metrics": {k: _nanmean([r.get(k, math.nan) for r in rows]) for k in METRIC_KEYS},
-            "style_error": _nanmean(list(cells.values())),
+            "metrics": {k: nanmean([r.get(k, math.nan) for r in rows]) for k in METRIC_KEYS},
+            "style_error": nanmean(list(cells.values())),
             "style_cells": cells,
             "per_class": {
                 cls: {
-                    k: _nanmean([r.get(k, math.nan) for r in rows if r["class"] == cls]) for k in METRIC_KEYS
+                    k: nanmean([r.get(k, math.nan) for r in rows if r["class"] == cls]) for k in METRIC_KEYS
                 }
                 for cls in sorted(counts)
             },
@@ -100,6 +102,22 @@ def table_row(summary: dict, structure: str, label: str, **extra) -> dict:
     return row
 
 
+def dipp_row(records: Sequence[dict], label: str, **extra) -> dict:
+    """DIPP's table row from per-frame records holding DIPP_METRIC_KEYS (NaN where invalid): each
+    metric's mean over its valid frames (as DIPP's pandas means skip NaN), rates (flags) in %."""
+    row: dict = {"label": label, "frames": len(records)}
+    for key in DIPP_METRIC_KEYS:
+        mean = nanmean([r.get(key, math.nan) for r in records])
+        row[key] = 100.0 * mean if key in DIPP_FLAG_KEYS else mean
+    row.update(extra)
+    return row
+
+
+def valid_counts(records: Sequence[dict], keys: Sequence[str]) -> dict[str, int]:
+    """{key: number of records with a finite value} (the frames each mean is taken over)."""
+    return {k: sum(1 for r in records if math.isfinite(float(r.get(k, math.nan)))) for k in keys}
+
+
 def average_rows(rows: Sequence[dict]) -> dict:
     """Mean of numeric columns over rows that share structure and label (users × repeats);
     `n` = number of rows averaged."""
@@ -110,7 +128,7 @@ def average_rows(rows: Sequence[dict]) -> dict:
     for key, value in first.items():
         if key in out or not isinstance(value, (int, float)):
             continue
-        out[key] = _nanmean([r.get(key, math.nan) for r in rows])
+        out[key] = nanmean([r.get(key, math.nan) for r in rows])
     return out
 
 

@@ -2,6 +2,8 @@
 
 A result row is a dict keyed by `COLUMNS` (plus `structure` and `label`); rates are percentages.
 `write_table` writes Markdown + CSV with, for each row, our numbers and the paper's next to them.
+`write_dipp_table` writes DIPP's open-loop layout (`DIPP_COLUMNS`, DIPP's own metric definitions,
+`dipp_metrics`); DIPP publishes no reference numbers for it, so it holds ours only.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from dipp_til.evaluation.dipp_metrics import DIPP_FLAG_KEYS, DIPP_METRIC_KEYS
 
 # Stable column keys, in the paper's order, with the paper's headers.
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -157,4 +161,62 @@ def write_table(
             if paper is not None:
                 out.update({f"paper_{k}": v for k, v in paper.items()})
             writer.writerow(out)
+    return md, csv_path
+
+
+# DIPP's open-loop table (upstream_reference §2.7): keys of `dipp_metrics.DIPP_METRIC_KEYS`, in order.
+DIPP_HEADERS = (
+    "Collision %",
+    "Red light %",
+    "Off route %",
+    "Acc (m/s²)",
+    "Jerk (m/s³)",
+    "Lat. acc (m/s²)",
+    "Human Acc",
+    "Human Jerk",
+    "Human Lat. acc",
+    "@1s (m)",
+    "@3s (m)",
+    "@5s (m)",
+    "Pred. ADE (m)",
+    "Pred. FDE (m)",
+)
+DIPP_COLUMNS: tuple[tuple[str, str], ...] = tuple(zip(DIPP_METRIC_KEYS, DIPP_HEADERS, strict=True))
+
+
+def _fmt_dipp(key: str, value: float | None) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{value:.2f}" if key in DIPP_FLAG_KEYS else f"{value:.4f}"
+
+
+def dipp_table_lines(rows: Sequence[dict], title: str) -> list[str]:
+    """Markdown lines of DIPP's table: one line per row (`label`, `frames`, DIPP_METRIC_KEYS)."""
+    header = ["model", "frames", *DIPP_HEADERS]
+    lines = [f"### {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        cells = [str(r.get("label", "")), str(r.get("frames", ""))]
+        lines.append("| " + " | ".join(cells + [_fmt_dipp(k, r.get(k)) for k in DIPP_METRIC_KEYS]) + " |")
+    return lines + [
+        "",
+        "Rates in %; Acc / Lat. acc in m/s², Jerk in m/s³ (Human: the logged ego future); plan errors",
+        "= L2 to the logged ego at 1 / 3 / 5 s; `–` = not available. Definitions: DIPP's open-loop test.",
+    ]
+
+
+def write_dipp_table(
+    rows: Sequence[dict], path_stem: str | Path, title: str = "Open-loop results, DIPP's metrics"
+) -> tuple[Path, Path]:
+    """Write rows (dicts with `label`, `frames` and DIPP_METRIC_KEYS, rates in %) as
+    `{path_stem}.md` and `{path_stem}.csv` in DIPP's column order. Returns both paths."""
+    stem = Path(path_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    md = stem.with_suffix(".md")
+    md.write_text("\n".join(dipp_table_lines(rows, title)) + "\n")
+    csv_path = stem.with_suffix(".csv")
+    extra = sorted({k for r in rows for k in r} - set(DIPP_METRIC_KEYS) - {"label", "frames"})
+    with csv_path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=["label", "frames", *DIPP_METRIC_KEYS, *extra])
+        writer.writeheader()
+        writer.writerows([{k: r.get(k, "") for k in writer.fieldnames} for r in rows])
     return md, csv_path

@@ -60,6 +60,11 @@ def _outputs(out: Path) -> tuple[list[dict], dict]:
     report = json.loads((out / "summary.json").read_text())
     assert (out / "results.md").read_text().count("| paper |") == 1
     assert len(list(csv.DictReader((out / "results.csv").open()))) == 1
+    header = "| model | frames | Collision % | Red light % | Off route % |"
+    assert header in (out / "dipp_results.md").read_text()
+    (dipp,) = list(csv.DictReader((out / "dipp_results.csv").open()))
+    assert float(dipp["collision"]) == pytest.approx(report["row"]["collision"])  # one definition
+    assert int(dipp["frames"]) == report["summary"]["out"]["frames"] and report["nonfinite_plans"] == 0
     return rows, report
 
 
@@ -94,6 +99,8 @@ def test_pretrained_network_plan_with_render(setup, tmp_path):
     assert set(s["out"]["style_cells"]) == {f"u{u}/{c}" for u in (1, 2, 3) for c in ("straight", "turn")}
     assert 0.0 <= report["row"]["collision"] <= 100.0 and report["row"]["style_error_in"] > 0
     assert len(list((out / "scenes").glob("*.png"))) == 2
+    assert all(float(r["acc"]) >= 0 and r["finite_plan"] == "1" for r in out_rows)
+    assert report["dipp_row"]["human_acc"] == pytest.approx(sum(float(r["human_acc"]) for r in out_rows) / 8)
 
 
 def test_finetuned_run_dir_with_planner(setup, tmp_path):
@@ -140,6 +147,33 @@ def test_finetuned_checkpoint_keeps_its_class_weights(setup):
     human = load_eval_model(ckpt, cost_weights="human", planner=planner).class_weights
     assert torch.allclose(human[0], human[1]) and human[0, 0].item() == pytest.approx(0.1)
     assert load_eval_model(pre, planner=planner).structure == "nn"
+
+
+def test_nan_weight_model_is_not_a_success(setup, tmp_path, monkeypatch, capsys):
+    """Issue 14: NaN plans used to score 0.00 % collision / red light / off route with exit code 0."""
+    from dipp_til.evaluation import open_loop
+
+    def nan_model(*args, **kwargs):
+        model = load_eval_model(*args, **kwargs)
+        with torch.no_grad():
+            for p in model.predictor.parameters():
+                p.fill_(float("nan"))
+        return model
+
+    monkeypatch.setattr(open_loop, "load_eval_model", nan_model)
+    root, pre = setup
+    out = tmp_path / "nan"
+    argv = ["--checkpoint", str(pre), "--test_set", str(root / "test"), "--out", str(out)]
+    assert open_loop_test.main([*argv, "--structure", "nn"]) == 3
+    assert "8 plan(s) are non-finite" in capsys.readouterr().err
+    report = json.loads((out / "summary.json").read_text())
+    assert report["nonfinite_plans"] == 8
+    assert all(report["row"][k] is None for k in ("collision", "red_light", "off_route"))
+    plan_keys = ("collision", "red_light_dipp", "off_route_dipp", "acc", "jerk", "lat_acc", "plan_error_1s")
+    assert all(report["dipp_row"][k] is None for k in plan_keys)
+    assert report["dipp_row"]["human_acc"] is not None  # the logged future is still scored
+    assert "| 8 | – | – | – | – | – | – |" in (out / "dipp_results.md").read_text()
+    assert "| ours | – | – | – | – | – | – | – | – | – |" in (out / "results.md").read_text()
 
 
 def test_bad_arguments_exit_2_and_write_nothing(setup, tmp_path):

@@ -48,3 +48,16 @@ def test_average_rows_and_json_safe():
     avg = summary.average_rows(rows)
     assert avg["collision"] == pytest.approx(2.0) and avg["n"] == 3 and avg["x"] == 2.0
     assert summary.json_safe({"a": [math.nan, 1.0], "b": math.inf}) == {"a": [None, 1.0], "b": None}
+
+
+def test_dipp_row_rates_in_percent_and_valid_counts():
+    records = [
+        {"collision": 1.0, "red_light_dipp": 0.0, "acc": 2.0, "prediction_ade_dipp": math.nan},
+        {"collision": 0.0, "red_light_dipp": 0.0, "acc": 4.0, "prediction_ade_dipp": 1.5},
+        {"collision": math.nan, "red_light_dipp": 1.0, "acc": math.nan, "prediction_ade_dipp": 0.5},
+    ]
+    row = summary.dipp_row(records, "m", frames_note="x")
+    assert row["collision"] == pytest.approx(50.0) and row["red_light_dipp"] == pytest.approx(100 / 3)
+    assert row["acc"] == pytest.approx(3.0) and row["prediction_ade_dipp"] == pytest.approx(1.0)
+    assert math.isnan(row["jerk"]) and row["frames"] == 3 and row["frames_note"] == "x"
+    assert summary.valid_counts(records, ("collision", "jerk")) == {"collision": 2, "jerk": 0}

@@ -51,3 +51,17 @@ def test_write_table_puts_paper_next_to_ours(tmp_path):
     rows = list(csv.DictReader(csv_path.open()))
     assert float(rows[0]["paper_collision"]) == 2.87 and rows[1]["paper_collision"] == ""
     assert rows[0]["n"] == "3"
+
+
+def test_dipp_table_layout(tmp_path):
+    from dipp_til.evaluation.dipp_metrics import DIPP_METRIC_KEYS
+
+    assert tuple(k for k, _ in tables.DIPP_COLUMNS) == DIPP_METRIC_KEYS
+    row = {k: 0.5 for k in DIPP_METRIC_KEYS} | {"label": "NN", "frames": 4, "collision": 25.0}
+    row["prediction_fde_dipp"] = float("nan")
+    md, csv_path = tables.write_dipp_table([row], tmp_path / "d")
+    text = md.read_text()
+    assert "| model | frames | Collision % | Red light % | Off route % | Acc (m/s²) |" in text
+    assert "| NN | 4 | 25.00 | 0.50 | 0.50 | 0.5000 |" in text and text.count("–") >= 1
+    (back,) = list(csv.DictReader(csv_path.open()))
+    assert list(back)[:3] == ["label", "frames", "collision"] and float(back["collision"]) == 25.0
