@@ -4,7 +4,8 @@
 3. pretrain a small DIPP predictor; 4. extract users (k-means per class); 5. fine-tune and evaluate the
 main configurations (None, NN / TIL, NN&CF None, CF / Human, NN&CF / IL, NN&CF / TIL); 6. step curves;
 7. render a few scenes. Leaves under --out: results.md / .csv (paper layout, paper next to ours),
-style_expectations.md / .csv, steps.png / .csv, scenes/*.png, demo_summary.json. Sizes are options;
+dipp_results.md / .csv (the same evaluations in DIPP's metrics and layout), style_expectations.md /
+.csv, steps.png / .csv, scenes/*.png, demo_summary.json. Sizes are options;
 the defaults keep the demo around 15 minutes on a 2-core CPU. Every stage is skipped when its output
 exists (rerun with --fresh to start over).
 """
@@ -21,7 +22,8 @@ from pathlib import Path
 
 from dipp_til.config import ModelConfig, TrainConfig
 from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
-from dipp_til.evaluation.tables import DEMO_ROW_LABELS
+from dipp_til.evaluation.summary import average_rows
+from dipp_til.evaluation.tables import DEMO_ROW_LABELS, write_dipp_table
 from dipp_til.experiments.runner import ExperimentSettings
 
 log = logging.getLogger("dipp_til.demo")
@@ -201,6 +203,21 @@ def collect(out: Path, grids: dict) -> None:
     shutil.copy(steps / "steps.csv", out / "steps.csv")
 
 
+def collect_dipp(out: Path, table_dir: Path) -> None:
+    """DIPP's table of the results-table evaluations (each evaluation's `dipp_row` in its
+    summary.json), averaged over users per configuration, in the demo's row order."""
+    by_row: dict[tuple[str, str], list[dict]] = {}
+    for path in sorted(table_dir.rglob("summary.json")):
+        report = json.loads(path.read_text())
+        if "dipp_row" not in report:
+            continue
+        key = (report["config"]["structure_label"], report["config"]["label"])
+        row = {k: (float("nan") if v is None else v) for k, v in report["dipp_row"].items()}
+        by_row.setdefault(key, []).append(dict(row, structure=key[0], label=f"{key[0]}: {key[1]}"))
+    rows = [average_rows(by_row[k]) for k in DEMO_ROW_LABELS if k in by_row]
+    write_dipp_table(rows, out / "dipp_results", title="Open-loop results, DIPP's metrics (mean over users)")
+
+
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -240,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     # 7. scenes, then the headline files and one summary
     st.run("render", False, render, a, s, out)
     collect(out, grids)
+    collect_dipp(out, Path(s.out) / "table")
     summary = {
         "out": str(out),
         "pretrained": pretrained,
@@ -249,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     (out / "demo_summary.json").write_text(json.dumps(summary, indent=2))
     print((out / "results.md").read_text())  # the demo is an edge: one summary on stdout
+    print((out / "dipp_results.md").read_text())
     print(
         f"style expectations: {out / 'style_expectations.md'}; step curves: {out / 'steps.png'}; "
         f"scenes: {out / 'scenes'}; stage times (s): {st.times}; total {summary['total_seconds']} s"

@@ -42,8 +42,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     d = result["dipp"]
     print(
-        f"scored {result['plans']} plans on {result['unique_frames']} frames: collision {d['collision']:.2f} %, "
-        f"red light {d['red_light_dipp']:.2f} %, off route {d['off_route_dipp']:.2f} % → {a.out}/summary.md"
+        f"scored {result['plans']} plans on {result['unique_frames']} frames: "
+        f"collision {d['collision']:.2f} %, red light {d['red_light_dipp']:.2f} %, "
+        f"off route {d['off_route_dipp']:.2f} % → {a.out}/summary.md"
     )
     return 0
 

@@ -195,7 +195,9 @@ def dipp_table_lines(rows: Sequence[dict], title: str) -> list[str]:
     header = ["model", "frames", *DIPP_HEADERS]
     lines = [f"### {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
-        cells = [str(r.get("label", "")), str(r.get("frames", ""))]
+        frames = r.get("frames", "")
+        frames = int(frames) if isinstance(frames, float) and frames.is_integer() else frames
+        cells = [str(r.get("label", "")), str(frames)]
         lines.append("| " + " | ".join(cells + [_fmt_dipp(k, r.get(k)) for k in DIPP_METRIC_KEYS]) + " |")
     return lines + [
         "",

@@ -56,6 +56,12 @@ def test_demo_chain_writes_every_output(tmp_path):
         assert r["paper_collision"]  # the paper's numbers sit next to ours
     md = (out / "results.md").read_text()
     assert md.count("| ours |") == len(results) == md.count("| paper |")
+    dipp = list(csv.DictReader((out / "dipp_results.csv").open()))  # same evaluations, DIPP's metrics
+    assert [r["label"] for r in dipp] == [f"{s}: {label}" for s, label in demo.DEMO_ROW_LABELS]
+    for ours, theirs in zip(results, dipp):
+        assert float(theirs["collision"]) == pytest.approx(float(ours["collision"]))  # one definition
+        assert float(theirs["acc"]) >= 0.0 and float(theirs["human_acc"]) > 0.0
+    assert "| Collision % | Red light % |" in (out / "dipp_results.md").read_text()
     styles = list(csv.DictReader((out / "style_expectations.csv").open()))
     assert styles and all(len(row) == 9 for row in styles)
     steps = list(csv.DictReader((out / "steps.csv").open()))
