@@ -165,7 +165,10 @@ def summary_markdown(result: dict) -> str:
     """Both tables: DIPP's layout, then PP-TIL's per-plan metrics (no style error: no users here)."""
     lines = dipp_table_lines([result["dipp"]], "DIPP's metrics")
     p = result["pptil"]
-    fmt = ["–" if not math.isfinite(p[k]) else f"{p[k]:.4f}" for k in PPTIL_KEYS]
+    fmt = [
+        "–" if not math.isfinite(p[k]) else (f"{p[k]:.2f}" if k in FLAG_KEYS else f"{p[k]:.4f}")
+        for k in PPTIL_KEYS
+    ]
     lines += [
         "",
         "### PP-TIL's metrics",
