@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -121,7 +121,8 @@ def _frame(ctx: _Context, t: int, cfg: DataConfig) -> dict[str, np.ndarray] | st
         return NO_LANE
     neighbors = neighbor_history(tr, nbrs, t, cfg)
     gt = np.zeros((1 + cfg.num_neighbors, cfg.future_len, 5))
-    gt[: 1 + len(nbrs)] = future(tr, np.concatenate([[ctx.ego], nbrs]).astype(np.int64), t, cfg)
+    fut = future(tr, np.concatenate([[ctx.ego], nbrs]).astype(np.int64), t, cfg)
+    gt[: 1 + len(nbrs), : fut.shape[1]] = fut  # zero padding past the end of the log (closed loop only)
     return _normalise(ego, neighbors, lanes, cws, ref_line, gt, pose, len(nbrs))
 
 
@@ -147,6 +148,26 @@ def _normalise(ego, neighbors, lanes, cws, ref_line, gt, pose, num_nbrs: int) ->
     if not all(np.isfinite(v).all() for v in arrays.values()):
         return NONFINITE
     return arrays
+
+
+def scenario_context(scenario, config: DataConfig = DataConfig(), ego: str = "sdc") -> _Context | str:
+    """The per-scenario state of `scenario_frames` (map, tracks, ego, logged route), or a skip reason."""
+    return _context(scenario, config, ego)
+
+
+def frame_at(ctx: _Context, t: int, config: DataConfig = DataConfig()) -> dict[str, np.ndarray] | str:
+    """The frame arrays at step t (as `FrameResult.arrays`) or a skip reason (the `process` code path)."""
+    return _frame(ctx, t, config)
+
+
+def with_ego_history(ctx: _Context, t: int, ego_history: np.ndarray) -> _Context:
+    """Closed-loop hook: a copy of ctx whose ego track holds `ego_history` (H, 8) world-frame states at
+    steps t−H+1 … t (all valid) instead of the log. A frame at t then takes its neighbours around, and
+    normalises everything to, the last row; the route stays the one built from the logged track."""
+    states, valid = ctx.tracks.states.copy(), ctx.tracks.valid.copy()
+    states[ctx.ego, t - len(ego_history) + 1 : t + 1] = ego_history
+    valid[ctx.ego, t - len(ego_history) + 1 : t + 1] = True
+    return replace(ctx, tracks=Tracks(states, valid, ctx.tracks.types))
 
 
 def _error_reason(exc: Exception) -> str:
