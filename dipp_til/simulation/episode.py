@@ -114,7 +114,7 @@ class Episode:
         if k % self.data.future_len == 0:
             self.windows[k] = arrays
 
-    def step(self, plan: np.ndarray, predictions: np.ndarray | None = None, ms: float = 0.0) -> None:
+    def step(self, plan: np.ndarray, predictions: np.ndarray | None = None) -> None:
         """Advance one step with an ego-frame plan (50, ≥3) [x, y, θ] and predictions (10, 50, ≥2) or None."""
         if self.done:
             raise RuntimeError(f"episode {self.scenario_id} is over ({self.end_reason})")
@@ -131,7 +131,7 @@ class Episode:
         self.driven.append(self.state.copy())
         selected, self.t = self.neighbors, self.t + 1
         self._observe(with_ego_history(self.ctx, self.t, self.hist))
-        self.steps.append(StepLog(self.t, world, pred_world, selected, ms))
+        self.steps.append(StepLog(self.t, world, pred_world, selected, 0.0))  # ms: set by the driver
         if self.done:
             return
         self.collision = collides(self.state, self.ctx.tracks, selected, self.t)

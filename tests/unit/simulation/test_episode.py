@@ -118,3 +118,15 @@ def test_real_womd_replay(womd_dir):
         ep = _run([next(read_scenarios(path))], LogReplayPolicy(), SimConfig(horizon=8))[0]
         assert ep.end_reason is not None and not ep.end_reason.startswith("error"), ep.end_reason
         assert len(ep.steps) >= 1 and np.isfinite(np.array(ep.driven)).all()
+
+
+def test_style_error_of_the_driven_window():
+    from dipp_til.simulation.scores import style_error
+
+    ep = _run([synthetic(1)], LogReplayPolicy(), SimConfig(horizon=50))[0]
+    assert sorted(ep.windows) == [0, 50] and len(ep.driven) == 52  # one full 5-s window
+    zero = style_error(ep, {"straight": [0.0] * 7, "turn": [0.0] * 7})  # = mean feature
+    assert np.isfinite(zero) and zero > 0
+    high = 10.0  # above every feature: error = high − mean feature
+    assert style_error(ep, {"straight": [high] * 7, "turn": [high] * 7}) == pytest.approx(high - zero)
+    assert math.isnan(style_error(ep, {}))

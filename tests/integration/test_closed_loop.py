@@ -1,0 +1,96 @@
+"""closed_loop_test.py main() in-process on synthetic 20-s scenarios (random small network)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit" / "simulation"))
+
+from sim_scenes import road_scenario, synthetic  # noqa: E402
+
+import closed_loop_test  # noqa: E402
+from dipp_til.config import ModelConfig  # noqa: E402
+from dipp_til.data.womd import write_scenarios  # noqa: E402
+from dipp_til.learning.checkpoint import build_state, save_checkpoint  # noqa: E402
+from dipp_til.model import DIPPPredictor  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _single_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cl")
+    # a scenario too short to start (recorded, not fatal) between two synthetic ones
+    write_scenarios(root / "scen.tfrecord", [synthetic(0), road_scenario(num_steps=15), synthetic(1)])
+    torch.manual_seed(0)
+    cfg = ModelConfig.small()
+    pre = save_checkpoint(root / "pre.pth", build_state(DIPPPredictor(cfg), config={"model": cfg.to_dict()}))
+    return root, pre
+
+
+def _rows(out: Path) -> list[dict]:
+    return list(csv.DictReader((out / "scenarios.csv").open()))
+
+
+def test_network_policy_outputs_and_render(setup, tmp_path):
+    root, pre = setup
+    argv = ["--name", "nn", "--test_set", str(root / "scen.tfrecord"), "--checkpoint", str(pre)]
+    rc = closed_loop_test.main([*argv, "--horizon", "3", "--render", "1", "--out", str(tmp_path)])
+    assert rc == 0
+    out = tmp_path / "nn"
+    rows = _rows(out)
+    assert [r["end_reason"] for r in rows][1] == "too_short" and len(rows) == 3
+    assert all(r["end_reason"] != "too_short" and int(float(r["steps"])) >= 1 for r in (rows[0], rows[2]))
+    summary = json.loads((out / "summary.json").read_text())["summary"]["pre"]
+    assert summary["scenarios"] == 3 and summary["end_reasons"]["too_short"] == 1
+    assert "| pre | 3 |" in (out / "summary.md").read_text()
+    gifs = sorted((out / "animations").glob("*"))
+    assert [p.suffix for p in gifs] == [".gif", ".png"]
+
+
+def test_planner_with_human_weights(setup, tmp_path):
+    root, pre = setup
+    rc = closed_loop_test.main(
+        [
+            "--name",
+            "cf",
+            "--test_set",
+            str(root / "scen.tfrecord"),
+            "--checkpoint",
+            str(pre),
+            "--structure",
+            "nn_cf",
+            "--cost_weights",
+            "human",
+            "--planner_iterations",
+            "2",
+            "--horizon",
+            "2",
+            "--max_scenarios",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    rows = _rows(tmp_path / "cf")
+    assert rc == 0 and len(rows) == 1 and rows[0]["end_reason"] in ("horizon", "off_route", "collision")
+
+
+def test_bad_arguments_exit_2(setup, tmp_path):
+    root, pre = setup
+    with pytest.raises(SystemExit) as exc:
+        closed_loop_test.main(["--test_set", str(tmp_path / "none*"), "--checkpoint", str(pre)])
+    assert exc.value.code == 2
