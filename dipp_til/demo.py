@@ -3,9 +3,10 @@
 1. synthesise WOMD-format scenarios; 2. process them into frames (train / test split by file);
 3. pretrain a small DIPP predictor; 4. extract users (k-means per class); 5. fine-tune and evaluate the
 main configurations (None, NN / TIL, NN&CF None, CF / Human, NN&CF / IL, NN&CF / TIL); 6. step curves;
-7. render a few scenes. Leaves under --out: results.md / .csv (paper layout, paper next to ours),
+7. render a few scenes; 8. a short closed-loop test (pretrained vs user 1's NN&CF / TIL model on a few
+test scenarios). Leaves under --out: results.md / .csv (paper layout, paper next to ours),
 dipp_results.md / .csv (the same evaluations in DIPP's metrics and layout), style_expectations.md /
-.csv, steps.png / .csv, scenes/*.png, demo_summary.json. Sizes are options;
+.csv, steps.png / .csv, scenes/*.png, closed_loop.md / .gif, demo_summary.json. Sizes are options;
 the defaults keep the demo around 15 minutes on a 2-core CPU. Every stage is skipped when its output
 exists (rerun with --fresh to start over).
 """
@@ -28,6 +29,7 @@ from dipp_til.experiments.runner import ExperimentSettings
 
 log = logging.getLogger("dipp_til.demo")
 DEMO_STEP_CURVES = ("(NN)/NN", "(NN&CF)/NN&CF")
+TIL_ROW = "NN&CF / TIL"  # the fine-tuned model of the closed-loop stage
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test_frames", type=int, default=64, help="test frames per evaluation")
     p.add_argument("--planner_iterations", type=int, default=10, help="test-mode GN iterations (SPEC: 50)")
     p.add_argument("--render", type=int, default=4, help="scenes to draw")
+    p.add_argument("--closed_loop_scenarios", type=int, default=4, help="test scenarios in closed loop")
+    p.add_argument("--closed_loop_horizon", type=int, default=150, help="closed-loop steps (DIPP: 150)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--fresh", action=argparse.BooleanOptionalAction, default=False, help="delete --out first")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=False)
@@ -191,6 +195,41 @@ def render(a: argparse.Namespace, s: ExperimentSettings, out: Path) -> None:
         shutil.copy(png, out / "scenes" / png.name)
 
 
+def closed_loop(a: argparse.Namespace, s: ExperimentSettings, scen: Path, out: Path) -> dict:
+    """Drive the first test scenarios with the pretrained network and user 1's NN&CF / TIL model (its
+    planner and learned weights); writes closed_loop.md and closed_loop.gif (the fine-tuned model)."""
+    from dipp_til.data.process_io import assign_splits, resolve_inputs
+    from dipp_til.data.womd import read_scenarios, write_scenarios
+    from dipp_til.simulation.runner import ClosedLoopConfig, run_closed_loop
+
+    splits = assign_splits(resolve_inputs(str(scen)), a.test_fraction)
+    test_files = [f for f, split in splits if split == "test"]
+    scenarios = [sc for f in test_files for sc in read_scenarios(f)][: a.closed_loop_scenarios]
+    folder = out / "closed_loop"
+    folder.mkdir(exist_ok=True)
+    write_scenarios(folder / "test_scenarios.tfrecord", scenarios)
+    records = [json.loads(x) for x in (Path(s.out) / "table" / "cells.jsonl").read_text().splitlines() if x]
+    til = [r["checkpoints"][0] for r in records if (r["row"]["label"], r["row"]["user"]) == (TIL_ROW, 1)]
+    cfg = ClosedLoopConfig(
+        name="runs",
+        test_set=str(folder / "test_scenarios.tfrecord"),
+        checkpoints=(s.pretrained, *til[:1]),
+        out=str(folder),
+        users=s.users,
+        user=1,
+        render=1,
+        batch_scenarios=a.closed_loop_scenarios,
+        planner_iterations=a.planner_iterations,
+        horizon=a.closed_loop_horizon,
+    )
+    summary = run_closed_loop(cfg)
+    shutil.copy(folder / "runs" / "summary.md", out / "closed_loop.md")
+    gifs = sorted((folder / "runs" / "animations").glob("*.gif"))
+    if gifs:
+        shutil.copy(gifs[-1], out / "closed_loop.gif")
+    return summary
+
+
 def collect(out: Path, grids: dict) -> None:
     """Copy the headline files to the top of --out."""
     table = Path(grids["table"][0]).parent
@@ -256,6 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     grids = st.run("finetune+evaluate", False, run_grids, a, s)
     # 7. scenes, then the headline files and one summary
     st.run("render", False, render, a, s, out)
+    if a.closed_loop_scenarios > 0:
+        st.run("closed_loop", False, closed_loop, a, s, scen, out)
     collect(out, grids)
     collect_dipp(out, Path(s.out) / "table")
     summary = {
@@ -268,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / "demo_summary.json").write_text(json.dumps(summary, indent=2))
     print((out / "results.md").read_text())  # the demo is an edge: one summary on stdout
     print((out / "dipp_results.md").read_text())
+    if (out / "closed_loop.md").is_file():
+        print("closed loop (user 1):\n" + (out / "closed_loop.md").read_text())
     print(
         f"style expectations: {out / 'style_expectations.md'}; step curves: {out / 'steps.png'}; "
         f"scenes: {out / 'scenes'}; stage times (s): {st.times}; total {summary['total_seconds']} s"
