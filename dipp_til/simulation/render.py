@@ -26,13 +26,21 @@ VIEW = 50.0  # m, half-width of the view around the ego
 
 
 def _draw_map(ax, ep: Episode) -> None:
-    m = ep.ctx.map
+    """The map features that come into view along the driven path (the others are never seen)."""
+    m, driven = ep.ctx.map, np.array(ep.driven)[:, :2]
+    lo, hi = driven.min(axis=0) - 1.5 * VIEW, driven.max(axis=0) + 1.5 * VIEW
+
+    def seen(points: np.ndarray) -> bool:
+        return bool(len(points)) and bool((((points[:, :2] >= lo) & (points[:, :2] <= hi)).all(axis=1)).any())
+
     for lane in m.lanes.values():
-        ax.plot(lane.points[:, 0], lane.points[:, 1], color=COLORS["lane"], lw=0.6, ls="--", zorder=1)
+        if seen(lane.points):
+            ax.plot(lane.points[:, 0], lane.points[:, 1], color=COLORS["lane"], lw=0.6, ls="--", zorder=1)
     for line, _ in m.roads.values():
-        ax.plot(line[:, 0], line[:, 1], color=COLORS["road_edge"], lw=0.5, alpha=0.6, zorder=1)
+        if seen(line):
+            ax.plot(line[:, 0], line[:, 1], color=COLORS["road_edge"], lw=0.5, alpha=0.6, zorder=1)
     for poly in m.crosswalk_polygons:
-        if len(poly) >= 3:
+        if len(poly) >= 3 and seen(poly):
             ax.add_patch(
                 Polygon(poly[:, :2], closed=True, fill=False, edgecolor=COLORS["crosswalk"], zorder=2)
             )
@@ -48,7 +56,8 @@ def _draw_step(ax, ep: Episode, k: int) -> None:
     """Agents, plan and predictions after step k (0-based)."""
     step, tr = ep.steps[k], ep.ctx.tracks
     ego = ep.driven[k + 1]
-    for i in np.flatnonzero(tr.valid[:, step.t]):
+    near = np.abs(tr.states[:, step.t, :2] - ego[:2]).max(axis=1) < 1.5 * VIEW
+    for i in np.flatnonzero(tr.valid[:, step.t] & near):
         if i == ep.ctx.ego:
             continue
         s = tr.states[i, step.t]
