@@ -47,6 +47,10 @@ def test_demo_chain_writes_every_output(tmp_path):
         "1",
         "--workers",
         "1",
+        "--closed_loop_scenarios",
+        "1",
+        "--closed_loop_horizon",
+        "2",
     ]
     assert demo.main(argv) == 0
     results = list(csv.DictReader((out / "results.csv").open()))
@@ -70,6 +74,9 @@ def test_demo_chain_writes_every_output(tmp_path):
     for png in [out / "steps.png", *sorted((out / "scenes").glob("*.png"))]:
         assert png.read_bytes()[:4] == b"\x89PNG"
     assert len(list((out / "scenes").glob("*.png"))) == 1
+    closed = (out / "closed_loop.md").read_text()  # pretrained and user 1's NN&CF / TIL model
+    assert closed.count("\n| ") == 2 and "user1" in closed
+    assert (out / "closed_loop.gif").read_bytes()[:3] == b"GIF"
     summary = json.loads((out / "demo_summary.json").read_text())
     assert set(summary["stage_seconds"]) >= {
         "synthesise",
