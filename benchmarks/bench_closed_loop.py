@@ -3,11 +3,12 @@
 Synthetic 20-s scenarios (in memory), episodes of `steps` steps from step 19, for: the log-replay
 policy (the simulator alone: observation from the frame-extraction code, rollout, collision and
 off-route checks; the baseline), the network's plan (small and default `ModelConfig`, random
-weights: speed does not depend on them) and network + test-mode Theseus planner (equal weights,
-SPEC's 50 GN iterations, best solution). Each is run one scenario at a time and `batch` scenarios per
-policy call. ms per step = episode wall time / steps, mean over scenarios (in a batch: the batch's
-wall time / (steps · scenarios)); cpu_ms_per_step is the same with the process CPU time (robust to
-other jobs on a shared machine); scenarios per minute are for full 151-step episodes at the wall rate.
+weights: the network's cost does not depend on them; the planner may stop early on convergence) and
+network + test-mode Theseus planner (equal weights, SPEC's 50 GN iterations, best solution). Each is
+run one scenario at a time and `batch` scenarios per policy call. ms per step = wall time / simulated
+steps over all scenarios (episodes may end early, e.g. off route); cpu_ms_per_step is the same with
+the process CPU time (robust to other jobs on a shared machine); scenarios per minute are for full
+151-step episodes at the wall (and CPU) rate.
 Ratios are against the log-replay baseline measured in the same run. Single-threaded torch.
 """
 
@@ -67,6 +68,7 @@ def _time(policy, scenarios: list, steps: int, batch: int) -> dict[str, float]:
         "cpu_ms_per_step": 1000.0 * cpu / done,
         "steps": done,
         "scenarios_per_minute": 60000.0 / (ms * FULL_EPISODE),
+        "scenarios_per_minute_cpu": 60000.0 * done / (1000.0 * max(cpu, 1e-9) * FULL_EPISODE),
         "end_reasons": sorted({str(e.end_reason) for e in episodes}),
     }
 
