@@ -94,3 +94,17 @@ def test_bad_arguments_exit_2(setup, tmp_path):
     with pytest.raises(SystemExit) as exc:
         closed_loop_test.main(["--test_set", str(tmp_path / "none*"), "--checkpoint", str(pre)])
     assert exc.value.code == 2
+
+
+def test_run_dir_and_user_pick_that_users_checkpoints(setup, tmp_path):
+    root, _ = setup
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in ("user1_rep0.pth", "user1_rep1.pth", "user2_rep0.pth"):
+        (run / name).write_bytes(b"")
+    glob = str(root / "*.tfrecord")
+    cfg = closed_loop_test.parse_config(["--test_set", glob, "--run_dir", str(run), "--user", "1"])
+    assert [Path(c).name for c in cfg.checkpoints] == ["user1_rep0.pth", "user1_rep1.pth"]
+    assert cfg.user == 1 and cfg.name == "Test1" and cfg.horizon == 150
+    every = closed_loop_test.parse_config(["--test_set", glob, "--run_dir", str(run)])
+    assert len(every.checkpoints) == 3
