@@ -1,8 +1,9 @@
 """Per-scenario closed-loop metrics (DIPP `closed_loop_test.py` / PP-TIL `3_closed_loop_Test_Style.py`).
 
 Of the driven path (the ego poses after each step) and of the logged human path over the same steps:
-- Acc, Jerk, Lat. acc: mean |·| of DIPP's `calculate_dynamics` (speeds by finite differences rotated
-  into the heading of the earlier pose; acc = Δlon/dt, jerk = Δ²lon/dt², lat. acc = Δlat/dt);
+- Acc, Jerk, Lat. acc: mean |·| of DIPP's `calculate_dynamics` (`dipp_metrics.dynamics`, speeds by
+  finite differences rotated into the heading of the earlier pose; acc = Δlon/dt, jerk = Δ²lon/dt²,
+  lat. acc = Δlat/dt);
 - progress: path length from the reset pose (upstream starts at the first stepped pose);
 - Human L2 at 3 / 5 / 10 s: the driven path padded with its last pose to 100 steps against the log at
   steps 20…119 (index 29 / 49 / 99); NaN where the log has no valid state there;
@@ -21,10 +22,11 @@ import torch
 
 from dipp_til.data.frames.geometry import normalise_agents
 from dipp_til.data.users import class_name
+from dipp_til.evaluation.dipp_metrics import dynamics
 from dipp_til.evaluation.metrics import frame_style_error
 from dipp_til.simulation.episode import Episode
 from dipp_til.style import STYLE_CLASSES, classify, trajectory_features
-from dipp_til.types import DT, ScenarioBatch
+from dipp_til.types import ScenarioBatch
 
 HUMAN_L2_STEPS = {"human_l2_3s": 29, "human_l2_5s": 49, "human_l2_10s": 99}
 L2_PAD = 100  # steps the driven path is padded to (DIPP)
@@ -46,17 +48,16 @@ SCENARIO_KEYS = (
 
 
 def path_dynamics(poses: np.ndarray) -> tuple[float, float, float]:
-    """(Acc m/s², Jerk m/s³, Lat. acc m/s²) mean absolute values of a path (n, ≥3) [x, y, θ] at 10 Hz
-    (NaN where the path is too short: acc and lat. acc need 3 poses, jerk 4)."""
+    """(Acc m/s², Jerk m/s³, Lat. acc m/s²) of a path (n, ≥3) [x, y, θ] at 10 Hz, DIPP's closed-loop
+    `calculate_dynamics`: `dipp_metrics.dynamics` with each step's velocity rotated into the heading of
+    its earlier pose (the open-loop `check_dynamics` uses the later one). NaN for fewer than 4 poses."""
     poses = np.asarray(poses, dtype=np.float64)
-    if len(poses) < 3 or not np.isfinite(poses[:, :3]).all():
+    if len(poses) < 4 or not np.isfinite(poses[:, :3]).all():
         return math.nan, math.nan, math.nan
-    vx, vy = np.diff(poses[:, 0]) / DT, np.diff(poses[:, 1]) / DT
-    theta = poses[:-1, 2]
-    lon = vx * np.cos(theta) + vy * np.sin(theta)
-    lat = vy * np.cos(theta) - vx * np.sin(theta)
-    jerk = np.abs(np.diff(lon, n=2) / DT**2).mean() if len(lon) >= 3 else math.nan
-    return float(np.abs(np.diff(lon) / DT).mean()), float(jerk), float(np.abs(np.diff(lat) / DT).mean())
+    shifted = poses[:, :3].copy()
+    shifted[1:, 2] = poses[:-1, 2]  # `dynamics` rotates step k → k+1 by the heading stored at k+1
+    d = dynamics(torch.from_numpy(shifted[None]))
+    return float(d.acc.value[0]), float(d.jerk.value[0]), float(d.lat_acc.value[0])
 
 
 def path_length(xy: np.ndarray) -> float:

@@ -130,3 +130,19 @@ def test_style_error_of_the_driven_window():
     high = 10.0  # above every feature: error = high − mean feature
     assert style_error(ep, {"straight": [high] * 7, "turn": [high] * 7}) == pytest.approx(high - zero)
     assert math.isnan(style_error(ep, {}))
+
+
+def test_path_dynamics_known_answers():
+    from dipp_til.simulation.scores import path_dynamics
+
+    t = np.arange(30) * DT
+    for heading in (0.0, 1.2):  # constant acceleration 2 m/s² along the heading
+        s = 3.0 * t + 0.5 * 2.0 * t**2
+        poses = np.stack([s * np.cos(heading), s * np.sin(heading), np.full_like(t, heading)], axis=1)
+        acc, jerk, lat = path_dynamics(poses)
+        assert (
+            acc == pytest.approx(2.0)
+            and jerk == pytest.approx(0.0, abs=1e-6)
+            and lat == pytest.approx(0.0, abs=1e-9)
+        )
+    assert all(math.isnan(v) for v in path_dynamics(poses[:3]))
