@@ -3,6 +3,9 @@
 Example (the paper's NN&CF / NN&CF / TIL row for all users):
     python finetune_til.py --pretrained training_log/pre/model_5.pth --train_set data/train \
         --users data/users --structure nn_cf --update nn_cf --method til --out runs/til_nncf
+
+The planner's term list (and `--cost_module`) come from the pretrained checkpoint; `--cost_terms`, when
+given, must match it.
 """
 
 from __future__ import annotations
@@ -49,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="", help="run folder (default runs/finetune/STRUCTURE_UPDATE_METHOD)")
     p.add_argument("--model_config", default="", help="ModelConfig JSON if the checkpoint has none")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
+    from dipp_til.planning.costs import add_cost_term_args
+
+    add_cost_term_args(p)
     return p
 
 
@@ -73,8 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = vars(parser.parse_args(argv))
     progress = args.pop("progress")
+    cost_terms, cost_module = args.pop("cost_terms"), args.pop("cost_module")
     args["out"] = args["out"] or f"runs/finetune/{args['structure']}_{args['update']}_{args['method']}"
+    from dipp_til.learning.checkpoint import CheckpointError, load_checkpoint
     from dipp_til.learning.finetune import load_inputs, run_finetuning
+    from dipp_til.learning.saved_terms import planner_config_for
 
     summary = Path(args["users"]) / "user_expectations.json"
     if summary.is_file():  # the user folder says how many users per class it holds
@@ -82,8 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = FinetuneConfig(**args)
         check_paths(cfg)
+        state = load_checkpoint(cfg.pretrained)
+        planner = planner_config_for(state, cfg.planner, cost_terms, cost_module, cfg.pretrained)
+        cfg = cfg.replace(planner=planner)
         inputs = load_inputs(cfg)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, KeyError, CheckpointError) as exc:
         parser.error(str(exc))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     for path in run_finetuning(cfg, progress=progress, inputs=inputs):

@@ -18,8 +18,10 @@ import logging
 import sys
 from pathlib import Path
 
-from dipp_til.evaluation.inference import CLASSIFY_BY, STRUCTURES
-from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
+from dipp_til.evaluation.inference import CLASSIFY_BY
+from dipp_til.evaluation.open_loop import OpenLoopConfig, check_cost_terms, run_open_loop
+from dipp_til.planning.costs import add_cost_term_args
+from dipp_til.planning.plan_head import STRUCTURES
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="test-mode Gauss-Newton iterations (default 0 = SPEC's 50; fewer for quick runs)",
     )
+    add_cost_term_args(p)
     return p
 
 
@@ -79,7 +82,7 @@ def parse_config(argv: list[str] | None = None) -> OpenLoopConfig:
     if a.users is not None and not a.users.is_dir():
         p.error(f"--users {a.users} is not a folder")
     try:
-        return OpenLoopConfig(
+        cfg = OpenLoopConfig(
             checkpoints=tuple(str(f) for f in files),
             test_set=str(a.test_set),
             users=str(a.users or ""),
@@ -95,9 +98,13 @@ def parse_config(argv: list[str] | None = None) -> OpenLoopConfig:
             structure_label=a.structure_label or "",
             num_workers=a.num_workers,
             planner_iterations=a.planner_iterations,
+            cost_terms=a.cost_terms or (),
+            cost_module=a.cost_module,
         )
-    except ValueError as exc:
+        check_cost_terms(cfg)
+    except (ValueError, KeyError) as exc:
         p.error(str(exc))
+    return cfg
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,6 +3,8 @@ r"""Pretrain the DIPP predictor (+ optional Theseus planner stage): SPEC §8.
     python train_pretrain.py --name DIPP --train_set FRAMES/train --valid_set FRAMES/test \
         --use_planning --pretrain_epochs 5 --train_epochs 20 --batch_size 32 --learning_rate 2e-4
     torchrun --nproc_per_node=2 train_pretrain.py ...   # DDP (gloo on CPU, nccl on CUDA)
+    python train_pretrain.py ... --cost_module examples.cautious_speed \
+        --cost_terms cautious_speed,acceleration,jerk,steering,steering_change,lane_xy,red_light,safety
 
 Outputs under {log_dir}/{name}/: train_log.csv, train.log, config.json, model_{epoch}_{valADE}.pth.
 """
@@ -14,7 +16,7 @@ import logging
 import sys
 from pathlib import Path
 
-from dipp_til.config import ModelConfig, TrainConfig, add_dataclass_args
+from dipp_til.config import DEFAULT_COST_TERMS, ModelConfig, PlannerConfig, TrainConfig, add_dataclass_args
 
 MODEL_CONFIGS = {"default": ModelConfig, "small": ModelConfig.small}
 
@@ -26,7 +28,28 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--model_config", choices=sorted(MODEL_CONFIGS), default="default",
                         help="network size: DIPP's default (7.7 M parameters) or the small CPU config")
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint (.pth) to continue from")
+    from dipp_til.planning.costs import add_cost_term_args
+
+    add_cost_term_args(parser)
     return parser
+
+
+def planner_config(
+    cost_terms: tuple[str, ...] | None, cost_module: str, resume: Path | None
+) -> PlannerConfig:
+    """The planner's term list: the resumed checkpoint's (an explicit list must agree), else the given
+    one, else the nine defaults; the cost module is imported first and every name must be registered."""
+    from dipp_til.learning.checkpoint import load_checkpoint
+    from dipp_til.learning.saved_terms import planner_config_for
+    from dipp_til.planning.costs import import_cost_module, make_terms
+
+    import_cost_module(cost_module)
+    if resume is not None:
+        config = planner_config_for(load_checkpoint(resume), PlannerConfig(), cost_terms, cost_module, resume)
+    else:
+        config = PlannerConfig(cost_terms=cost_terms or DEFAULT_COST_TERMS, cost_module=cost_module)
+    make_terms(config.cost_terms)
+    return config
 
 
 def parse_config(argv: list[str] | None = None) -> tuple[TrainConfig, Path | None]:
@@ -35,14 +58,16 @@ def parse_config(argv: list[str] | None = None) -> tuple[TrainConfig, Path | Non
     args = vars(parser.parse_args(argv))
     model = MODEL_CONFIGS[args.pop("model_config")]()
     resume = args.pop("resume")
+    cost_terms, cost_module = args.pop("cost_terms"), args.pop("cost_module")
     for key in ("train_set", "valid_set"):
         if not args[key] or not Path(args[key]).is_dir():
             parser.error(f"--{key} must be an existing folder of frames, got {args[key]!r}")
     if resume is not None and not resume.is_file():
         parser.error(f"--resume: no such checkpoint {resume}")
     try:
-        config = TrainConfig(**args, model=model)
-    except ValueError as exc:
+        planner = planner_config(cost_terms, cost_module, resume)
+        config = TrainConfig(**args, model=model, planner=planner)
+    except (ValueError, KeyError) as exc:
         parser.error(str(exc))
     return config, resume
 

@@ -83,7 +83,7 @@ def _pretrain_case(variant: str, config_name: str, batch: int, planning: bool, r
     from dipp_til.learning.loop import OptimStep
     from dipp_til.learning.pretrain import forward_losses
     from dipp_til.model import DIPPPredictor
-    from dipp_til.planning import MotionPlanner
+    from dipp_til.planning import make_plan_head
 
     torch.manual_seed(0)
     config = ModelConfig() if config_name == "default" else ModelConfig.small()
@@ -91,13 +91,13 @@ def _pretrain_case(variant: str, config_name: str, batch: int, planning: bool, r
     if variant == "before":
         model = _LiteralDIPP(model, config)
     model.train()
-    planner = MotionPlanner(config=_planner_config(variant), mode="train") if planning else None
+    head = make_plan_head("nn_cf" if planning else "nn", _planner_config(variant), "train")
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-4)
     opt_step = OptimStep(optimizer, model.parameters(), grad_clip=5.0, max_bad_steps=1000)
     data, _ = _batch(batch)
 
     def step() -> None:
-        loss, _ = forward_losses(model, planner, data, train=True)
+        loss, _ = forward_losses(model, head, data, train=True, plan_loss=planning)
         opt_step(loss)
 
     return {"kind": "pretrain", "variant": variant, "config": config_name, "batch": batch,
@@ -111,7 +111,8 @@ def _finetune_case(variant: str, ws: dict[str, str], structure: str, batch: int,
     from dipp_til.config import FinetuneConfig
     from dipp_til.learning.finetune import FineTuner, load_inputs
     from dipp_til.learning.finetune_data import expert_classes
-    from dipp_til.learning.finetune_model import make_cost_weights, make_planner
+    from dipp_til.learning.finetune_model import make_cost_weights
+    from dipp_til.planning import make_plan_head
     from dipp_til.style.classify import STYLE_CLASSES
 
     cfg = FinetuneConfig(pretrained=ws["pre"], train_set=ws["train"], users=ws["users"], user="1",
@@ -120,11 +121,11 @@ def _finetune_case(variant: str, ws: dict[str, str], structure: str, batch: int,
     inputs = load_inputs(cfg)
     files, classes = expert_classes(cfg.train_set)
     model = inputs.pretrained.build_model()
-    planner = make_planner(cfg) if structure == "nn_cf" else None
-    weights = make_cost_weights(cfg, model, planner)
+    head = make_plan_head(structure, cfg.planner, "train")
+    weights = make_cost_weights(cfg, model, head)
     if variant == "before":
         model = _LiteralDIPP(model, inputs.pretrained.model_config)
-    tuner = FineTuner(cfg, model, weights, planner, inputs.users[1], files, classes, 0)
+    tuner = FineTuner(cfg, model, weights, head, inputs.users[1], files, classes, 0)
 
     ok: list[float] = []
 

@@ -61,7 +61,8 @@ def _time_structure(ws: dict[str, Path], structure: str, batch: int, steps: int,
     from dipp_til.config import FinetuneConfig
     from dipp_til.learning.finetune import FineTuner, load_inputs
     from dipp_til.learning.finetune_data import expert_classes
-    from dipp_til.learning.finetune_model import make_cost_weights, make_planner
+    from dipp_til.learning.finetune_model import make_cost_weights
+    from dipp_til.planning import make_plan_head
     from dipp_til.style.classify import STYLE_CLASSES
 
     cfg = FinetuneConfig(
@@ -78,10 +79,9 @@ def _time_structure(ws: dict[str, Path], structure: str, batch: int, steps: int,
     inputs = load_inputs(cfg)
     files, classes = expert_classes(cfg.train_set)
     model = inputs.pretrained.build_model()
-    planner = make_planner(cfg) if structure == "nn_cf" else None
-    tuner = FineTuner(
-        cfg, model, make_cost_weights(cfg, model, planner), planner, inputs.users[1], files, classes, 0
-    )
+    head = make_plan_head(structure, cfg.planner, "train")
+    weights = make_cost_weights(cfg, model, head)
+    tuner = FineTuner(cfg, model, weights, head, inputs.users[1], files, classes, 0)
     times, ok = [], 0
     for i in range(steps + 1):
         start = time.perf_counter()

@@ -128,17 +128,19 @@ def pretrain_step(folder: Path, repeats: int) -> dict[str, Any]:
     from dipp_til.data.dataset import FrameDataset, collate_frames
     from dipp_til.learning.pretrain import forward_losses
     from dipp_til.model import DIPPPredictor
+    from dipp_til.planning import make_plan_head
 
     ds = FrameDataset(folder)
     batch = collate_frames([ds[i % len(ds)] for i in range(BATCH)])
     torch.manual_seed(0)
     model = DIPPPredictor(ModelConfig()).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-4)
+    head = make_plan_head("nn")
 
     def step() -> float:
         start = time.perf_counter()
         optimizer.zero_grad(set_to_none=True)
-        loss, _ = forward_losses(model, None, batch, train=True)
+        loss, _ = forward_losses(model, head, batch, train=True)
         loss.backward()
         optimizer.step()
         return time.perf_counter() - start

@@ -57,12 +57,12 @@ def _case(config_name: str, batch_size: int, planning: bool, repeats: int, threa
     from dipp_til.learning.loop import OptimStep
     from dipp_til.learning.pretrain import forward_losses
     from dipp_til.model import DIPPPredictor, num_parameters
-    from dipp_til.planning import MotionPlanner
+    from dipp_til.planning import make_plan_head
 
     torch.manual_seed(0)
     config = ModelConfig() if config_name == "default" else ModelConfig.small()
     model = DIPPPredictor(config).train()
-    planner = MotionPlanner(config=PlannerConfig(), mode="train") if planning else None
+    head = make_plan_head("nn_cf" if planning else "nn", PlannerConfig(), "train")
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-4)
     step = OptimStep(optimizer, model.parameters(), grad_clip=5.0, max_bad_steps=1000)
     batch, loader = _batch(batch_size)
@@ -70,7 +70,7 @@ def _case(config_name: str, batch_size: int, planning: bool, repeats: int, threa
 
     def one_step() -> tuple[float, float]:
         start, cpu = time.perf_counter(), time.process_time()
-        loss, _ = forward_losses(model, planner, batch, train=True)
+        loss, _ = forward_losses(model, head, batch, train=True, plan_loss=planning)
         step(loss)
         return time.perf_counter() - start, time.process_time() - cpu
 

@@ -85,6 +85,21 @@ class DataConfig(ConfigBase):
             raise ValueError("first_step must leave a full history (first_step >= hist_len - 1)")
 
 
+_LEGACY_MODEL_FIELDS = ("cost_scale", "cost_constants")
+# The nine DIPP planner cost terms in SPEC §7 order (registered in `dipp_til.planning.costs`).
+DEFAULT_COST_TERMS = (
+    "speed",
+    "acceleration",
+    "jerk",
+    "steering",
+    "steering_change",
+    "lane_xy",
+    "lane_theta",
+    "red_light",
+    "safety",
+)
+
+
 @dataclass(frozen=True)
 class ModelConfig(ConfigBase):
     """DIPP predictor sizes. Defaults are DIPP's (7,738,180 parameters)."""
@@ -100,10 +115,8 @@ class ModelConfig(ConfigBase):
     num_neighbors: int = 10
     future_len: int = 50
     dropout: float = 0.1
-    # Cost-weight head: softmax over len(cost_scale) + len(cost_constants) logits; the first
-    # len(cost_scale) are multiplied by cost_scale, then the constants are appended (DIPP's order).
-    cost_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0)
-    cost_constants: tuple[float, ...] = (10.0, 10.0)
+    # The cost-weight head is sized by the planner's term list (each term declares its head scale or
+    # constant, `planning.costs.head_layout`), not by this config.
 
     def __post_init__(self) -> None:
         for name in ("width", "heads", "mode_heads", "ffn", "modes", "future_len"):
@@ -112,10 +125,15 @@ class ModelConfig(ConfigBase):
             raise ValueError("width must be divisible by heads and mode_heads")
         if self.width % 4:
             raise ValueError("width must be divisible by 4 (lane/crosswalk encoder sub-widths)")
-        if not self.cost_scale:
-            raise ValueError("cost_scale must name at least one learnable cost weight")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError("dropout must be in [0, 1)")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        # Checkpoints written before the term list sized the cost head carry these positional lists;
+        # the checkpoint's `cost_terms` now determines the head, so they are dropped.
+        data = {k: v for k, v in data.items() if k not in _LEGACY_MODEL_FIELDS}
+        return super().from_dict.__func__(cls, data)  # type: ignore[attr-defined]
 
     @staticmethod
     def small() -> ModelConfig:
@@ -136,8 +154,12 @@ class PlannerConfig(ConfigBase):
     abs_err_tolerance: float = 1e-2
     autograd_mode: str = "vmap"
     jacobians: str = "analytic"  # "analytic" (fast cost functions) | "autodiff" (reference)
+    cost_terms: tuple[str, ...] = DEFAULT_COST_TERMS  # registered term names, in weight order
+    cost_module: str = ""  # module(s) imported before the terms are built (they register user terms)
 
     def __post_init__(self) -> None:
+        if not self.cost_terms or len(set(self.cost_terms)) != len(self.cost_terms):
+            raise ValueError(f"cost_terms must be non-empty and unique, got {list(self.cost_terms)}")
         if self.train_solver not in ("lu", "cholesky") or self.test_solver not in ("lu", "cholesky"):
             raise ValueError("solvers must be 'lu' or 'cholesky'")
         if self.jacobians not in ("analytic", "autodiff"):

@@ -1,8 +1,9 @@
 """One evaluation forward pass: network → score-selected mode → (test-mode planner) → plan, features.
 
-`EvalModel` bundles what open-loop testing needs from a checkpoint: the predictor, the structure
-(`nn`: the network's plan is rolled out directly; `nn_cf`: the Theseus planner in test mode refines it
-with the frame class's cost weights) and the per-class weights (rows follow `style.STYLE_CLASSES`).
+`EvalModel` bundles what open-loop testing needs from a checkpoint: the predictor, its plan head
+(`planning.plan_head`: `nn` rolls the network's plan out directly; `nn_cf`, the Theseus planner in test
+mode, refines it with the frame class's cost weights) and the per-class weights (rows follow
+`style.STYLE_CLASSES`).
 """
 
 from __future__ import annotations
@@ -14,29 +15,32 @@ from torch import nn
 
 from dipp_til.learning.losses import score_mode, select_mode
 from dipp_til.planning.kinematics import bicycle_rollout, rollout_to_states
+from dipp_til.planning.plan_head import PlanHead
 from dipp_til.style import STYLE_CLASSES, classify, classify_ground_truth, trajectory_features
 from dipp_til.types import FrameClass, ScenarioBatch
 
-STRUCTURES = ("nn", "nn_cf")
 CLASSIFY_BY = ("gt", "plan")
 
 
 @dataclass
 class EvalModel:
-    """predictor: DIPPPredictor; structure in STRUCTURES; class_weights: (C, K) planner weights per style
-    class (C = len(STYLE_CLASSES)), required for nn_cf; user: 1-based user id or None (pretrained)."""
+    """predictor: DIPPPredictor; head: its plan head (`head.structure` nn | nn_cf);
+    class_weights: (C, K) planner weights per style class (C = len(STYLE_CLASSES)) or None (the
+    network plan uses none); user: 1-based user id or None (pretrained)."""
 
     predictor: nn.Module
-    structure: str = "nn"
+    head: PlanHead
     class_weights: torch.Tensor | None = None
     user: int | None = None
     name: str = "model"
 
-    def __post_init__(self) -> None:
-        if self.structure not in STRUCTURES:
-            raise ValueError(f"structure must be one of {STRUCTURES}, got {self.structure!r}")
-        if self.structure == "nn_cf" and self.class_weights is None:
-            raise ValueError("structure nn_cf needs per-class cost weights")
+    @property
+    def structure(self) -> str:
+        return self.head.structure
+
+    @property
+    def term_names(self) -> tuple[str, ...]:
+        return self.head.term_names
 
 
 @dataclass
@@ -76,8 +80,8 @@ def class_weight_rows(classes: torch.Tensor, class_weights: torch.Tensor) -> tor
 
 
 @torch.no_grad()
-def run_batch(model: EvalModel, batch: ScenarioBatch, planner=None, classify_by: str = "gt") -> BatchOutput:
-    """Plan for every non-stationary frame of `batch` (planner: a test-mode MotionPlanner for nn_cf)."""
+def run_batch(model: EvalModel, batch: ScenarioBatch, classify_by: str = "gt") -> BatchOutput:
+    """Plan for every non-stationary frame of `batch` with the model's plan head."""
     model.predictor.eval()
     # 1. Network forward and the score-selected mode.
     out = model.predictor(batch.ego, batch.neighbors, batch.map_lanes, batch.map_crosswalks)
@@ -89,13 +93,11 @@ def run_batch(model: EvalModel, batch: ScenarioBatch, planner=None, classify_by:
     kept = torch.nonzero(classes != int(FrameClass.STATIONARY)).flatten()
     sub = batch.index(kept.cpu())
     classes, controls, predictions = classes[kept], controls[kept], predictions[kept]
+    # 3. The plan head (the planner in test mode with each frame's class weights, or the network plan).
     traj = network_traj[kept]
-    # 3. Planner in test mode with the class's weights.
-    if model.structure == "nn_cf" and len(kept):
-        if planner is None:
-            raise ValueError("structure nn_cf needs a planner")
-        weights = class_weight_rows(classes, model.class_weights)
-        traj = planner(controls, predictions, sub.ref_line, sub.current_state, weights).trajectory
+    if len(kept):
+        weights = class_weight_rows(classes, model.class_weights) if model.class_weights is not None else None
+        traj = model.head(controls, predictions, sub.ref_line, sub.current_state, weights).trajectory
     # 4. Style features of the final plan (neighbours' ground truth for the safety feature).
     features = trajectory_features(
         rollout_to_states(traj), sub.ref_line, sub.ground_truth[:, 1:], sub.current_state

@@ -9,18 +9,20 @@ override the saved structure / weights (e.g. `structure="nn_cf", cost_weights="h
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from dipp_til.config import ModelConfig
+from dipp_til.config import ModelConfig, PlannerConfig
 from dipp_til.evaluation.inference import EvalModel
 from dipp_til.learning.checkpoint import load_checkpoint
 from dipp_til.learning.cost_weights import initial_weights
 from dipp_til.learning.finetune_model import load_finetuned
+from dipp_til.learning.saved_terms import planner_config_for
 from dipp_til.model import DIPPPredictor
+from dipp_til.planning.plan_head import make_plan_head
 from dipp_til.style import STYLE_CLASSES
 
 log = logging.getLogger(__name__)
@@ -37,40 +39,44 @@ def load_eval_model(
     path: str | Path,
     structure: str | None = None,
     cost_weights: str | None = None,
-    planner=None,
+    planner_config: PlannerConfig = PlannerConfig(),
     device: str = "cpu",
+    cost_terms: Sequence[str] | None = None,
+    heads: dict | None = None,
 ) -> EvalModel:
     """EvalModel of a checkpoint. structure / cost_weights (equal|human|pretrained) override the saved
-    ones; planner: the test MotionPlanner (its term names are checked against a fine-tuned checkpoint)."""
+    ones; planner_config: test-mode planner settings, its term list replaced by the checkpoint's (which
+    an explicit `cost_terms` must match, ValueError naming both); heads: cache shared between models."""
     state = load_checkpoint(path, map_location=device)
-    terms = tuple(planner.term_names) if planner is not None else None
+    pcfg = planner_config_for(state, planner_config, cost_terms, planner_config.cost_module, path)
     if state.get("kind") == "finetune":
-        fm = load_finetuned(path, device, term_names=terms)
+        fm = load_finetuned(path, device, term_names=pcfg.cost_terms)
         net, user, saved_structure = fm.model, fm.user, fm.config.structure
         if list(fm.cost_weights.classes) != list(STYLE_CLASSES):
             raise ValueError(f"{path}: cost-weight rows {fm.cost_weights.classes} != {STYLE_CLASSES}")
         with torch.no_grad():
             saved = fm.cost_weights.all_weights().detach().float()
     else:
-        net = DIPPPredictor(model_config(state))
+        net = DIPPPredictor(model_config(state), pcfg.cost_terms)
         net.load_state_dict(state["model"])
         net.to(device).eval()
         user, saved_structure, saved = None, "nn", None
     structure = structure or saved_structure
+    heads = {} if heads is None else heads
+    if (structure, pcfg) not in heads:
+        heads[(structure, pcfg)] = make_plan_head(structure, pcfg, "test", device)
+    head = heads[(structure, pcfg)]
     weights = None
     if structure == "nn_cf":
-        if planner is None:
-            raise ValueError("structure nn_cf needs the planner (for its term names)")
-        if cost_weights is None and saved is not None:
-            weights = saved
-        else:
-            weights = _initial_class_weights(cost_weights or "equal", list(terms), net)
+        weights = saved if cost_weights is None and saved is not None else None
+        if weights is None:
+            weights = _initial_class_weights(cost_weights or "equal", head.terms, net)
     name = Path(path).stem if user is None else f"{Path(path).stem}-user{user}"
-    log.info("loaded %s: structure %s, user %s", path, structure, user)
-    return EvalModel(net, structure, weights.to(device) if weights is not None else None, user, name)
+    log.info("loaded %s: structure %s, user %s, cost terms %s", path, structure, user, pcfg.cost_terms)
+    return EvalModel(net, head, weights.to(device) if weights is not None else None, user, name)
 
 
-def _initial_class_weights(init: str, terms: list[str], net: torch.nn.Module) -> torch.Tensor:
+def _initial_class_weights(init: str, terms: list, net: torch.nn.Module) -> torch.Tensor:
     """(C, K) initial weights (equal | human | pretrained cost head), the same for every class."""
     pretrained = None
     if init == "pretrained":

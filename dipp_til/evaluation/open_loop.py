@@ -60,6 +60,8 @@ class OpenLoopConfig(ConfigBase):
     num_workers: int = 0
     planner_iterations: int = 0  # test-mode Gauss-Newton iterations (0 = PlannerConfig's 50)
     eval_users: tuple[int, ...] = ()  # users a model without a user is compared with (() = all)
+    cost_terms: tuple[str, ...] = ()  # planner terms; () = each checkpoint's own (a mismatch is an error)
+    cost_module: str = ""  # module(s) registering user terms ("" = the checkpoint's)
 
     def __post_init__(self) -> None:
         if self.classify_by not in CLASSIFY_BY:
@@ -112,14 +114,13 @@ def user_batches(users_dir: str, user: int, batch_size: int) -> Iterable[Scenari
 def batch_records(
     model: EvalModel,
     batch: ScenarioBatch,
-    planner,
     classify_by: str,
     domain: str,
     user: int,
     expectations: dict,
 ) -> tuple[list[dict], object]:
     """Per-frame records of one batch (stationary frames left out) and the raw BatchOutput."""
-    res = run_batch(model, batch.to(_device(model)), planner, classify_by)
+    res = run_batch(model, batch.to(_device(model)), classify_by)
     sub = batch.index(res.kept)
     values = metrics.open_loop_metrics(
         res.traj, res.predictions, sub.ref_line, sub.current_state, sub.ground_truth
@@ -154,21 +155,19 @@ def _device(model: EvalModel) -> torch.device:
 
 
 def evaluate_model(
-    model: EvalModel, cfg: OpenLoopConfig, planner, expectations: dict, render_dir: Path | None = None
+    model: EvalModel, cfg: OpenLoopConfig, expectations: dict, render_dir: Path | None = None
 ) -> tuple[list[dict], int]:
     """Records of one model over both domains, and the number of stationary frames left out."""
     users = [model.user] if model.user is not None else sorted({u for u, _ in expectations})
     records, stationary = [], 0
     for u in users if cfg.users else []:
         for batch in user_batches(cfg.users, u, cfg.batch_size):
-            rows, res = batch_records(model, batch, planner, cfg.classify_by, "in", u, expectations)
+            rows, res = batch_records(model, batch, cfg.classify_by, "in", u, expectations)
             records += rows
             stationary += res.stationary
     drawn = 0
     for batch in tqdm(test_batches(cfg), desc=f"test {model.name}", leave=False):
-        rows, res = batch_records(
-            model, batch, planner, cfg.classify_by, "out", model.user or 0, expectations
-        )
+        rows, res = batch_records(model, batch, cfg.classify_by, "out", model.user or 0, expectations)
         records += rows
         stationary += res.stationary
         if render_dir is not None and drawn < cfg.render:
@@ -224,12 +223,26 @@ def write_records(path: Path, records: Sequence[dict]) -> None:
         writer.writerows(records)
 
 
-def make_planner(device: str, iterations: int = 0):
-    """The test-mode MotionPlanner (SPEC §7; `iterations` > 0 overrides the 50 GN iterations)."""
-    from dipp_til.planning import MotionPlanner
+def planner_config(cfg: OpenLoopConfig) -> PlannerConfig:
+    """Test-mode planner settings (`planner_iterations` > 0 overrides the 50 GN iterations); the term
+    list is each checkpoint's (`models.load_eval_model`)."""
+    base = PlannerConfig(cost_module=cfg.cost_module)
+    return base.replace(test_iterations=cfg.planner_iterations) if cfg.planner_iterations else base
 
-    config = PlannerConfig(test_iterations=iterations) if iterations else PlannerConfig()
-    return MotionPlanner(config=config, mode="test").to(device)
+
+def check_cost_terms(cfg: OpenLoopConfig) -> None:
+    """Fail early (ValueError / KeyError) where a checkpoint's term list disagrees with `cfg.cost_terms`,
+    a term is not registered, or the `cost_weights` preset is missing for one of its terms."""
+    from dipp_til.learning.checkpoint import load_checkpoint
+    from dipp_til.learning.saved_terms import planner_config_for
+    from dipp_til.planning.costs import make_terms, preset_weights
+
+    for path in cfg.checkpoints:
+        pcfg = planner_config_for(load_checkpoint(path), planner_config(cfg), cfg.cost_terms or None,
+                                  cfg.cost_module, path)
+        terms = make_terms(pcfg.cost_terms)
+        if cfg.cost_weights in ("equal", "human"):
+            preset_weights(terms, cfg.cost_weights)
 
 
 def run_open_loop(cfg: OpenLoopConfig) -> dict:
@@ -239,15 +252,17 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
     expectations = load_expectations(cfg.users)
     if cfg.eval_users:
         expectations = {k: v for k, v in expectations.items() if k[0] in cfg.eval_users}
-    planner = make_planner(cfg.device, cfg.planner_iterations) if cfg.structure != "nn" else None
+    heads: dict = {}
+    terms = cfg.cost_terms or None
     models = [
-        load_eval_model(p, cfg.structure or None, cfg.cost_weights or None, planner, cfg.device)
+        load_eval_model(p, cfg.structure or None, cfg.cost_weights or None, planner_config(cfg), cfg.device,
+                        terms, heads)
         for p in cfg.checkpoints
     ]
     render_dir = out / "scenes" if cfg.render else None
     records, stationary = [], 0
     for model in models:
-        rows, skipped = evaluate_model(model, cfg, planner, expectations, render_dir)
+        rows, skipped = evaluate_model(model, cfg, expectations, render_dir)
         records += rows
         stationary += skipped
     write_records(out / "frames.csv", records)
@@ -264,6 +279,7 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
     report = {
         "config": cfg.to_dict(),
         "models": [m.name for m in models],
+        "cost_terms": {m.name: list(m.term_names) for m in models},
         "stationary_frames": stationary,
         "nonfinite_plans": nonfinite,
         "summary": result,

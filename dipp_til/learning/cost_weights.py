@@ -2,7 +2,8 @@
 
 One positive weight vector per style class (straight, turn) over the planner terms: the style terms
 are learnable (parameterised as log-weights, so they stay positive), the constraint terms keep their
-initial value. Initialisations (by term name, default term order shown):
+initial value. Initialisations, from the terms' own declarations (`CostTerm.equal_weight` /
+`human_weight`; default nine terms shown in order):
     equal      [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 5, 10, 10]   (the paper's NN&CF "None" baseline)
     human      [0.1, 0.5, 0.1, 0.01, 0.5, 0.5, 5, 10, 10]  (the paper's hand-tuned weights)
     pretrained the pretrained predictor's cost head output (1, K), the same for both classes.
@@ -16,52 +17,32 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from dipp_til.planning.costs import CostTerm, get_term, preset_weights
 from dipp_til.style.classify import STYLE_CLASSES
 from dipp_til.types import FrameClass
 
-EQUAL_WEIGHTS: dict[str, float] = {
-    "speed": 0.5,
-    "acceleration": 0.5,
-    "jerk": 0.5,
-    "steering": 0.5,
-    "steering_change": 0.5,
-    "lane_xy": 0.5,
-    "lane_theta": 5.0,
-    "red_light": 10.0,
-    "safety": 10.0,
-}
-HUMAN_WEIGHTS: dict[str, float] = {
-    "speed": 0.1,
-    "acceleration": 0.5,
-    "jerk": 0.1,
-    "steering": 0.01,
-    "steering_change": 0.5,
-    "lane_xy": 0.5,
-    "lane_theta": 5.0,
-    "red_light": 10.0,
-    "safety": 10.0,
-}
 INITS = ("equal", "human", "pretrained")
 
 
 def initial_weights(
-    init: str, term_names: Sequence[str], pretrained: torch.Tensor | None = None
+    init: str, terms: Sequence[CostTerm | str], pretrained: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """Initial weight vector (K,) for `init` in {equal, human, pretrained}, in `term_names` order."""
+    """Initial weight vector (K,) for `init` in {equal, human, pretrained}, in term order.
+
+    terms: term objects (or registered names); a term without the preset's weight raises ValueError
+    naming it.
+    """
+    terms = [t if isinstance(t, CostTerm) else get_term(t) for t in terms]
     if init == "pretrained":
         if pretrained is None:
             raise ValueError("cost_weights='pretrained' needs the predictor's cost-head output")
         w = pretrained.detach().reshape(-1).to(torch.float32).clone()
-        if w.numel() != len(term_names):
-            raise ValueError(f"pretrained cost weights have {w.numel()} entries for {len(term_names)} terms")
+        if w.numel() != len(terms):
+            raise ValueError(f"pretrained cost weights have {w.numel()} entries for {len(terms)} terms")
         return w
-    table = {"equal": EQUAL_WEIGHTS, "human": HUMAN_WEIGHTS}.get(init)
-    if table is None:
+    if init not in INITS:
         raise ValueError(f"unknown cost-weight init {init!r}; choose from {INITS}")
-    missing = [n for n in term_names if n not in table]
-    if missing:
-        raise ValueError(f"no {init!r} weight for terms {missing}; use cost_weights='pretrained'")
-    return torch.tensor([table[n] for n in term_names], dtype=torch.float32)
+    return torch.tensor(preset_weights(terms, init), dtype=torch.float32)
 
 
 class ClassCostWeights(nn.Module):

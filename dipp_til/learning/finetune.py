@@ -37,13 +37,14 @@ from dipp_til.learning.finetune_model import (
     final_plan,
     load_pretrained,
     make_cost_weights,
-    make_planner,
     save_finetuned,
 )
 from dipp_til.learning.loop import OptimStep, derive_seed, seed_everything
 from dipp_til.learning.losses import planner_ade_fde
 from dipp_til.learning.til import combine, il_loss, irl_loss
+from dipp_til.planning.costs import make_terms, preset_weights
 from dipp_til.planning.kinematics import rollout_to_states
+from dipp_til.planning.plan_head import PlanHead, make_plan_head
 from dipp_til.style.classify import STYLE_CLASSES
 from dipp_til.style.error import style_error
 from dipp_til.style.features import trajectory_features
@@ -106,13 +107,13 @@ class FineTuner:
         cfg: FinetuneConfig,
         model: torch.nn.Module,
         cf: ClassCostWeights,
-        planner: torch.nn.Module | None,
+        head: PlanHead,
         user: dict[FrameClass, UserClassData],
         expert_files: list[Path],
         expert_cls: np.ndarray,
         seed: int,
     ) -> None:
-        self.cfg, self.model, self.cf, self.planner, self.user = cfg, model, cf, planner, user
+        self.cfg, self.model, self.cf, self.head, self.user = cfg, model, cf, head, user
         self.device = torch.device(cfg.device)
         self.expert_files = expert_files
         index = {c: np.flatnonzero(expert_cls == int(c)) for c in STYLE_CLASSES}
@@ -122,16 +123,15 @@ class FineTuner:
 
     def losses(self, batch: ScenarioBatch, frame_class: FrameClass) -> dict[str, torch.Tensor]:
         """Forward the mixed batch → {loss, l_il, l_irl, features (B, 7), traj (B, T, 4)}."""
-        weights = self.cf(frame_class) if self.planner is not None else None
-        out, traj, cost = final_plan(self.model, batch, self.planner, weights)
+        out, plan = final_plan(self.model, batch, self.head, self.cf(frame_class))
+        traj = plan.trajectory
         feats = trajectory_features(
             rollout_to_states(traj), batch.ref_line, batch.ground_truth[:, 1:], batch.current_state
         )
         l_irl = irl_loss(feats, self.user[frame_class].expectation.to(feats), self.cfg.irl_loss)
         l_il = None
         if self.cfg.method in ("il", "til"):
-            dim = getattr(self.planner, "objective_dim", 383)
-            l_il = il_loss(out, batch, traj, cost, dim, self.cfg.plan_cost_weight)
+            l_il = il_loss(out, batch, plan, self.cfg.plan_cost_weight)
         return {
             "loss": combine(self.cfg.method, l_il, l_irl, self.cfg.alpha),
             "l_il": l_il,
@@ -218,9 +218,13 @@ class FinetuneInputs:
 
 
 def load_inputs(cfg: FinetuneConfig) -> FinetuneInputs:
-    """Load the pretrained network and the requested users' sets (FileNotFoundError / CheckpointError)."""
+    """Load the pretrained network and the requested users' sets (FileNotFoundError / CheckpointError);
+    a `cost_weights` preset some term does not declare raises ValueError naming the term."""
     users = {u: load_user(cfg.users, u) for u in cfg.user_ids()}
-    return FinetuneInputs(load_pretrained(cfg), users)
+    pretrained = load_pretrained(cfg)
+    if cfg.cost_weights != "pretrained":
+        preset_weights(make_terms(cfg.planner.cost_terms), cfg.cost_weights)
+    return FinetuneInputs(pretrained, users)
 
 
 def run_finetuning(
@@ -238,9 +242,9 @@ def run_finetuning(
             seed = derive_seed(cfg.seed, u, r)
             seed_everything(seed)
             model = inputs.pretrained.build_model().to(cfg.device)
-            planner = make_planner(cfg) if cfg.structure == "nn_cf" else None
-            cf = make_cost_weights(cfg, model, planner).to(cfg.device)
-            tuner = FineTuner(cfg, model, cf, planner, user, files, classes, seed)
+            head = make_plan_head(cfg.structure, cfg.planner, "train", cfg.device)
+            cf = make_cost_weights(cfg, model, head).to(cfg.device)
+            tuner = FineTuner(cfg, model, cf, head, user, files, classes, seed)
             name = f"user{u}_rep{r}"
             log.info("fine-tuning %s (%s / %s / %s)", name, cfg.structure, cfg.update, cfg.method)
             rows = tuner.run(out / f"{name}_log.csv", progress)

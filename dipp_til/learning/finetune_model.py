@@ -20,10 +20,11 @@ from dipp_til.config import FinetuneConfig, ModelConfig
 from dipp_til.learning.checkpoint import CheckpointError, build_state, load_checkpoint, save_checkpoint
 from dipp_til.learning.cost_weights import ClassCostWeights, initial_weights
 from dipp_til.learning.losses import score_mode, select_mode
+from dipp_til.learning.saved_terms import saved_terms
 from dipp_til.model.predictor import DIPPPredictor
-from dipp_til.planning import MotionPlanner
-from dipp_til.planning.costs import default_terms
-from dipp_til.planning.kinematics import bicycle_rollout, rollout_to_states
+from dipp_til.planning.costs import import_cost_module
+from dipp_til.planning.kinematics import rollout_to_states
+from dipp_til.planning.plan_head import PlanHead, PlanResult
 from dipp_til.style.features import FEATURE_NAMES, trajectory_features
 from dipp_til.types import FrameClass, PredictorOutput, ScenarioBatch
 
@@ -32,22 +33,30 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class Pretrained:
-    """A pretrained network: its state dict and config (from the checkpoint or `--model_config`)."""
+    """A pretrained network: its state dict, config (from the checkpoint or `--model_config`) and the
+    planner term names its cost head was made for."""
 
     path: str
     state_dict: dict[str, torch.Tensor]
     model_config: ModelConfig
+    cost_terms: tuple[str, ...]
 
     def build_model(self) -> DIPPPredictor:
-        model = DIPPPredictor(self.model_config)
+        model = DIPPPredictor(self.model_config, self.cost_terms)
         model.load_state_dict(self.state_dict)
         return model
 
 
 def load_pretrained(cfg: FinetuneConfig) -> Pretrained:
     """Read `cfg.pretrained` (a dipp_til checkpoint); the model config comes from `cfg.model_config`
-    when given, else from the checkpoint (`model_config` or `config.model`); CheckpointError otherwise."""
+    when given, else from the checkpoint (`model_config` or `config.model`); CheckpointError otherwise.
+    The checkpoint's term list must be `cfg.planner.cost_terms` (CheckpointError naming both)."""
+    import_cost_module(cfg.planner.cost_module)
     state = load_checkpoint(cfg.pretrained)
+    saved = saved_terms(state)[0]
+    if list(saved) != list(cfg.planner.cost_terms):
+        raise CheckpointError(f"{cfg.pretrained} was pretrained with cost terms {list(saved)} but the "
+                              f"fine-tuning planner has {list(cfg.planner.cost_terms)}")
     if cfg.model_config:
         model_cfg = ModelConfig.from_json(cfg.model_config)
     else:
@@ -55,62 +64,35 @@ def load_pretrained(cfg: FinetuneConfig) -> Pretrained:
         if not isinstance(data, dict):
             raise CheckpointError(f"{cfg.pretrained} carries no model config; pass --model_config JSON")
         model_cfg = ModelConfig.from_dict(data)
-    return Pretrained(str(cfg.pretrained), state["model"], model_cfg)
+    return Pretrained(str(cfg.pretrained), state["model"], model_cfg, tuple(cfg.planner.cost_terms))
 
 
-def make_planner(cfg: FinetuneConfig) -> torch.nn.Module:
-    """The Theseus planner with its training settings (2 GN iterations, step 0.4)."""
-    return MotionPlanner(config=cfg.planner, mode="train").to(cfg.device)
-
-
-def term_info(planner: torch.nn.Module | None) -> tuple[tuple[str, ...], torch.Tensor]:
-    """(term names, style mask) of the planner, or of the default term list without a planner."""
-    if planner is not None:
-        return tuple(planner.term_names), torch.as_tensor(planner.style_mask, dtype=torch.bool)
-    terms = default_terms()
-    return tuple(t.name for t in terms), torch.tensor([t.group == "style" for t in terms])
-
-
-def make_cost_weights(
-    cfg: FinetuneConfig, model: DIPPPredictor, planner: torch.nn.Module | None
-) -> ClassCostWeights:
-    """Per-class CF initialised by `cfg.cost_weights` (pretrained = the network's cost head)."""
-    names, mask = term_info(planner)
+def make_cost_weights(cfg: FinetuneConfig, model: DIPPPredictor, head: PlanHead) -> ClassCostWeights:
+    """Per-class CF over the head's terms, initialised by `cfg.cost_weights` (pretrained = the cost head)."""
     with torch.no_grad():
-        head = model.av_decoder.cost_weights().cpu()
-    return ClassCostWeights(initial_weights(cfg.cost_weights, names, head), mask, names)
+        pretrained = model.av_decoder.cost_weights().cpu()
+    init = initial_weights(cfg.cost_weights, head.terms, pretrained)
+    return ClassCostWeights(init, head.style_mask, head.term_names)
 
 
 def final_plan(
-    model: torch.nn.Module,
-    batch: ScenarioBatch,
-    planner: torch.nn.Module | None = None,
-    weights: torch.Tensor | None = None,
-) -> tuple[PredictorOutput, torch.Tensor, torch.Tensor | None]:
-    """Network → score-argmax mode → planner (if any) with weights (1|B, K).
-
-    Returns (out, trajectory (B, T, 4) [x, y, θ, v], planner cost (B,) or None).
-    """
+    model: torch.nn.Module, batch: ScenarioBatch, head: PlanHead, weights: torch.Tensor | None = None
+) -> tuple[PredictorOutput, PlanResult]:
+    """Network → score-argmax mode → plan head (network plan, or the planner with weights (1|B, K))."""
     out = model(batch.ego, batch.neighbors, batch.map_lanes, batch.map_crosswalks)
     controls, predictions = select_mode(out, score_mode(out))
-    if planner is None:
-        return out, bicycle_rollout(controls, batch.current_state[:, 0]), None
-    res = planner(controls, predictions, batch.ref_line, batch.current_state, weights)
-    return out, res.trajectory, res.cost
+    return out, head(controls, predictions, batch.ref_line, batch.current_state, weights)
 
 
 def plan_features(
-    model: torch.nn.Module,
-    batch: ScenarioBatch,
-    planner: torch.nn.Module | None = None,
-    weights: torch.Tensor | None = None,
+    model: torch.nn.Module, batch: ScenarioBatch, head: PlanHead, weights: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """No-grad final plans and their style features: (trajectory (B, T, 4), features (B, 7)).
 
-    The caller sets the model's mode (eval for evaluation); planner / weights as in `final_plan`.
+    The caller sets the model's mode (eval for evaluation); head / weights as in `final_plan`.
     """
     with torch.no_grad():
-        _, traj, _ = final_plan(model, batch, planner, weights)
+        traj = final_plan(model, batch, head, weights)[1].trajectory
         feats = trajectory_features(
             rollout_to_states(traj), batch.ref_line, batch.ground_truth[:, 1:], batch.current_state
         )
@@ -153,6 +135,7 @@ def save_finetuned(
         step=cfg.steps,
         metrics=_mean_metrics(rows),
         cost_terms=cf.term_names,
+        cost_module=cfg.planner.cost_module,
         kind="finetune",
         model_config=pretrained.model_config.to_dict(),
         pretrained=pretrained.path,
@@ -192,10 +175,11 @@ def load_finetuned(
     state = load_checkpoint(path, cost_terms=term_names, map_location=device)
     if state.get("kind") != "finetune":
         raise CheckpointError(f"{path} is not a fine-tuned checkpoint (kind {state.get('kind')!r})")
-    model = DIPPPredictor(ModelConfig.from_dict(state["model_config"]))
+    names, module = saved_terms(state)
+    import_cost_module(module)
+    model = DIPPPredictor(ModelConfig.from_dict(state["model_config"]), names)
     model.load_state_dict(state["model"])
     model.to(device).eval()
-    names = tuple(state["cost_terms"])
     classes = [FrameClass[c.upper()] for c in state["cost_weight_classes"]]
     weights = state["cost_weights"]
     mask = torch.tensor([bool(m) for m in state["cost_style_mask"]])

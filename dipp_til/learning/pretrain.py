@@ -33,8 +33,7 @@ from dipp_til.learning.distributed import (
 )
 from dipp_til.learning.loop import OptimStep, RunningMeans, derive_seed, seed_everything
 from dipp_til.model import DIPPPredictor
-from dipp_til.planning import MotionPlanner, term_signature
-from dipp_til.planning.costs import default_terms
+from dipp_til.planning.plan_head import PlanHead, make_plan_head
 from dipp_til.types import ScenarioBatch
 
 log = logging.getLogger(__name__)
@@ -45,23 +44,25 @@ CSV_COLUMNS = ("epoch", "loss", "lr", "val-loss", "train-planningADE", "train-pl
 _METRICS = ("loss", "planningADE", "planningFDE", "predictionADE", "predictionFDE")
 
 
-def forward_losses(model: torch.nn.Module, planner: MotionPlanner | None, batch: ScenarioBatch,
-                   train: bool, plan_cost_weight: float = 1e-3) -> tuple[torch.Tensor, dict[str, float]]:
-    """One forward pass: (loss, metrics). Training starts the planner from the GT-best mode,
-    validation from the score-best mode; without `planner` the plan is the mode's own rollout."""
+def forward_losses(
+    model: torch.nn.Module, head: PlanHead, batch: ScenarioBatch, train: bool,
+    plan_cost_weight: float = 1e-3, plan_loss: bool = False,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """One forward pass: (loss, metrics). The plan head starts from the GT-best mode in training, the
+    score-best mode in validation, with the network's cost weights. plan_loss (stage 2): add the plan's
+    imitation loss and plan cost; otherwise (stage 1) the loss is MFMA alone."""
     out = model(batch.ego, batch.neighbors, batch.map_lanes, batch.map_crosswalks)
     traj = losses.rollout_plans(out.plans, batch.current_state)
     loss, best = losses.mfma_loss(out, batch, traj)
     mode = best if train else losses.score_mode(out)
     controls, predictions = losses.select_mode(out, mode)
     gt = batch.ground_truth
-    if planner is not None:
-        result = planner(controls, predictions, batch.ref_line, batch.current_state, out.cost_weights)
-        plan = result.trajectory
+    result = head(controls, predictions, batch.ref_line, batch.current_state, out.cost_weights)
+    plan = result.trajectory
+    if plan_loss:
         loss = (loss + losses.imitation_loss(plan, gt[:, 0])
-                + plan_cost_weight * losses.plan_cost_term(result.cost, planner.objective_dim))
+                + plan_cost_weight * losses.plan_cost_term(result.cost, result.objective_dim))
     else:
-        plan = losses.pick_mode(traj, mode)
         # Zero-weight use of the cost head keeps every parameter in the graph (DDP needs all grads).
         loss = loss + 0.0 * out.cost_weights.sum()
     p_ade, p_fde = losses.planner_ade_fde(plan.detach(), gt[:, 0])
@@ -78,11 +79,12 @@ class Pretrainer:
         self.config, self.info = config, info
         self.run_dir = Path(config.log_dir) / config.name
         seed_everything(config.seed)
-        self.net = DIPPPredictor(config.model).to(info.device)
+        # Stage 1 plans with the network alone, stage 2 (--use_planning) with the planner in the loop.
+        structures = ("nn", "nn_cf") if config.use_planning else ("nn",)
+        self.heads = {s: make_plan_head(s, config.planner, "train", info.device) for s in structures}
+        self.term_names = list(self.heads["nn"].term_names)
+        self.net = DIPPPredictor(config.model, self.term_names).to(info.device)
         self.model = wrap_model(self.net, info)
-        self.planner = (MotionPlanner(config=config.planner, mode="train").to(info.device)
-                        if config.use_planning else None)
-        self.term_names = term_signature(self.planner.terms if self.planner is not None else default_terms())
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
         self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, config.scheduler_step,
                                                          config.scheduler_gamma)
@@ -117,7 +119,7 @@ class Pretrainer:
     def run_epoch(self, epoch: int, train: bool) -> dict[str, float]:
         """Train (or validate) for one epoch; returns metric means over all ranks."""
         planning = self.config.use_planning and epoch >= self.config.pretrain_epochs
-        planner = self.planner if planning else None
+        head = self.heads["nn_cf" if planning else "nn"]
         loader = self.train_loader if train else self.valid_loader
         loader.sampler.set_epoch(epoch)
         torch.manual_seed(derive_seed(self.config.seed, epoch, self.info.rank, int(train)))
@@ -131,8 +133,8 @@ class Pretrainer:
             batch = batch.to(self.info.device)
             with torch.set_grad_enabled(train):
                 try:
-                    loss, metrics = forward_losses(self.model if train else self.net, planner, batch, train,
-                                                   self.config.plan_cost_weight)
+                    loss, metrics = forward_losses(self.model if train else self.net, head, batch, train,
+                                                   self.config.plan_cost_weight, plan_loss=planning)
                 except torch.linalg.LinAlgError as exc:  # planner solve failed (singular system)
                     log.warning("planner solve failed on batch %d: %s", i, exc)
                     loss, metrics = None, None
@@ -170,6 +172,7 @@ class Pretrainer:
         _write_csv(self.run_dir / "train_log.csv", self.history)
         state = build_state(self.net, self.optimizer, self.scheduler, self.config.to_dict(), epoch=epoch + 1,
                             step=self.step.steps, metrics=row, cost_terms=self.term_names,
+                            cost_module=self.config.planner.cost_module,
                             optim_step=self.step.state_dict(), model_config=self.config.model.to_dict())
         name = f"model_{epoch + 1}_{row['val-planningADE']:.4f}.pth"
         self.last_checkpoint = save_checkpoint(self.run_dir / name, state)

@@ -1,7 +1,7 @@
 """PP-TIL losses (SPEC §9.4, paper Algorithm 1).
 
 - L_IL  = pretraining (MFMA) loss on the mixed batch + imitation of the final plan (SmoothL1 on x, y, θ
-  over all steps + final step) + 1e-3 · plan cost when the planner is in the loop.
+  over all steps + final step) + 1e-3 · plan cost / objective dim (0 for a network plan).
 - L_IRL = (1/7) Σ_i |f̂_i − f_i| with f̂ the mean features of the final plans over the batch and f the
   user's class expectation; `kind="smooth_l1"` reproduces upstream's SmoothL1 (β = 1, mean).
 - L_TIL = L_IL + α · L_IRL.
@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from dipp_til.learning.losses import imitation_loss, mfma_loss, plan_cost_term
+from dipp_til.planning.plan_head import PlanResult
 from dipp_til.style.error import feature_expectation
 from dipp_til.types import PredictorOutput, ScenarioBatch
 
@@ -32,18 +33,11 @@ def irl_loss(plan_features: torch.Tensor, expectation: torch.Tensor, kind: str =
 
 
 def il_loss(
-    out: PredictorOutput,
-    batch: ScenarioBatch,
-    plan_traj: torch.Tensor,
-    plan_cost: torch.Tensor | None = None,
-    error_dim: int = 383,
-    plan_cost_weight: float = 1e-3,
+    out: PredictorOutput, batch: ScenarioBatch, plan: PlanResult, plan_cost_weight: float = 1e-3
 ) -> torch.Tensor:
-    """L_IL (scalar). plan_traj: (B, T, ≥3) final plan rollout; plan_cost: (B,) planner objective or None."""
-    loss = mfma_loss(out, batch)[0] + imitation_loss(plan_traj, batch.ground_truth[:, 0])
-    if plan_cost is not None:
-        loss = loss + plan_cost_weight * plan_cost_term(plan_cost, error_dim)
-    return loss
+    """L_IL (scalar) of the final plan (`PlanResult` of either plan head; a network plan's cost is 0)."""
+    loss = mfma_loss(out, batch)[0] + imitation_loss(plan.trajectory, batch.ground_truth[:, 0])
+    return loss + plan_cost_weight * plan_cost_term(plan.cost, plan.objective_dim)
 
 
 def combine(method: str, l_il: torch.Tensor | None, l_irl: torch.Tensor, alpha: float) -> torch.Tensor:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from dipp_til.planning.costs.term_list import HeadLayout
 from dipp_til.types import AgentCol
 
 
@@ -17,37 +18,37 @@ class AVDecoder(nn.Module):
     """Ego control plans per mode and the batch-independent planner cost weights.
 
     forward: agent_map (B, M, E) ego's multi-modal map features, agent (B, E) ego's agent-agent
-    feature → plans (B, M, T, 2) [acceleration m/s², steering rad] and cost_weights (1, K):
-    softmax(head(1))[:len(scale)] · scale, then the constants (DIPP: scale [1,1,1,1,1,10,100],
-    constants [10, 10], K = 9).
+    feature → plans (B, M, T, 2) [acceleration m/s², steering rad] and cost_weights (1, K) in term
+    order: the head gives K softmax outputs; a term with a `head_scale` gets its output × that scale,
+    a term with a `head_constant` gets the constant (`layout`, from the term list; for DIPP's nine
+    terms scale [1, 1, 1, 1, 1, 10, 100] and constants [10, 10]).
     """
 
-    def __init__(
-        self,
-        width: int,
-        future_len: int,
-        dropout: float,
-        scale: tuple[float, ...],
-        constants: tuple[float, ...],
-    ) -> None:
+    def __init__(self, width: int, future_len: int, dropout: float, layout: HeadLayout) -> None:
         super().__init__()
         self.future_len = future_len
         self.control = _mlp_decoder(width, future_len * 2, dropout)
         self.cost = nn.Sequential(
             nn.Linear(1, width // 2),
             nn.ReLU(),
-            nn.Linear(width // 2, len(scale) + len(constants)),
+            nn.Linear(width // 2, layout.size),
             nn.Softmax(dim=-1),
         )
-        self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32))
-        self.register_buffer("constraint", torch.tensor([constants], dtype=torch.float32).reshape(1, -1))
+        # Buffer names and shapes are DIPP's (`plan.scale`, `plan.constraint`) for its checkpoints.
+        self.register_buffer("scale", torch.tensor(layout.scales, dtype=torch.float32))
+        constants = torch.tensor([layout.constants], dtype=torch.float32).reshape(1, -1)
+        self.register_buffer("constraint", constants)
+        self.register_buffer("scaled_index", torch.tensor(layout.scaled, dtype=torch.long), persistent=False)
+        # term order of [scaled terms…, fixed terms…]
+        order = torch.argsort(torch.tensor([*layout.scaled, *layout.fixed], dtype=torch.long))
+        self.register_buffer("term_order", order, persistent=False)
 
     def cost_weights(self) -> torch.Tensor:
-        """(1, K) planner cost weights (the head's input is the constant 1)."""
+        """(1, K) planner cost weights in term order (the head's input is the constant 1)."""
         first: nn.Linear = self.cost[0]
         dummy = torch.ones(1, 1, dtype=first.weight.dtype, device=first.weight.device)
-        learned = self.cost(dummy)[:, : self.scale.shape[0]] * self.scale
-        return torch.cat([learned, self.constraint.to(learned.dtype)], dim=-1)
+        learned = self.cost(dummy)[:, self.scaled_index] * self.scale
+        return torch.cat([learned, self.constraint.to(learned.dtype)], dim=-1)[:, self.term_order]
 
     def forward(self, agent_map: torch.Tensor, agent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         b, m, _ = agent_map.shape

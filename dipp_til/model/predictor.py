@@ -11,14 +11,16 @@ holds that map.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 
 import torch
 from torch import nn
 
-from dipp_til.config import ModelConfig
+from dipp_til.config import DEFAULT_COST_TERMS, ModelConfig
 from dipp_til.model.decoders import AgentDecoder, AVDecoder, Score
 from dipp_til.model.encoders import AgentEncoder, CrosswalkEncoder, LaneEncoder, encode_actors
 from dipp_til.model.interaction import Agent2Agent, Agent2Map
+from dipp_til.planning.costs import CostTerm, get_term, head_layout
 from dipp_til.types import AgentCol, CrosswalkCol, LaneCol, PredictorOutput, ScenarioBatch
 
 LOG = logging.getLogger(__name__)
@@ -50,13 +52,18 @@ class DIPPPredictor(nn.Module):
 
     forward(ego (B, H, 8), neighbors (B, N, H, 9), map_lanes (B, 1+N, NL, P, 17),
     map_crosswalks (B, 1+N, NC, P, 3)) → PredictorOutput with plans (B, M, T, 2) [a m/s², δ rad],
-    predictions (B, M, N, T, 3) [x, y, θ], scores (B, M) logits, cost_weights (1, K).
+    predictions (B, M, N, T, 3) [x, y, θ], scores (B, M) logits, cost_weights (1, K) for the planner
+    terms `cost_terms` (names or term objects; default the nine of SPEC §7), which size the cost head.
     """
 
-    def __init__(self, config: ModelConfig | None = None) -> None:
+    def __init__(
+        self, config: ModelConfig | None = None, cost_terms: Sequence[str | CostTerm] | None = None
+    ) -> None:
         super().__init__()
         cfg = config if config is not None else ModelConfig()
         self.config = cfg
+        terms = [t if isinstance(t, CostTerm) else get_term(t) for t in (cost_terms or DEFAULT_COST_TERMS)]
+        self.cost_terms = tuple(t.name for t in terms)
         w, drop = cfg.width, cfg.dropout
         self.vehicle_net = AgentEncoder(w, cfg.lstm_layers)
         self.pedestrian_net = AgentEncoder(w, cfg.lstm_layers)
@@ -65,7 +72,7 @@ class DIPPPredictor(nn.Module):
         self.crosswalk_net = CrosswalkEncoder(w)
         self.agent_map = Agent2Map(w, cfg.heads, cfg.mode_heads, cfg.ffn, cfg.modes, drop)
         self.agent_agent = Agent2Agent(w, cfg.heads, cfg.ffn, cfg.encoder_layers, drop)
-        self.av_decoder = AVDecoder(w, cfg.future_len, drop, cfg.cost_scale, cfg.cost_constants)
+        self.av_decoder = AVDecoder(w, cfg.future_len, drop, head_layout(terms))
         self.agent_decoder = AgentDecoder(w, cfg.future_len, drop)
         self.score_head = Score(w, drop)
         LOG.debug("DIPPPredictor %s: %d parameters", cfg, num_parameters(self))

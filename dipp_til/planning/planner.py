@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from dipp_til.config import PlannerConfig
-from dipp_til.planning.costs import CostTerm, default_terms
+from dipp_til.planning.costs import CostTerm, import_cost_module, make_terms, objective_dim, style_mask
 from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.objective import (
     AUX_SHAPES,
@@ -48,8 +48,16 @@ def check_term_names(saved: Sequence[str], current: Sequence[str]) -> None:
         )
 
 
+def make_planner(
+    config: PlannerConfig = PlannerConfig(), mode: str = "train", device: torch.device | str = "cpu"
+) -> MotionPlanner:
+    """The one way to build a planner: import `config.cost_module`, then the terms `config.cost_terms`."""
+    import_cost_module(config.cost_module)
+    return MotionPlanner(make_terms(config.cost_terms), config, mode).to(device)
+
+
 class MotionPlanner(nn.Module):
-    """Differentiable planner. terms: list of cost-term objects (default: the nine of SPEC §7)."""
+    """Differentiable planner. terms: list of cost-term objects (default: `config.cost_terms`)."""
 
     def __init__(
         self,
@@ -60,7 +68,10 @@ class MotionPlanner(nn.Module):
         super().__init__()
         if mode not in ("train", "test"):
             raise ValueError(f"mode must be 'train' or 'test', got {mode!r}")
-        self.terms = list(terms) if terms is not None else default_terms()
+        if terms is None:
+            import_cost_module(config.cost_module)
+            terms = make_terms(config.cost_terms)
+        self.terms = list(terms)
         check_terms(self.terms)
         self.config = config
         self.mode = mode
@@ -77,11 +88,11 @@ class MotionPlanner(nn.Module):
     @property
     def style_mask(self) -> torch.Tensor:
         """(K,) bool: True for learnable style terms, False for fixed-weight constraints."""
-        return torch.tensor([t.group == "style" for t in self.terms])
+        return torch.tensor(style_mask(self.terms))
 
     @property
     def objective_dim(self) -> int:
-        return sum(t.error_dim for t in self.terms)
+        return objective_dim(self.terms)
 
     def _layer(self, dtype: torch.dtype, device: torch.device) -> tuple[BuiltObjective, th.TheseusLayer]:
         key = (dtype, device)

@@ -19,6 +19,7 @@ from dipp_til.learning.finetune_data import expert_classes
 from dipp_til.learning.finetune_model import load_finetuned, make_cost_weights, plan_features
 from dipp_til.learning.losses import planner_ade_fde
 from dipp_til.model.predictor import DIPPPredictor
+from dipp_til.planning import make_plan_head
 from dipp_til.style.error import style_error
 from dipp_til.types import FrameClass, ScenarioBatch
 
@@ -134,9 +135,9 @@ def test_exact_proportion_of_expert_and_user_frames_per_class(ws, tmp_path, n, p
     inputs = load_inputs(cfg)
     files, classes = expert_classes(cfg.train_set)
     model = inputs.pretrained.build_model()
-    tuner = Recorder(
-        cfg, model, make_cost_weights(cfg, model, None), None, inputs.users[2], files, classes, 0
-    )
+    head = make_plan_head("nn")
+    weights = make_cost_weights(cfg, model, head)
+    tuner = Recorder(cfg, model, weights, head, inputs.users[2], files, classes, 0)
     tuner.seen = []
     tuner.run(progress=False)
     by_class = {
@@ -206,7 +207,7 @@ def test_all_users_and_repeats_write_one_checkpoint_each(ws, tmp_path):
 
 def _evaluate(model, batch, expectation) -> tuple[float, float]:
     model.eval()
-    traj, feats = plan_features(model, batch)
+    traj, feats = plan_features(model, batch, make_plan_head("nn"))
     return float(style_error(feats, expectation)), float(planner_ade_fde(traj, batch.ground_truth[:, 0])[0])
 
 

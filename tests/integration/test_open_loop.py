@@ -16,10 +16,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from _frames import write_frames  # noqa: E402
 
 import open_loop_test  # noqa: E402
-from dipp_til.config import FinetuneConfig, ModelConfig  # noqa: E402
+from dipp_til.config import FinetuneConfig, ModelConfig, PlannerConfig  # noqa: E402
 from dipp_til.data.users import build_users  # noqa: E402
 from dipp_til.evaluation.models import load_eval_model  # noqa: E402
-from dipp_til.evaluation.open_loop import make_planner  # noqa: E402
 from dipp_til.learning.checkpoint import build_state, load_checkpoint, save_checkpoint  # noqa: E402
 from dipp_til.model import DIPPPredictor  # noqa: E402
 
@@ -138,15 +137,17 @@ def test_finetuned_run_dir_with_planner(setup, tmp_path):
 
 def test_finetuned_checkpoint_keeps_its_class_weights(setup):
     root, pre = setup
-    planner = make_planner("cpu", 1)
+    planner = PlannerConfig(test_iterations=1)
     ckpt = root / "ft" / "user1_rep0.pth"
-    model = load_eval_model(ckpt, planner=planner)
+    model = load_eval_model(ckpt, planner_config=planner)
     saved = load_checkpoint(ckpt)["cost_weights"]
     assert model.structure == "nn_cf" and model.user == 1
     assert torch.allclose(model.class_weights, saved) and not torch.allclose(saved[0], saved[1])
-    human = load_eval_model(ckpt, cost_weights="human", planner=planner).class_weights
+    human = load_eval_model(ckpt, cost_weights="human", planner_config=planner).class_weights
     assert torch.allclose(human[0], human[1]) and human[0, 0].item() == pytest.approx(0.1)
-    assert load_eval_model(pre, planner=planner).structure == "nn"
+    assert load_eval_model(pre, planner_config=planner).structure == "nn"
+    with pytest.raises(ValueError, match="disagrees.*speed,acceleration"):
+        load_eval_model(ckpt, planner_config=planner, cost_terms=("speed", "safety"))
 
 
 def test_nan_weight_model_is_not_a_success(setup, tmp_path, monkeypatch, capsys):

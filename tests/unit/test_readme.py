@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+REPO = Path(__file__).resolve().parents[2]
+README = REPO / "README.md"
+if str(REPO) not in sys.path:  # the example imports `examples.cautious_speed` from the repository root
+    sys.path.insert(0, str(REPO))
 
 
 def _python_block(after_heading: str) -> str:
@@ -31,3 +35,4 @@ def test_swap_cost_term_example_runs(capsys):
     aux = {"current_state": state, "ref_line_info": namespace["ref"]}
     r = term.residual(namespace["torch"].zeros(2, 50, 2), aux)
     assert float(r.abs().max()) < 1e-5
+    assert term.has_analytic_jacobian  # the example keeps the fast path

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dipp_til.config import DEFAULT_COST_TERMS
 from dipp_til.planning.costs.base import CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.costs.comfort import AccelerationTerm, JerkTerm, SteeringChangeTerm, SteeringTerm
 from dipp_til.planning.costs.lane import LaneThetaTerm, LaneXYTerm
@@ -9,18 +10,20 @@ from dipp_til.planning.costs.red_light import RedLightTerm
 from dipp_til.planning.costs.registry import get_term, register_term, registered_names
 from dipp_til.planning.costs.safety import SafetyTerm, safety_residual
 from dipp_til.planning.costs.speed import SpeedTerm
-
-DEFAULT_TERM_NAMES = (
-    "speed",
-    "acceleration",
-    "jerk",
-    "steering",
-    "steering_change",
-    "lane_xy",
-    "lane_theta",
-    "red_light",
-    "safety",
+from dipp_til.planning.costs.term_list import (
+    HeadLayout,
+    add_cost_term_args,
+    head_layout,
+    import_cost_module,
+    make_terms,
+    objective_dim,
+    parse_term_names,
+    preset_weights,
+    resolve_term_names,
+    style_mask,
 )
+
+DEFAULT_TERM_NAMES = DEFAULT_COST_TERMS  # defined once, in the config (PlannerConfig.cost_terms)
 
 for _cls in (
     SpeedTerm,
@@ -38,13 +41,14 @@ for _cls in (
 
 def default_terms() -> list[CostTerm]:
     """The nine DIPP terms in SPEC §7 order (new instances)."""
-    return [get_term(name) for name in DEFAULT_TERM_NAMES]
+    return make_terms(DEFAULT_TERM_NAMES)
 
 
 __all__ = [
     "AccelerationTerm",
     "CostTerm",
     "DEFAULT_TERM_NAMES",
+    "HeadLayout",
     "JerkTerm",
     "LaneThetaTerm",
     "LaneXYTerm",
@@ -55,9 +59,18 @@ __all__ = [
     "SpeedTerm",
     "SteeringChangeTerm",
     "SteeringTerm",
+    "add_cost_term_args",
     "default_terms",
     "get_term",
+    "head_layout",
+    "import_cost_module",
+    "make_terms",
+    "objective_dim",
+    "parse_term_names",
+    "preset_weights",
     "register_term",
     "registered_names",
+    "resolve_term_names",
     "safety_residual",
+    "style_mask",
 ]

@@ -37,6 +37,13 @@ class CostTerm:
     group: ClassVar[Group]
     aux_names: ClassVar[tuple[str, ...]] = ()
     error_dim: ClassVar[int]
+    # The pretrained network's cost head gives this term either a learned weight (the head's softmax
+    # output for the term × `head_scale`) or the fixed `head_constant`; exactly one of the two is set.
+    head_scale: ClassVar[float | None] = None
+    head_constant: ClassVar[float | None] = None
+    # Fine-tuning weight presets (`--cost_weights equal|human`); None = this term has no such preset.
+    equal_weight: ClassVar[float | None] = None
+    human_weight: ClassVar[float | None] = None
 
     def residual(self, controls: torch.Tensor, aux: Aux) -> torch.Tensor:
         """controls (B, T, 2), aux by name → residual (B, error_dim)."""

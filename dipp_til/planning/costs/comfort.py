@@ -10,6 +10,9 @@ class AccelerationTerm(LinearControlTerm):
 
     name = "acceleration"
     group = "style"
+    head_scale = 1.0
+    equal_weight = 0.5
+    human_weight = 0.5
     error_dim = 50
     channel = 0
     order = 0
@@ -20,6 +23,9 @@ class JerkTerm(LinearControlTerm):
 
     name = "jerk"
     group = "style"
+    head_scale = 1.0
+    equal_weight = 0.5
+    human_weight = 0.1
     error_dim = 49
     channel = 0
     order = 1
@@ -30,6 +36,9 @@ class SteeringTerm(LinearControlTerm):
 
     name = "steering"
     group = "style"
+    head_scale = 1.0
+    equal_weight = 0.5
+    human_weight = 0.01
     error_dim = 50
     channel = 1
     order = 0
@@ -40,6 +49,9 @@ class SteeringChangeTerm(LinearControlTerm):
 
     name = "steering_change"
     group = "style"
+    head_scale = 1.0
+    equal_weight = 0.5
+    human_weight = 0.5
     error_dim = 49
     channel = 1
     order = 1

@@ -44,6 +44,9 @@ def _nearest_rows(points: torch.Tensor, aux: Aux) -> torch.Tensor:
 class LaneXYTerm(RolloutTerm):
     name = "lane_xy"
     group = "style"
+    head_scale = 10.0
+    equal_weight = 0.5
+    human_weight = 0.5
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
     nearest_steps = ODD_STEPS
@@ -64,6 +67,9 @@ class LaneXYTerm(RolloutTerm):
 class LaneThetaTerm(RolloutTerm):
     name = "lane_theta"
     group = "style"
+    head_scale = 100.0
+    equal_weight = 5.0
+    human_weight = 5.0
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 25
     nearest_steps = ODD_STEPS

@@ -21,6 +21,9 @@ _STOP, _HAS_STOP = "red_light.stop", "red_light.has_stop"  # prepared (aux-only)
 class RedLightTerm(RolloutTerm):
     name = "red_light"
     group = "constraint"
+    head_constant = 10.0
+    equal_weight = 10.0
+    human_weight = 10.0
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
 

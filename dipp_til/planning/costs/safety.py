@@ -82,6 +82,9 @@ def safety_residual(
 class SafetyTerm(RolloutTerm):
     name = "safety"
     group = "constraint"
+    head_constant = 10.0
+    equal_weight = 10.0
+    human_weight = 10.0
     aux_names = (PREDICTIONS, CURRENT_STATE, REF_LINE)
     error_dim = len(KEY_STEPS)
     steps: tuple[int, ...] = KEY_STEPS

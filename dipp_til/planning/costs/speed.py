@@ -12,6 +12,9 @@ from dipp_til.planning.reference import speed_limit
 class SpeedTerm(RolloutTerm):
     name = "speed"
     group = "style"
+    head_scale = 1.0
+    equal_weight = 0.5
+    human_weight = 0.1
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
 

@@ -6,10 +6,18 @@ import pytest
 import torch
 
 from dipp_til.learning.cost_weights import ClassCostWeights, initial_weights
-from dipp_til.planning.costs import DEFAULT_TERM_NAMES
+from dipp_til.planning.costs import DEFAULT_TERM_NAMES, SpeedTerm, get_term
 from dipp_til.types import FrameClass
 
 MASK = [True] * 7 + [False] * 2
+
+
+class NoHuman(SpeedTerm):
+    """A user term that declares an `equal` weight but no `human` one."""
+
+    name = "no_human"
+    equal_weight = 2.0
+    human_weight = None
 
 
 def test_initialisations_in_paper_order():
@@ -22,8 +30,9 @@ def test_initialisations_in_paper_order():
     # order follows the term list, not a fixed position
     swapped = ("safety",) + DEFAULT_TERM_NAMES[:-1]
     assert initial_weights("equal", swapped)[0].item() == 10.0
-    with pytest.raises(ValueError, match="pretrained"):
-        initial_weights("human", ("speed", "my_new_term"))
+    with pytest.raises(ValueError, match="'no_human'.*human_weight"):
+        initial_weights("human", [get_term("speed"), NoHuman()])
+    assert initial_weights("equal", [NoHuman()]).tolist() == [2.0]
     with pytest.raises(ValueError):
         initial_weights("pretrained", DEFAULT_TERM_NAMES)
 

@@ -8,6 +8,7 @@ import torch.nn.functional as F
 
 from dipp_til.learning.losses import imitation_loss, mfma_loss
 from dipp_til.learning.til import combine, il_loss, irl_loss
+from dipp_til.planning.plan_head import PlanResult
 from dipp_til.types import PredictorOutput, ScenarioBatch
 
 
@@ -53,9 +54,10 @@ def random_batch(b: int = 3) -> tuple[PredictorOutput, ScenarioBatch, torch.Tens
 def test_il_is_mfma_plus_imitation_plus_plan_cost():
     out, batch, traj = random_batch()
     base = mfma_loss(out, batch)[0] + imitation_loss(traj, batch.ground_truth[:, 0])
-    assert il_loss(out, batch, traj).item() == pytest.approx(base.item())
-    cost = torch.tensor([383.0, 766.0, 0.0])
-    assert il_loss(out, batch, traj, cost, 383).item() == pytest.approx(base.item() + 1e-3 * 1.0, rel=1e-6)
+    network = PlanResult(traj, traj[..., :2], torch.zeros(3), 383)
+    assert il_loss(out, batch, network).item() == base.item()
+    planned = PlanResult(traj, traj[..., :2], torch.tensor([383.0, 766.0, 0.0]), 383)
+    assert il_loss(out, batch, planned).item() == pytest.approx(base.item() + 1e-3 * 1.0, rel=1e-6)
 
 
 def test_combine_methods():

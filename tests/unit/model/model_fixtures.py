@@ -12,7 +12,7 @@ __all__ = ["expected_parameters", "make_inputs"]
 LANE_CODES = tuple((col, size) for _, col, size, _ in LANE_EMBEDDINGS)
 
 
-def expected_parameters(c: ModelConfig) -> int:
+def expected_parameters(c: ModelConfig, k: int = 9) -> int:
     """Parameter count of DIPP's architecture (upstream_reference §2.3) as a function of the sizes."""
     w, f = c.width, c.ffn
     lstm = 4 * w * (8 + w) + 8 * w + (c.lstm_layers - 1) * (4 * w * 2 * w + 8 * w)
@@ -29,7 +29,7 @@ def expected_parameters(c: ModelConfig) -> int:
     norm_ffn = 4 * w + (w + 1) * f + (f + 1) * w
     agent_map = 2 * (mha + norm_ffn) + c.modes * mha + norm_ffn
     agent_agent = c.encoder_layers * (mha + (w + 1) * f + (f + 1) * w + 4 * w)
-    k = len(c.cost_scale) + len(c.cost_constants)
+    # k: planner cost terms (the cost head's outputs), 9 for DIPP's terms
     plan = (2 * w + 1) * w + (w + 1) * 2 * c.future_len + 2 * (w // 2) + (w // 2 + 1) * k
     predict = (2 * w + 1) * w + (w + 1) * 3 * c.future_len
     score = (2 * w + 1) * w + (2 * w + 1) * (w // 2) + w // 2 + 1

@@ -8,6 +8,7 @@ from model_fixtures import expected_parameters, make_inputs
 
 from dipp_til.config import ModelConfig
 from dipp_til.model import DIPPPredictor, actor_mask, map_mask, num_parameters
+from dipp_til.planning.costs import SpeedTerm, get_term
 from dipp_til.types import AgentCol, LaneCol, PredictorOutput, ScenarioBatch
 
 SMALL = ModelConfig.small()
@@ -42,16 +43,34 @@ def test_output_shapes_and_types(small_model):
         assert t.dtype == torch.float32 and torch.isfinite(t).all()
 
 
-def test_config_sizes_reach_the_outputs():
-    cfg = SMALL.replace(modes=2, future_len=30, cost_scale=(1.0, 2.0), cost_constants=(5.0,))
-    out = DIPPPredictor(cfg).eval()(*make_inputs(2))
+class FixedFirst(SpeedTerm):
+    """A term with a fixed head weight placed first (the head follows the term list, not positions)."""
+
+    name = "fixed_first"
+    group = "constraint"
+    head_scale = None
+    head_constant = 5.0
+
+
+def test_config_sizes_and_term_list_reach_the_outputs():
+    cfg = SMALL.replace(modes=2, future_len=30)
+    model = DIPPPredictor(cfg, [FixedFirst(), get_term("lane_xy"), get_term("jerk")]).eval()
+    out = model(*make_inputs(2))
     assert out.plans.shape == (2, 2, 30, 2) and out.predictions.shape == (2, 2, 10, 30, 3)
     assert out.scores.shape == (2, 2) and out.cost_weights.shape == (1, 3)
+    assert num_parameters(model) == expected_parameters(cfg, k=3)
+    w = out.cost_weights[0]
+    head = model.av_decoder.cost
+    full = torch.softmax(head[2](torch.relu(head[0](torch.ones(1, 1)))), dim=-1)[0]
+    assert w[0].item() == 5.0
+    torch.testing.assert_close(w[1:], full[1:] * torch.tensor([10.0, 1.0]))
+    with pytest.raises(ValueError, match="head_scale"):
+        DIPPPredictor(cfg, [FixedFirst()])  # no learned weight at all
 
 
 def test_cost_weights_are_scaled_softmax_then_constants(small_model):
     weights = small_model(*make_inputs(1)).cost_weights[0]
-    scale = torch.tensor(SMALL.cost_scale)
+    scale = torch.tensor([1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0])  # DIPP's, from the terms' head_scale
     assert torch.equal(weights[7:], torch.tensor([10.0, 10.0]))
     probs = weights[:7] / scale
     assert (probs > 0).all() and probs.sum() < 1.0  # 7 of the 9 softmax outputs

@@ -1,0 +1,1 @@
+"""User-side examples (not part of the installed package): import them from the repository root."""
