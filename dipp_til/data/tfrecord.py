@@ -14,6 +14,8 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+import numpy as np
+
 logger = logging.getLogger(__name__)
 
 _MASK_DELTA = 0xA282EAD8
@@ -34,6 +36,7 @@ def _make_table() -> list[int]:
 
 
 _TABLE = _make_table()
+_NP_TABLE = np.array(_TABLE, dtype=np.uint32)
 
 
 def crc32c_python(data: bytes) -> int:
@@ -94,18 +97,64 @@ def _record_ok(f, offset: int, size: int) -> bool:
     return masked_crc32c(data) == _FOOTER.unpack(f.read(_FOOTER.size))[0]
 
 
+def _masked_crc8(rows: np.ndarray) -> np.ndarray:
+    """Masked CRC32C (M,) uint32 of M 8-byte rows (M, 8) uint8, vectorised over the rows."""
+    crc = np.full(len(rows), _U32, dtype=np.uint32)
+    for k in range(8):
+        crc = _NP_TABLE[(crc ^ rows[:, k]) & 0xFF] ^ (crc >> 8)
+    crc ^= np.uint32(_U32)
+    return ((crc >> 15) | (crc << 17)) + np.uint32(_MASK_DELTA)  # uint32 arithmetic wraps mod 2**32
+
+
+def _crc_matches(lengths: np.ndarray, stored: np.ndarray) -> np.ndarray:
+    """Bool mask: masked CRC32C of each uint64 length == its stored uint32 (few distinct lengths: one CRC
+    per distinct value, e.g. a run of zeros; otherwise vectorised over all rows)."""
+    uniq = lengths[:1] if (lengths == lengths[0]).all() else np.unique(lengths)
+    if len(uniq) > 16:
+        return _masked_crc8(lengths.astype("<u8").view(np.uint8).reshape(-1, 8)) == stored
+    ok = np.zeros(len(lengths), dtype=bool)
+    for value, crc in zip(uniq, _masked_crc8(uniq.astype("<u8").view(np.uint8).reshape(-1, 8))):
+        ok |= (lengths == value) & (stored == crc)
+    return ok
+
+
+def header_candidates(buf: bytes, limit: int, max_length: int) -> np.ndarray:
+    """Positions i < `limit` (ascending) where `buf[i:i+12]` is a header with a valid length CRC and a
+    length <= `max_length`.
+
+    Vectorised per byte phase r (positions r, r+8, ...): the buffer is read as little-endian uint64
+    lengths and uint32 CRCs without copying; the length filter removes almost every position of random
+    bytes, and the CRC is computed once per distinct surviving length, so damaged bytes are scanned at
+    numpy speed instead of one CRC call per byte.
+    """
+    n = min(limit, len(buf) - _HEADER.size + 1)
+    found = []
+    for r in range(min(8, max(n, 0))):
+        count = (n - r + 7) // 8
+        lengths = np.frombuffer(buf, dtype="<u8", count=count, offset=r)
+        stored = np.frombuffer(buf, dtype="<u4", count=2 * count - 1, offset=r + 8)[::2]
+        plausible = lengths <= max_length
+        if plausible.all():  # e.g. a run of zeros: no index arrays needed
+            found.append(np.flatnonzero(_crc_matches(lengths, stored)) * 8 + r)
+        elif plausible.any():
+            keep = np.flatnonzero(plausible)
+            found.append(keep[_crc_matches(lengths[keep], stored[keep])] * 8 + r)
+    return np.sort(np.concatenate(found)) if found else np.zeros(0, dtype=np.int64)
+
+
 def _resync(f, start: int, size: int, chunk: int = 1 << 20) -> int | None:
     """Offset of the next position >= `start` where a fully valid record begins (None if none).
 
+    Candidates (valid length CRC) are found with `header_candidates`; each is confirmed by its data CRC.
     A false match needs both a 32-bit header CRC and a 32-bit data CRC to agree by chance.
     """
     pos = start
     while pos + _HEADER.size + _FOOTER.size <= size:
         f.seek(pos)
-        buf = f.read(chunk + _HEADER.size)
-        for i in range(max(0, min(chunk, len(buf) - _HEADER.size + 1))):
-            if _header_ok(buf, i) and _record_ok(f, pos + i, size):
-                return pos + i
+        buf = f.read(chunk + _HEADER.size - 1)
+        for i in header_candidates(buf, chunk, size - pos - _HEADER.size - _FOOTER.size):
+            if _record_ok(f, pos + int(i), size):
+                return pos + int(i)
         pos += chunk
     return None
 
@@ -113,9 +162,10 @@ def _resync(f, start: int, size: int, chunk: int = 1 << 20) -> int | None:
 def scan_records(path: str | os.PathLike) -> Iterator[tuple[int, bytes | CorruptRecordError]]:
     """Stream `(byte offset, payload or CorruptRecordError)` over a TFRecord file, never raising for damage.
 
-    A data-CRC mismatch is reported and reading goes on with the next record (the length is protected
-    by its own CRC, so the framing is intact). A length-CRC mismatch is reported and reading resumes at
-    the next offset where a fully valid record starts. A truncated file is reported at the last record.
+    Any damaged record (length-CRC mismatch, data-CRC mismatch, or a length that runs past the end of
+    the file, e.g. a crafted length with a valid CRC) is reported once and reading resumes at the next
+    offset after its start where a fully valid record begins, so no intact record is lost behind a bad
+    length. A damaged tail with no valid record after it is reported as a truncated file (last item).
     """
     path = str(path)
     with open(path, "rb") as f:
@@ -127,26 +177,35 @@ def scan_records(path: str | os.PathLike) -> Iterator[tuple[int, bytes | Corrupt
             if len(head) != _HEADER.size:
                 yield offset, CorruptRecordError(path, offset, f"truncated file: {len(head)}-byte header")
                 return
+            reason = None
             if not _header_ok(head):
-                yield offset, CorruptRecordError(path, offset, "length CRC mismatch")
-                nxt = _resync(f, offset + 1, size)
-                if nxt is None:
-                    return
-                logger.warning("%s: resynchronised at byte %d after corrupt header at %d", path, nxt, offset)
-                offset = nxt
-                continue
-            length = _HEADER.unpack(head)[0]
-            end = offset + _HEADER.size + length + _FOOTER.size
-            if end > size:
-                reason = f"truncated file: record of {length} bytes needs {end} bytes, file has {size}"
-                yield offset, CorruptRecordError(path, offset, reason)
-                return
-            data = f.read(length)
-            if masked_crc32c(data) != _FOOTER.unpack(f.read(_FOOTER.size))[0]:
-                yield offset, CorruptRecordError(path, offset, "data CRC mismatch")
+                reason = "length CRC mismatch"
             else:
-                yield offset, data
-            offset = end
+                length = _HEADER.unpack(head)[0]
+                end = offset + _HEADER.size + length + _FOOTER.size
+                if end > size:
+                    reason = f"truncated file: record of {length} bytes needs {end} bytes, file has {size}"
+                else:
+                    data = f.read(length)
+                    if masked_crc32c(data) == _FOOTER.unpack(f.read(_FOOTER.size))[0]:
+                        yield offset, data
+                        offset = end
+                        continue
+                    reason = "data CRC mismatch"
+            nxt = _resync(f, offset + 1, size)
+            if nxt is not None and reason.startswith("truncated"):
+                reason = f"length runs past the end of the file ({reason[len('truncated file: '):]})"
+            yield offset, CorruptRecordError(path, offset, reason)
+            if nxt is None:
+                return
+            if nxt != _end_of(head, offset):
+                logger.warning("%s: resynchronised at byte %d after a bad record at %d", path, nxt, offset)
+            offset = nxt
+
+
+def _end_of(head: bytes, offset: int) -> int:
+    """Where the record with header `head` at `offset` would end if its length were right."""
+    return offset + _HEADER.size + _HEADER.unpack(head)[0] + _FOOTER.size
 
 
 def read_records(path: str | os.PathLike) -> Iterator[tuple[int, bytes]]:
