@@ -21,9 +21,11 @@ from google.protobuf.message import DecodeError
 from tqdm import tqdm
 
 from dipp_til.config import DataConfig
+from dipp_til.data import guards
 from dipp_til.data import process_io as pio
 from dipp_til.data.tfrecord import CorruptRecordError, scan_records
 from dipp_til.data.womd import parse_scenario
+from dipp_til.workers import die_with_parent
 
 logger = logging.getLogger(__name__)
 
@@ -46,7 +48,9 @@ class FileTask:
 @dataclass
 class FileSummary:
     """Counts for one input file. `records` counts good and damaged records; `corrupt` holds one
-    {"offset", "reason"} per damaged record; `errors` unexpected failures (the file is then redone on resume).
+    {"offset", "reason"} per damaged record; `rejected` one {"offset", "reason", "detail"} per scenario
+    refused before extraction (unsafe id, absurd size); `frames_failed` frames that could not be written
+    (disk full, permissions); `errors` unexpected failures (the file is then redone on resume).
     """
 
     path: str
@@ -57,6 +61,8 @@ class FileSummary:
     frames_existing: int = 0
     frames_skipped: dict[str, int] = field(default_factory=dict)
     corrupt: list[dict] = field(default_factory=list)
+    rejected: list[dict] = field(default_factory=list)
+    frames_failed: int = 0
     errors: list[str] = field(default_factory=list)
     resumed: bool = False
     seconds: float = 0.0
@@ -77,6 +83,18 @@ def _frames_fn():
     return scenario_frames
 
 
+def _write(target: Path, arrays, summary: FileSummary) -> None:
+    """Write one frame; a failed write (disk full, permissions) is counted and named, never raised."""
+    try:
+        pio.write_frame(target, arrays)
+        summary.frames_written += 1
+    except OSError as exc:
+        summary.frames_failed += 1
+        if summary.frames_failed <= 10:
+            logger.error("cannot write frame %s: %s", target, exc)
+            summary.errors.append(f"cannot write frame {target.name}: {exc}")
+
+
 def _process_scenario(scenario, task: FileTask, frames_fn, summary: FileSummary) -> None:
     out, skipped = Path(task.out_dir), Counter(summary.frames_skipped)
     try:
@@ -85,11 +103,13 @@ def _process_scenario(scenario, task: FileTask, frames_fn, summary: FileSummary)
                 skipped[str(frame.skip_reason)] += 1
                 continue
             target = out / f"{frame.frame_id}.npz"
+            if target.parent != out or not guards.safe_scenario_id(target.stem):  # never outside out_dir
+                skipped[guards.BAD_ID] += 1
+                continue
             if task.resume and target.exists():
                 summary.frames_existing += 1
                 continue
-            pio.write_frame(target, frame.arrays)
-            summary.frames_written += 1
+            _write(target, frame.arrays, summary)
     except Exception as exc:  # a bug in one scenario must not lose the others; counted and reported
         logger.exception("%s: scenario %s failed", task.path, scenario.scenario_id)
         summary.errors.append(f"scenario {scenario.scenario_id}: {type(exc).__name__}: {exc}")
@@ -120,6 +140,11 @@ def process_file(task: FileTask) -> FileSummary:
                 summary.corrupt.append({"offset": offset, "reason": err.reason})
                 continue
             summary.scenarios += 1
+            rejection = guards.scenario_rejection(scenario)
+            if rejection is not None:
+                logger.warning("%s: record at byte %d skipped: %s", task.path, offset, rejection[1])
+                summary.rejected.append({"offset": offset, "reason": rejection[0], "detail": rejection[1]})
+                continue
             _process_scenario(scenario, task, frames_fn, summary)
     except OSError as exc:
         logger.error("cannot read %s: %s", task.path, exc)
@@ -164,7 +189,17 @@ def _validate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list
     files = pio.resolve_inputs(args.load_path)
     if not files:
         parser.error(f"--load_path matches no files: {args.load_path}")
+    if args.resume:
+        differs = pio.settings_mismatch(Path(args.save_path), run_settings(args))
+        if differs:
+            parser.error(f"--resume: {args.save_path} was made with other settings ({differs}); "
+                         "rerun without --resume or use another --save_path")  # fmt: skip
     return files
+
+
+def run_settings(args: argparse.Namespace) -> dict:
+    """Every setting that changes which frames are written, or their content (the resume key)."""
+    return {"ego": args.ego, "test_fraction": args.test_fraction, "config": DataConfig().to_dict()}
 
 
 def make_tasks(files: list[Path], args: argparse.Namespace) -> list[FileTask]:
@@ -186,7 +221,7 @@ def _run_pool(tasks: list[FileTask], workers: int, done) -> None:
     from concurrent.futures.process import BrokenProcessPool
 
     broken: list[FileTask] = []
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), initializer=die_with_parent) as pool:
         futures = {pool.submit(process_file, task): task for task in tasks}
         for fut in as_completed(futures):
             try:
@@ -194,7 +229,7 @@ def _run_pool(tasks: list[FileTask], workers: int, done) -> None:
             except BrokenProcessPool:
                 broken.append(futures[fut])
     for task in broken:  # a dead worker breaks the whole pool: retry each file alone to find the culprit
-        with ProcessPoolExecutor(max_workers=1) as solo:
+        with ProcessPoolExecutor(max_workers=1, initializer=die_with_parent) as solo:
             try:
                 done(solo.submit(process_file, task).result())
             except BrokenProcessPool as exc:
@@ -225,7 +260,8 @@ def run_tasks(tasks: list[FileTask], workers: int) -> list[FileSummary]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI entry; returns the exit code (1 with --strict on damage, or when nothing was written)."""
+    """CLI entry; returns the exit code: 2 bad options, 1 when frames failed to write or nothing was
+    written, or with --strict when any record was corrupt, any scenario was rejected or failed."""
     parser = build_parser()
     args = parser.parse_args(argv)
     files = _validate(parser, args)
@@ -234,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     save.mkdir(parents=True, exist_ok=True)
     for out_dir in sorted({t.out_dir for t in tasks} | {str(save), str(save / DONE_DIR)}):
         pio.remove_stale_temps(Path(out_dir))
+    pio.write_json(save / pio.SETTINGS, run_settings(args))
     start = time.perf_counter()
     summaries = run_tasks(tasks, args.workers)
     report = pio.aggregate(summaries, vars(args), time.perf_counter() - start)
@@ -244,9 +281,12 @@ def main(argv: list[str] | None = None) -> int:
     if not tasks:
         logger.warning("shard %d of %d has no files; nothing to do", args.shard, args.num_shards)
         return 0
+    if report["frames_failed"]:
+        logger.error("%d frames could not be written (errors in %s)", report["frames_failed"], save / name)
+        return 1
     if report["frames_written"] + report["frames_existing"] == 0:
         logger.error("no frame was written")
         return 1
-    if args.strict and (report["corrupt_records"] or report["errors"]):
+    if args.strict and (report["corrupt_records"] or report["errors"] or report["scenarios_rejected"]):
         return 1
     return 0

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from dipp_til.atomic import atomic_write_bytes
 from dipp_til.types import FRAME_SHAPES
 
 logger = logging.getLogger(__name__)
@@ -42,18 +43,17 @@ def assign_splits(files: list[Path], test_fraction: float) -> list[tuple[Path, s
     return [(f, "test" if i >= len(files) - n_test else "train") for i, f in enumerate(files)]
 
 
-def _temp_name(target: Path) -> Path:
-    return target.with_name(f".{target.name}.{_HOST}.{os.getpid()}.tmp")
-
-
 def _atomic_write_bytes(target: Path, payload: bytes) -> None:
-    tmp = _temp_name(target)
-    try:
-        tmp.write_bytes(payload)
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    """Exclusive temp file `.{name}.{host}.{pid}.{random}.tmp` (never through a planted link) + rename."""
+    atomic_write_bytes(target, payload, prefix=f".{target.name}.{_HOST}.{os.getpid()}.")
+
+
+def _temp_owner(name: str) -> tuple[str, str] | None:
+    """(host, pid) of a temp file name `.{target}.{host}.{pid}[.{random}].tmp`, or None."""
+    for parts in (name.rsplit(".", 4), name.rsplit(".", 3)):
+        if parts[-1] == "tmp" and len(parts) >= 4 and parts[2].isdigit():
+            return parts[1], parts[2]
+    return None
 
 
 def write_frame(target: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -89,8 +89,8 @@ def remove_stale_temps(folder: Path) -> int:
     if not folder.is_dir():
         return 0
     for tmp in folder.glob(".*.tmp"):
-        parts = tmp.name.rsplit(".", 3)  # [".{frame}.npz", host, pid, "tmp"]
-        if len(parts) == 4 and parts[1] == _HOST and parts[2].isdigit() and not _pid_alive(int(parts[2])):
+        owner = _temp_owner(tmp.name)
+        if owner and owner[0] == _HOST and not tmp.is_symlink() and not _pid_alive(int(owner[1])):
             tmp.unlink(missing_ok=True)
             removed += 1
     if removed:
@@ -146,6 +146,9 @@ def aggregate(summaries: list, args: dict[str, Any], seconds: float) -> dict[str
         "frames_skipped_total": sum(skipped.values()),
         "corrupt_records": sum(len(s.corrupt) for s in summaries),
         "corrupt": [{"path": s.path, **c} for s in summaries for c in s.corrupt],
+        "scenarios_rejected": sum(len(s.rejected) for s in summaries),
+        "rejected": [{"path": s.path, **r} for s in summaries for r in s.rejected],
+        "frames_failed": sum(s.frames_failed for s in summaries),
         "errors": [f"{s.path}: {e}" for s in summaries for e in s.errors],
         "seconds": round(seconds, 3),
         "frames_per_second": round(written / seconds, 3) if seconds > 0 else None,
@@ -156,10 +159,43 @@ def aggregate(summaries: list, args: dict[str, Any], seconds: float) -> dict[str
 def log_report(report: dict[str, Any], path: Path) -> None:
     logger.info(
         "processed %d files (%d resumed), %d scenarios: %d frames written, %d already present, "
-        "%d skipped %s, %d corrupt records, %d errors; %.1f s; summary in %s",
+        "%d skipped %s, %d failed to write, %d corrupt records, %d scenarios rejected, %d errors; %.1f s; "
+        "summary in %s",
         report["files"], report["files_resumed"], report["scenarios"], report["frames_written"],
         report["frames_existing"], report["frames_skipped_total"], report["frames_skipped"],
-        report["corrupt_records"], len(report["errors"]), report["seconds"], path,
+        report["frames_failed"], report["corrupt_records"], report["scenarios_rejected"],
+        len(report["errors"]), report["seconds"], path,
     )  # fmt: skip
     for c in report["corrupt"]:
         logger.warning("corrupt record: %s at byte %d: %s", c["path"], c["offset"], c["reason"])
+    for r in report["rejected"]:
+        logger.warning("rejected scenario: %s at byte %d: %s", r["path"], r["offset"], r["detail"])
+
+
+SETTINGS = ".process_settings.json"  # in save_path: the settings of the last run
+
+
+def settings_mismatch(folder: Path, settings: dict[str, Any]) -> str | None:
+    """What differs between `settings` and those stored in `folder/SETTINGS` (None: same or none)."""
+    path = folder / SETTINGS
+    try:
+        stored = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        return f"unreadable {path} ({type(exc).__name__})"
+    if not isinstance(stored, dict):
+        return f"unreadable {path} (not an object)"
+    old, new = _flatten(stored), _flatten(settings)
+    diffs = [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in sorted(old | new) if old.get(k) != new.get(k)]
+    return "; ".join(diffs) or None
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
