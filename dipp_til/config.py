@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -52,6 +53,20 @@ def _positive(name: str, value: float) -> None:
         raise ValueError(f"{name} must be > 0, got {value!r}")
 
 
+def _check_finite(cfg: Any) -> None:
+    """Every float field (and float in a tuple field) must be finite: NaN / inf never pass validation."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        for v in value if isinstance(value, tuple) else (value,):
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError(f"{f.name} must be finite, got {v!r}")
+
+
+def _in_unit(name: str, value: float) -> None:
+    if not 0.0 < value <= 1.0:
+        raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+
+
 @dataclass(frozen=True)
 class DataConfig(ConfigBase):
     """Frame extraction constants (SPEC §3.2). Distances in m, angles in degrees where noted."""
@@ -78,6 +93,7 @@ class DataConfig(ConfigBase):
     auto_ego_min_path: float = 5.0  # m, ego="auto": SDC paths shorter than this count as parked
 
     def __post_init__(self) -> None:
+        _check_finite(self)
         for name in ("hist_len", "future_len", "stride", "num_neighbors", "num_lanes", "ref_line_len",
                      "lane_search_max_tries"):
             _positive(name, getattr(self, name))
@@ -106,6 +122,7 @@ class ModelConfig(ConfigBase):
     cost_constants: tuple[float, ...] = (10.0, 10.0)
 
     def __post_init__(self) -> None:
+        _check_finite(self)
         for name in ("width", "heads", "mode_heads", "ffn", "modes", "future_len"):
             _positive(name, getattr(self, name))
         if self.width % self.heads or self.width % self.mode_heads:
@@ -138,6 +155,9 @@ class PlannerConfig(ConfigBase):
     jacobians: str = "analytic"  # "analytic" (fast cost functions) | "autodiff" (reference)
 
     def __post_init__(self) -> None:
+        _check_finite(self)
+        for name in ("train_step_size", "test_step_size", "abs_err_tolerance"):
+            _positive(name, getattr(self, name))
         if self.train_solver not in ("lu", "cholesky") or self.test_solver not in ("lu", "cholesky"):
             raise ValueError("solvers must be 'lu' or 'cholesky'")
         if self.jacobians not in ("analytic", "autodiff"):
@@ -173,8 +193,13 @@ class TrainConfig(ConfigBase):
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self) -> None:
+        _check_finite(self)
         _positive("batch_size", self.batch_size)
         _positive("learning_rate", self.learning_rate)
+        _positive("scheduler_step", self.scheduler_step)
+        _in_unit("scheduler_gamma", self.scheduler_gamma)
+        if self.plan_cost_weight < 0:
+            raise ValueError(f"plan_cost_weight must be >= 0, got {self.plan_cost_weight!r}")
         if self.train_epochs < 1 or self.pretrain_epochs < 0:
             raise ValueError("train_epochs must be >= 1 and pretrain_epochs >= 0")
         if self.max_bad_steps < 1 or self.max_steps_per_epoch < 0 or self.num_workers < 0:
@@ -248,6 +273,7 @@ class FinetuneConfig(ConfigBase):
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self) -> None:
+        _check_finite(self)
         checks = (("user", FINETUNE_USERS), ("structure", FINETUNE_STRUCTURES), ("update", FINETUNE_UPDATES),
                   ("method", FINETUNE_METHODS), ("cost_weights", FINETUNE_COST_INITS),
                   ("irl_loss", FINETUNE_IRL_LOSSES))
@@ -264,8 +290,11 @@ class FinetuneConfig(ConfigBase):
             raise ValueError(f"--update {self.update} needs --structure nn_cf (no planner in 'nn')")
         if self.steps < 0 or self.repeats < 1 or self.lr_step < 1:
             raise ValueError("steps must be >= 0, repeats >= 1 and lr_step >= 1")
-        for name in ("batch_size", "lr", "cf_lr", "lr_gamma"):
+        for name in ("batch_size", "lr", "cf_lr", "max_bad_steps"):
             _positive(name, getattr(self, name))
+        _in_unit("lr_gamma", self.lr_gamma)
+        if self.plan_cost_weight < 0:
+            raise ValueError(f"plan_cost_weight must be >= 0, got {self.plan_cost_weight!r}")
 
     def user_ids(self) -> list[int]:
         """The users to fine-tune, 1-based."""
