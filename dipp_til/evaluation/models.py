@@ -17,7 +17,7 @@ import torch
 
 from dipp_til.config import ModelConfig
 from dipp_til.evaluation.inference import EvalModel
-from dipp_til.learning.checkpoint import load_checkpoint
+from dipp_til.learning.checkpoint import load_checkpoint, load_weights
 from dipp_til.learning.cost_weights import initial_weights
 from dipp_til.learning.finetune_model import load_finetuned
 from dipp_til.model import DIPPPredictor
@@ -53,7 +53,7 @@ def load_eval_model(
             saved = fm.cost_weights.all_weights().detach().float()
     else:
         net = DIPPPredictor(model_config(state))
-        net.load_state_dict(state["model"])
+        load_weights(net, state["model"], path)
         net.to(device).eval()
         user, saved_structure, saved = None, "nn", None
     structure = structure or saved_structure

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import os
 import random
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ import numpy as np
 import torch
 
 import dipp_til
+from dipp_til.atomic import atomic_file
 
 log = logging.getLogger(__name__)
 
@@ -80,20 +80,57 @@ def build_state(model: torch.nn.Module, optimizer: torch.optim.Optimizer | None 
     return state
 
 
-def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
-    """Write `state` to `path` atomically (temp file in the same folder + fsync + os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+class NonFiniteWeightsError(CheckpointError):
+    """Refusing to save (or load) weights that hold NaN / inf."""
+
+
+def non_finite_parameters(weights: dict[str, Any]) -> dict[str, int]:
+    """{name: count of NaN / inf entries} of the floating-point tensors of a state dict."""
+    bad = {}
+    for name, t in weights.items():
+        if isinstance(t, torch.Tensor) and t.is_floating_point():
+            n = int((~torch.isfinite(t)).sum())
+            if n:
+                bad[name] = n
+    return bad
+
+
+def _weights(state: dict[str, Any]) -> dict[str, Any]:
+    """The model's state dict plus the top-level tensors (e.g. fine-tuned cost weights) of a checkpoint."""
+    out = dict(state.get("model") or {})
+    out.update({k: v for k, v in state.items() if isinstance(v, torch.Tensor)})
+    return out
+
+
+def load_weights(module: torch.nn.Module, weights: dict[str, Any], path: str | os.PathLike) -> None:
+    """`module.load_state_dict(weights)`, a mismatch (missing keys, sizes) as a `CheckpointError` naming
+    the file and the first differences instead of torch's traceback."""
     try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(state, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        module.load_state_dict(weights)
+    except (RuntimeError, KeyError, TypeError) as exc:
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()][1:4]
+        detail = "; ".join(lines) or str(exc)
+        raise CheckpointError(f"{path}: weights do not fit the {type(module).__name__} built from its "
+                              f"config ({detail})") from exc
+
+
+def _describe(bad: dict[str, int]) -> str:
+    first = ", ".join(list(bad)[:3])
+    return f"{sum(bad.values())} non-finite values in {len(bad)} tensors (e.g. {first})"
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
+    """Write `state` to `path` atomically (exclusive temp file in the same folder + fsync + os.replace).
+
+    Raises `NonFiniteWeightsError` (nothing written) when `state["model"]` holds NaN / inf.
+    """
+    path = Path(path)
+    bad = non_finite_parameters(_weights(state))
+    if bad:
+        raise NonFiniteWeightsError(f"refusing to save {path}: the model has {_describe(bad)}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(path, "wb", fsync=True) as fh:
+        torch.save(state, fh)
     log.info("saved checkpoint %s", path)
     return path
 
@@ -115,6 +152,11 @@ def load_checkpoint(path: str | os.PathLike, cost_terms: Sequence[str] | None = 
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a dipp_til checkpoint (format {state.get('format')!r}, "
                               f"expected {FORMAT!r})" if isinstance(state, dict) else f"{path}: not a dict")
+    if not isinstance(state.get("model"), dict):
+        raise CheckpointError(f"{path}: no model weights (key 'model')")
+    bad = non_finite_parameters(_weights(state))
+    if bad:
+        raise NonFiniteWeightsError(f"{path}: the model has {_describe(bad)}")
     if cost_terms is not None:
         _check_terms(list(state.get("cost_terms", [])), list(cost_terms), path)
     return state

@@ -17,7 +17,13 @@ from typing import Any
 import torch
 
 from dipp_til.config import FinetuneConfig, ModelConfig
-from dipp_til.learning.checkpoint import CheckpointError, build_state, load_checkpoint, save_checkpoint
+from dipp_til.learning.checkpoint import (
+    CheckpointError,
+    build_state,
+    load_checkpoint,
+    load_weights,
+    save_checkpoint,
+)
 from dipp_til.learning.cost_weights import ClassCostWeights, initial_weights
 from dipp_til.learning.losses import score_mode, select_mode
 from dipp_til.model.predictor import DIPPPredictor
@@ -40,7 +46,7 @@ class Pretrained:
 
     def build_model(self) -> DIPPPredictor:
         model = DIPPPredictor(self.model_config)
-        model.load_state_dict(self.state_dict)
+        load_weights(model, self.state_dict, self.path)
         return model
 
 
@@ -55,7 +61,9 @@ def load_pretrained(cfg: FinetuneConfig) -> Pretrained:
         if not isinstance(data, dict):
             raise CheckpointError(f"{cfg.pretrained} carries no model config; pass --model_config JSON")
         model_cfg = ModelConfig.from_dict(data)
-    return Pretrained(str(cfg.pretrained), state["model"], model_cfg)
+    pretrained = Pretrained(str(cfg.pretrained), state["model"], model_cfg)
+    pretrained.build_model()  # a size mismatch fails now (CheckpointError), not mid-run
+    return pretrained
 
 
 def make_planner(cfg: FinetuneConfig) -> torch.nn.Module:
@@ -193,7 +201,7 @@ def load_finetuned(
     if state.get("kind") != "finetune":
         raise CheckpointError(f"{path} is not a fine-tuned checkpoint (kind {state.get('kind')!r})")
     model = DIPPPredictor(ModelConfig.from_dict(state["model_config"]))
-    model.load_state_dict(state["model"])
+    load_weights(model, state["model"], path)
     model.to(device).eval()
     names = tuple(state["cost_terms"])
     classes = [FrameClass[c.upper()] for c in state["cost_weight_classes"]]

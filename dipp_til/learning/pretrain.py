@@ -16,13 +16,19 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from dipp_til.atomic import atomic_file
 from dipp_til.config import ModelConfig, TrainConfig
-from dipp_til.data.dataset import FrameDataset, collate_frames
+from dipp_til.data.dataset import FrameDataset, FrameLoader
 from dipp_til.learning import losses
-from dipp_til.learning.checkpoint import build_state, load_checkpoint, restore_rng_state, save_checkpoint
+from dipp_til.learning.checkpoint import (
+    build_state,
+    load_checkpoint,
+    load_weights,
+    restore_rng_state,
+    save_checkpoint,
+)
 from dipp_til.learning.distributed import (
     DistInfo,
     make_sampler,
@@ -71,6 +77,10 @@ def forward_losses(model: torch.nn.Module, planner: MotionPlanner | None, batch:
     return loss, metrics
 
 
+class NoUsableFramesError(RuntimeError):
+    """A split gave no usable batch (every frame skipped as bad, or every solve failed)."""
+
+
 class Pretrainer:
     """State of one pretraining run (model, planner, optimiser, scheduler, loaders, outputs)."""
 
@@ -93,18 +103,19 @@ class Pretrainer:
         self.history: list[dict[str, float]] = []
         self.last_checkpoint: Path | None = None
 
-    def _loader(self, folder: str, shuffle: bool) -> DataLoader:
-        dataset = FrameDataset(folder)
+    def _loader(self, folder: str, shuffle: bool) -> FrameLoader:
+        """Frames of `folder`; a bad frame (unreadable, NaN / inf, ...) is skipped, counted and named."""
+        dataset = FrameDataset(folder, skip_bad=True)
         if len(dataset) == 0:
             raise FileNotFoundError(f"no frame .npz files in {folder}")
         sampler = make_sampler(dataset, self.info, self.config.seed, shuffle)
-        return DataLoader(dataset, batch_size=self.config.batch_size, sampler=sampler,
-                          num_workers=self.config.num_workers, collate_fn=collate_frames)
+        return FrameLoader(dataset, batch_size=self.config.batch_size, sampler=sampler,
+                           num_workers=self.config.num_workers)
 
     def resume(self, path: str | Path) -> None:
         """Continue from a checkpoint written by this trainer (weights, optimiser, scheduler, epoch)."""
         state = load_checkpoint(path, cost_terms=self.term_names, map_location=self.info.device)
-        self.net.load_state_dict(state["model"])
+        load_weights(self.net, state["model"], path)
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.step.load_state_dict(state.get("optim_step", {}))
@@ -148,6 +159,10 @@ class Pretrainer:
             lr = self.optimizer.param_groups[0]["lr"]
             train = self.run_epoch(epoch, train=True)
             valid = self.run_epoch(epoch, train=False)
+            if not valid:  # never a checkpoint named after a NaN validation ADE
+                raise NoUsableFramesError(
+                    f"epoch {epoch + 1}: no validation batch gave metrics ({self.config.valid_set}: "
+                    f"{len(self.valid_loader.skipped)} of {len(self.valid_loader.dataset)} frames unusable)")
             self.scheduler.step()
             row = {"epoch": epoch + 1, "loss": train.get("loss", float("nan")), "lr": lr,
                    "val-loss": valid.get("loss", float("nan"))}
@@ -163,7 +178,9 @@ class Pretrainer:
             out.mkdir(parents=True, exist_ok=True)
             torch.save(self.net.state_dict(), out / f"rank{self.info.rank}.pt")
         return {"run_dir": self.run_dir, "last_checkpoint": self.last_checkpoint, "history": self.history,
-                "skipped_steps": self.step.skipped}
+                "skipped_steps": self.step.skipped,
+                "skipped_frames": {"train": dict(self.train_loader.skipped),
+                                   "valid": dict(self.valid_loader.skipped)}}
 
     def _write_outputs(self, epoch: int, row: dict[str, float]) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -176,12 +193,10 @@ class Pretrainer:
 
 
 def _write_csv(path: Path, rows: list[dict[str, float]]) -> None:
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as fh:
+    with atomic_file(path, "w") as fh:
         writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
-    tmp.replace(path)
 
 
 def _read_csv(path: Path) -> list[dict[str, float]]:
