@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from dipp_til.atomic import atomic_write_text
 from dipp_til.data.dataset import FrameLoadError, collate_frames, list_frames, load_frame
 from dipp_til.data.users import load_user_set
 from dipp_til.style.classify import STYLE_CLASSES, classify_ground_truth
@@ -29,20 +30,30 @@ log = logging.getLogger(__name__)
 CLASS_CACHE = "expert_classes.json"
 
 
-def _read_gt(path: Path) -> np.ndarray:
+def _read_gt(path: Path, skipped: dict[str, str] | None = None) -> np.ndarray | None:
+    """The frame's `gt_future_states`; a bad frame raises `FrameLoadError`, or with `skipped` is
+    recorded there ({path: reason}) and gives None."""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            return data["gt_future_states"]
-    except (OSError, ValueError, KeyError, EOFError) as exc:
-        raise FrameLoadError(path, f"unreadable ({type(exc).__name__}: {exc})") from exc
+        return load_frame(path, keys=("gt_future_states",))["gt_future_states"]
+    except FrameLoadError as exc:
+        if skipped is None:
+            raise
+        log.warning("skipping expert frame %s: %s", path, exc.reason)
+        skipped[str(path)] = str(exc.reason)
+        return None
 
 
-def classify_frames(files: list[Path], progress: bool = True, chunk: int = 256) -> np.ndarray:
-    """Ground-truth class (M,) int of each frame file (reads only `gt_future_states`)."""
+def classify_frames(files: list[Path], progress: bool = True, chunk: int = 256,
+                    skipped: dict[str, str] | None = None) -> np.ndarray:
+    """Ground-truth class (M,) int of each frame file (reads only `gt_future_states`).
+
+    skipped: when given, bad frames are recorded there and left out (rows = the good files in order).
+    """
     out = []
     for i in tqdm(range(0, len(files), chunk), desc="classify experts", disable=not progress):
-        gt = torch.from_numpy(np.stack([_read_gt(p) for p in files[i : i + chunk]]))
-        out.append(classify_ground_truth(gt).numpy())
+        gts = [g for g in (_read_gt(p, skipped) for p in files[i : i + chunk]) if g is not None]
+        if gts:
+            out.append(classify_ground_truth(torch.from_numpy(np.stack(gts))).numpy())
     return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
@@ -51,16 +62,25 @@ def expert_classes(
 ) -> tuple[list[Path], np.ndarray]:
     """(files, classes) of the training split, reusing `cache_dir/expert_classes.json` when it matches."""
     files = list_frames(train_set)
-    names = [p.name for p in files]
+    listed = [p.name for p in files]
     cache = Path(cache_dir) / CLASS_CACHE if cache_dir else None
     if cache is not None and cache.is_file():
-        data = json.loads(cache.read_text())
-        if data.get("files") == names:
-            return files, np.asarray(data["classes"], dtype=np.int64)
-    classes = classify_frames(files)
+        try:
+            data = json.loads(cache.read_text())
+        except (OSError, ValueError):  # a torn or foreign cache is recomputed
+            data = {}
+        if data.get("listed", data.get("files")) == listed:
+            kept = [Path(train_set) / n for n in data["files"]]
+            return kept, np.asarray(data["classes"], dtype=np.int64)
+    skipped: dict[str, str] = {}
+    classes = classify_frames(files, skipped=skipped)
+    if skipped:
+        log.warning("%d of %d expert frames skipped as unusable", len(skipped), len(files))
+        files = [p for p in files if str(p) not in skipped]
     if cache is not None:
-        data = {"train_set": str(train_set), "files": names, "classes": classes.tolist()}
-        cache.write_text(json.dumps(data))
+        data = {"train_set": str(train_set), "listed": listed, "files": [p.name for p in files],
+                "classes": classes.tolist(), "skipped": skipped}
+        atomic_write_text(cache, json.dumps(data))
     counts = {c.name.lower(): int((classes == int(c)).sum()) for c in FrameClass}
     log.info("expert frames by class: %s", counts)
     return files, classes
