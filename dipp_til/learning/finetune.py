@@ -24,6 +24,7 @@ import torch
 from tqdm import tqdm
 
 from dipp_til.config import FinetuneConfig
+from dipp_til.learning import finetune_resume as resume
 from dipp_til.learning.cost_weights import ClassCostWeights
 from dipp_til.learning.finetune_data import (
     MixedBatchSampler,
@@ -176,16 +177,25 @@ class FineTuner:
             "plan_ade_user": float(planner_ade_fde(traj[u], gt[u])[0]) if has_user else nan,
         }
 
-    def run(self, log_path: Path | None = None, progress: bool = True) -> list[dict[str, float]]:
-        """All S steps; returns the log rows (one per step and class), also written to `log_path`."""
+    def run(self, log_path: Path | None = None, progress: bool = True,
+            progress_path: Path | None = None) -> list[dict[str, float]]:
+        """All S steps; returns the log rows (one per step and class), also written to `log_path`.
+
+        progress_path: resume from / save progress to this file (`finetune_resume`).
+        """
         rows: list[dict[str, float]] = []
+        first = 1
+        got = resume.load_progress(progress_path, self) if progress_path else None
+        if got is not None:
+            first, rows = got[0] + 1, got[1]
         writer = None
         fh = open(log_path, "w", newline="") if log_path else None
         try:
             if fh:
                 writer = csv.DictWriter(fh, fieldnames=LOG_COLUMNS, extrasaction="ignore")
                 writer.writeheader()
-            for step in tqdm(range(1, self.cfg.steps + 1), desc="fine-tune", disable=not progress):
+                writer.writerows(rows)
+            for step in tqdm(range(first, self.cfg.steps + 1), desc="fine-tune", disable=not progress):
                 lrs = self.learning_rates()
                 for c in STYLE_CLASSES:
                     row = {"step": step, "class": c.name.lower(), **lrs, **self.class_step(c)}
@@ -196,6 +206,8 @@ class FineTuner:
                     self.train.scheduler.step()
                 if fh:
                     fh.flush()
+                if progress_path and step % resume.RESUME_EVERY == 0 and step < self.cfg.steps:
+                    resume.save_progress(progress_path, self, step, rows)
         finally:
             if fh:
                 fh.close()
@@ -235,15 +247,19 @@ def run_finetuning(
     written = []
     for u, user in inputs.users.items():
         for r in range(cfg.repeats):
+            name = f"user{u}_rep{r}"
+            if resume.finished(out / f"{name}.pth", cfg, u, r):
+                log.info("%s: reusing %s (same settings)", name, out / f"{name}.pth")
+                written.append(out / f"{name}.pth")
+                continue
             seed = derive_seed(cfg.seed, u, r)
             seed_everything(seed)
             model = inputs.pretrained.build_model().to(cfg.device)
             planner = make_planner(cfg) if cfg.structure == "nn_cf" else None
             cf = make_cost_weights(cfg, model, planner).to(cfg.device)
             tuner = FineTuner(cfg, model, cf, planner, user, files, classes, seed)
-            name = f"user{u}_rep{r}"
             log.info("fine-tuning %s (%s / %s / %s)", name, cfg.structure, cfg.update, cfg.method)
-            rows = tuner.run(out / f"{name}_log.csv", progress)
+            rows = tuner.run(out / f"{name}_log.csv", progress, resume.progress_path(out, name))
             written.append(
                 save_finetuned(
                     out / f"{name}.pth",
@@ -259,4 +275,6 @@ def run_finetuning(
                     tuner.train,
                 )
             )
+            resume.mark_finished(written[-1], cfg, u)
+            resume.progress_path(out, name).unlink(missing_ok=True)
     return written

@@ -249,3 +249,39 @@ def test_til_learns_the_user_style_and_keeps_expert_plans_bounded(ws, tmp_path):
     assert np.mean(irl[-5:]) < 0.7 * np.mean(irl[:5])
     assert style_after < 0.7 * style_before
     assert expert_after < max(1.5 * expert_before, expert_before + 1.0)
+
+
+def test_interrupted_run_resumes_per_step_and_finished_users_are_reused(ws, tmp_path, monkeypatch):
+    """Issue 14: a killed fine-tuning run continues from its own progress checkpoint with the result of an
+    uninterrupted run; a finished (user, repeat) is reused only while its settings and inputs are the same."""
+    from dipp_til.learning import finetune, finetune_resume
+
+    monkeypatch.setattr(finetune_resume, "RESUME_EVERY", 1)
+    extra = ("--user", "1", "--steps", "2", "--batch_size", "4", "--lr", "1e-3")
+    assert finetune_til.main(argv(ws, tmp_path / "a", *extra)) == 0
+    real, calls = finetune.FineTuner.class_step, []
+
+    def dies_in_step_2(self, c):
+        calls.append(c)
+        if len(calls) == 4:  # second class of step 2: progress was saved after step 1
+            raise KeyboardInterrupt
+        return real(self, c)
+
+    monkeypatch.setattr(finetune.FineTuner, "class_step", dies_in_step_2)
+    with pytest.raises(KeyboardInterrupt):
+        finetune_til.main(argv(ws, tmp_path / "b", *extra))
+    assert (tmp_path / "b" / "user1_rep0.resume.pth").is_file()
+    monkeypatch.setattr(finetune.FineTuner, "class_step", real)
+    assert finetune_til.main(argv(ws, tmp_path / "b", *extra)) == 0
+    a, b = (load_checkpoint(tmp_path / d / "user1_rep0.pth") for d in ("a", "b"))
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    logs = [(tmp_path / d / "user1_rep0_log.csv").read_text() for d in ("a", "b")]
+    assert logs[0] == logs[1]
+    assert not (tmp_path / "b" / "user1_rep0.resume.pth").exists()
+
+    final = tmp_path / "b" / "user1_rep0.pth"
+    stamp = final.stat().st_mtime_ns
+    assert finetune_til.main(argv(ws, tmp_path / "b", *extra)) == 0
+    assert final.stat().st_mtime_ns == stamp  # same settings, same inputs: reused
+    cfg = FinetuneConfig(pretrained=str(ws["pre"]), train_set=str(ws["train"]), users=str(ws["users"]))
+    assert not finetune_resume.finished(final, cfg, 1, 0)  # other settings: not reused
