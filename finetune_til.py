@@ -78,7 +78,10 @@ def main(argv: list[str] | None = None) -> int:
 
     summary = Path(args["users"]) / "user_expectations.json"
     if summary.is_file():  # the user folder says how many users per class it holds
-        args["num_users"] = int(json.loads(summary.read_text()).get("num_users", D.num_users))
+        try:
+            args["num_users"] = int(json.loads(summary.read_text()).get("num_users", D.num_users))
+        except (ValueError, AttributeError) as exc:
+            parser.error(f"{summary}: unreadable ({type(exc).__name__}: {exc})")
     try:
         cfg = FinetuneConfig(**args)
         check_paths(cfg)

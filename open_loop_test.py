@@ -8,7 +8,8 @@
 Writes frames.csv (per frame), summary.json, results.md / results.csv (the paper's table layout,
 our row next to the paper's) and dipp_results.md / .csv (DIPP's open-loop metrics and layout, on the
 test split). In domain: the user's frames; out of domain: the test split. Exit code 1 without test
-frames, 3 when any plan is non-finite (the count is printed; such plans count in no metric).
+frames or when a ground-truth style class has none (its metrics would be missing), 3 when any plan
+is non-finite (the count is printed; such plans count in no metric).
 """
 
 from __future__ import annotations
@@ -107,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     if report["nonfinite_plans"]:
         print(f"error: {report['nonfinite_plans']} plan(s) are non-finite (NaN / inf)", file=sys.stderr)
         return 3
+    if report.get("missing_classes"):
+        return 1  # a style class without frames: its metrics are missing (logged)
     return 0 if report["summary"]["out"]["frames"] else 1
 
 

@@ -8,6 +8,9 @@ take a frame of a neighbouring cluster when its own cluster is smaller); 6. writ
 (class, user) `{class}_user{u}.npz` (frame arrays stacked, `frame_ids`, `features`, `center`, `distance`),
 `user_expectations.json`, and the expectation table (`user_expectations.md` / `.csv`, paper layout).
 Deviation from upstream (SPEC §15.3): k-means++ with restarts and the exact nearest frames.
+Bad frames (unreadable, NaN / inf) are skipped, named and counted; a style class with fewer frames than
+users is an error. The whole output folder is built beside `save_path` and swapped in as a whole, so a
+rerun or an interrupted run never leaves old user sets beside new ones.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import csv
 import json
 import logging
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -25,7 +29,8 @@ import torch
 from sklearn.cluster import KMeans
 from tqdm import tqdm
 
-from dipp_til.data.dataset import FrameDataset, collate_frames, list_frames, load_frame
+from dipp_til.atomic import atomic_file
+from dipp_til.data.dataset import FrameDataset, FrameLoader, list_frames, load_frame
 from dipp_til.style.classify import STYLE_CLASSES, classify_ground_truth
 from dipp_til.style.features import FEATURE_NAMES, PAPER_LABELS, ground_truth_features
 from dipp_til.types import FRAME_SHAPES, FrameClass
@@ -57,22 +62,30 @@ def user_set_path(root: str | os.PathLike, frame_class: FrameClass | int, user: 
     return Path(root) / f"{class_name(frame_class)}_user{user}.npz"
 
 
+class UserSetError(ValueError):
+    """The test split cannot give the requested user sets (no usable frames, a class too small)."""
+
+
 def frame_features(
-    files: list[Path], batch_size: int = 64, num_workers: int = 0, progress: bool = True
+    files: list[Path], batch_size: int = 64, num_workers: int = 0, progress: bool = True,
+    skipped: dict[str, str] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Ground-truth features (M, 7) float64 and classes (M,) int of frame files."""
-    loader = torch.utils.data.DataLoader(
-        FrameDataset(files),
-        batch_size=batch_size,
-        shuffle=False,
-        num_workers=num_workers,
-        collate_fn=collate_frames,
-    )
+    """Ground-truth features (M, 7) float64 and classes (M,) int of frame files.
+
+    skipped: when given, bad frames are skipped and recorded there ({path: reason}); the rows are then
+    those of the good files in order. Without it a bad frame raises `FrameLoadError`.
+    """
+    loader = FrameLoader(FrameDataset(files, skip_bad=skipped is not None), batch_size=batch_size,
+                         shuffle=False, num_workers=num_workers)  # fmt: skip
     feats, classes = [], []
     with torch.no_grad():
         for batch in tqdm(loader, desc="features", disable=not progress):
             feats.append(ground_truth_features(batch.ground_truth, batch.ref_line, batch.current_state))
             classes.append(classify_ground_truth(batch.ground_truth))
+    if skipped is not None:
+        skipped.update(loader.skipped)
+    if not feats:
+        return np.zeros((0, len(FEATURE_NAMES))), np.zeros(0, dtype=np.int64)
     return torch.cat(feats).double().numpy(), torch.cat(classes).numpy()
 
 
@@ -102,8 +115,8 @@ def select_users(
     for c in STYLE_CLASSES:
         rows = np.flatnonzero(classes == int(c))
         if len(rows) < num_users:
-            log.warning("class %s has %d frames (< %d users): skipped", class_name(c), len(rows), num_users)
-            continue
+            raise UserSetError(f"class {class_name(c)} has {len(rows)} usable frames, fewer than the "
+                               f"{num_users} users (class counts: {_counts(classes)})")  # fmt: skip
         if len(rows) < frames_per_user:
             log.warning(
                 "class %s has only %d frames (< %d per user)", class_name(c), len(rows), frames_per_user
@@ -117,15 +130,13 @@ def select_users(
     return out
 
 
+def _counts(classes: np.ndarray) -> dict[str, int]:
+    return {class_name(c): int((classes == int(c)).sum()) for c in FrameClass}
+
+
 def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    with atomic_file(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
 
 
 def write_user_set(path: Path, files: list[Path], features: np.ndarray, user: dict[str, np.ndarray]) -> None:
@@ -153,7 +164,7 @@ def expectation_table(expect: dict[str, dict[int, list[float]]], digits: int = 5
 def write_tables(save_path: Path, expect: dict[str, dict[int, list[float]]]) -> None:
     header = ["Behaviour", "User", *PAPER_LABELS]
     rows = expectation_table(expect)
-    with open(save_path / "user_expectations.csv", "w", newline="") as fh:
+    with atomic_file(save_path / "user_expectations.csv", "w") as fh:
         csv.writer(fh).writerows([header, *rows])
     paper = expectation_table(
         {c: {u: list(v) for u, v in per.items()} for c, per in PAPER_EXPECTATIONS.items()}
@@ -164,7 +175,30 @@ def write_tables(save_path: Path, expect: dict[str, dict[int, list[float]]]) -> 
             lines += ["", title, ""]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(r) + " |" for r in body]
-    (save_path / "user_expectations.md").write_text("\n".join(lines) + "\n")
+    with atomic_file(save_path / "user_expectations.md", "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
+OUTPUT_PATTERNS = ("*_user*.npz", "user_expectations.*")
+
+
+def foreign_files(folder: Path) -> list[str]:
+    """Names in `folder` that `users` did not write (a folder holding them is never replaced)."""
+    if not folder.is_dir():
+        return []
+    ours = {p.name for pat in OUTPUT_PATTERNS for p in folder.glob(pat)}
+    return sorted(p.name for p in folder.iterdir() if p.name not in ours)
+
+
+def replace_folder(new: Path, out: Path) -> None:
+    """Put the complete folder `new` in place of `out` (old contents removed as a whole, never mixed)."""
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+    os.replace(new, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def build_users(
@@ -176,18 +210,40 @@ def build_users(
     seed: int = 25,
     num_workers: int = 0,
 ) -> dict:
-    """Run steps 1–6 of the module docstring; returns the JSON summary that is written."""
+    """Run steps 1–6 of the module docstring; returns the JSON summary that is written.
+
+    Raises `UserSetError` (nothing written) when no frame is usable or a style class has fewer usable
+    frames than users, or when `save_path` holds files `users` did not write.
+    """
+    out = Path(save_path)
+    foreign = foreign_files(out)
+    if foreign:
+        raise UserSetError(f"{out} holds other files ({', '.join(foreign[:5])}); use a folder of its own")
     files = list_frames(test_set)
     if not files:
-        raise FileNotFoundError(f"no frames in {test_set}")
+        raise UserSetError(f"no frames in {test_set}")
     rng = np.random.default_rng(seed)
     if len(files) > dataset_size:
         files = [files[i] for i in np.sort(rng.choice(len(files), dataset_size, replace=False))]
-    features, classes = frame_features(files, num_workers=num_workers)
-    log.info("%d frames: %s", len(files), {class_name(c): int((classes == int(c)).sum()) for c in FrameClass})
+    skipped: dict[str, str] = {}
+    features, classes = frame_features(files, num_workers=num_workers, skipped=skipped)
+    files = [f for f in files if str(f) not in skipped]
+    if skipped:
+        log.warning("%d of %d frames skipped as unusable", len(skipped), len(skipped) + len(files))
+    log.info("%d frames: %s", len(files), _counts(classes))
     users = select_users(features, classes, num_users, frames_per_user, seed)
-    out = Path(save_path)
-    out.mkdir(parents=True, exist_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
+    try:
+        summary = _write_all(tmp, users, files, features, classes, skipped, num_users, frames_per_user, seed)
+        replace_folder(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary
+
+
+def _write_all(out: Path, users, files, features, classes, skipped, num_users, frames_per_user, seed) -> dict:
     expect: dict[str, dict[int, list[float]]] = {}
     for c, per_user in users.items():
         for u, user in enumerate(per_user, start=1):
@@ -200,10 +256,12 @@ def build_users(
         "num_users": num_users,
         "frames_per_user": frames_per_user,
         "num_frames": len(files),
-        "class_counts": {class_name(c): int((classes == int(c)).sum()) for c in FrameClass},
+        "class_counts": _counts(classes),
+        "frames_skipped": dict(sorted(skipped.items())),
         "expectations": {c: {str(u): v for u, v in per.items()} for c, per in expect.items()},
     }
-    (out / EXPECTATIONS_JSON).write_text(json.dumps(summary, indent=2))
+    with atomic_file(out / EXPECTATIONS_JSON, "w") as fh:
+        fh.write(json.dumps(summary, indent=2))
     write_tables(out, expect)
     return summary
 
@@ -213,8 +271,18 @@ def load_user_set(root: str | os.PathLike, frame_class: FrameClass | int, user: 
     path = user_set_path(root, frame_class, user)
     if not path.is_file():
         raise FileNotFoundError(f"missing user set {path} (run `python -m dipp_til.data users`)")
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except Exception as exc:  # noqa: BLE001 - any decoding failure: a message naming the file
+        raise UserSetError(f"cannot read user set {path}: {type(exc).__name__}: {exc}") from exc
+    missing = [k for k in (*FRAME_SHAPES, "frame_ids", "features") if k not in arrays]
+    if missing:
+        raise UserSetError(f"user set {path} lacks {missing}; rebuild it (`python -m dipp_til.data users`)")
+    bad = [k for k, v in arrays.items() if v.dtype.kind == "f" and not np.isfinite(v).all()]
+    if bad:
+        raise UserSetError(f"user set {path} has non-finite values in {bad}")
+    return arrays
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -231,21 +299,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--test_set {args.test_set} is not a folder")
     if min(args.dataset_size, args.num_users, args.frames_per_user) < 1:
         p.error("--dataset_size, --num_users and --frames_per_user must be >= 1")
+    foreign = foreign_files(Path(args.save_path))
+    if foreign:
+        p.error(f"--save_path {args.save_path} holds other files ({', '.join(foreign[:5])}); "
+                "use a folder of its own (it is replaced as a whole)")
     return args
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    summary = build_users(
-        args.test_set,
-        args.save_path,
-        args.dataset_size,
-        args.num_users,
-        args.frames_per_user,
-        args.seed,
-        args.num_workers,
-    )
+    try:
+        summary = build_users(
+            args.test_set,
+            args.save_path,
+            args.dataset_size,
+            args.num_users,
+            args.frames_per_user,
+            args.seed,
+            args.num_workers,
+        )
+    except UserSetError as exc:
+        log.error("%s", exc)
+        return 1
     log.info(
         "wrote %d user sets to %s", sum(len(v) for v in summary["expectations"].values()), args.save_path
     )

@@ -22,11 +22,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from torch.utils.data import DataLoader, Subset
+from torch.utils.data import Subset
 from tqdm import tqdm
 
 from dipp_til.config import ConfigBase, PlannerConfig
-from dipp_til.data.dataset import FrameDataset, collate_frames
+from dipp_til.data.dataset import FrameDataset, FrameLoader
 from dipp_til.data.users import EXPECTATIONS_JSON, class_name, load_user_set
 from dipp_til.evaluation import dipp_metrics, metrics, summary
 from dipp_til.evaluation.inference import CLASSIFY_BY, EvalModel, run_batch
@@ -75,22 +75,20 @@ def load_expectations(users_dir: str | Path) -> dict[tuple[int, str], list[float
     path = Path(users_dir) / EXPECTATIONS_JSON if users_dir else None
     if path is None or not path.is_file():
         return {}
-    data = json.loads(path.read_text())["expectations"]
+    try:
+        data = json.loads(path.read_text())["expectations"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: unreadable user expectations ({type(exc).__name__}: {exc})") from exc
     return {(int(u), cls): list(v) for cls, per in data.items() for u, v in per.items()}
 
 
 def test_batches(cfg: OpenLoopConfig) -> Iterable[ScenarioBatch]:
-    """Batches of the test split (first `max_frames` frames in file order when capped)."""
-    dataset = FrameDataset(cfg.test_set)
+    """Batches of the test split (first `max_frames` frames in file order when capped); a bad frame is
+    skipped and named (`FrameLoader.skipped`)."""
+    dataset = FrameDataset(cfg.test_set, skip_bad=True)
     if cfg.max_frames:
         dataset = Subset(dataset, range(min(cfg.max_frames, len(dataset))))
-    return DataLoader(
-        dataset,
-        batch_size=cfg.batch_size,
-        shuffle=False,
-        num_workers=cfg.num_workers,
-        collate_fn=collate_frames,
-    )
+    return FrameLoader(dataset, batch_size=cfg.batch_size, shuffle=False, num_workers=cfg.num_workers)
 
 
 def user_batches(users_dir: str, user: int, batch_size: int) -> Iterable[ScenarioBatch]:
@@ -154,9 +152,11 @@ def _device(model: EvalModel) -> torch.device:
 
 
 def evaluate_model(
-    model: EvalModel, cfg: OpenLoopConfig, planner, expectations: dict, render_dir: Path | None = None
+    model: EvalModel, cfg: OpenLoopConfig, planner, expectations: dict, render_dir: Path | None = None,
+    skipped: dict[str, str] | None = None,
 ) -> tuple[list[dict], int]:
-    """Records of one model over both domains, and the number of stationary frames left out."""
+    """Records of one model over both domains, and the number of stationary frames left out.
+    skipped: updated with the test frames skipped as bad ({path: reason})."""
     users = [model.user] if model.user is not None else sorted({u for u, _ in expectations})
     records, stationary = [], 0
     for u in users if cfg.users else []:
@@ -165,7 +165,8 @@ def evaluate_model(
             records += rows
             stationary += res.stationary
     drawn = 0
-    for batch in tqdm(test_batches(cfg), desc=f"test {model.name}", leave=False):
+    loader = test_batches(cfg)
+    for batch in tqdm(loader, desc=f"test {model.name}", leave=False):
         rows, res = batch_records(
             model, batch, planner, cfg.classify_by, "out", model.user or 0, expectations
         )
@@ -173,6 +174,8 @@ def evaluate_model(
         stationary += res.stationary
         if render_dir is not None and drawn < cfg.render:
             drawn += _render(render_dir, model, batch, res, cfg.render - drawn)
+    if skipped is not None:
+        skipped.update(loader.skipped)
     return records, stationary
 
 
@@ -224,6 +227,23 @@ def write_records(path: Path, records: Sequence[dict]) -> None:
         writer.writerows(records)
 
 
+def missing_classes(records: Sequence[dict], out_domain: bool = True) -> list[str]:
+    """Style classes (by ground truth) without an evaluated frame ("in/turn", ...) whose metrics would
+    be silently absent: in the user sets always; in the test split only with `out_domain` (the whole
+    split; a `max_frames` cap may leave a class out)."""
+    missing = []
+    for domain in sorted({str(r["domain"]) for r in records}):
+        seen = {str(r["class"]) for r in records if r["domain"] == domain}
+        gaps = [f"{domain}/{class_name(c)}" for c in STYLE_CLASSES if class_name(c) not in seen]
+        if gaps and (domain == "in" or out_domain):
+            missing += gaps
+        elif gaps:
+            log.warning("no evaluated frames of %s in this run", ", ".join(gaps))
+    if missing:
+        log.error("no evaluated frames of %s: those metrics are missing", ", ".join(missing))
+    return missing
+
+
 def make_planner(device: str, iterations: int = 0):
     """The test-mode MotionPlanner (SPEC §7; `iterations` > 0 overrides the 50 GN iterations)."""
     from dipp_til.planning import MotionPlanner
@@ -245,9 +265,9 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
         for p in cfg.checkpoints
     ]
     render_dir = out / "scenes" if cfg.render else None
-    records, stationary = [], 0
+    records, stationary, bad_frames = [], 0, {}
     for model in models:
-        rows, skipped = evaluate_model(model, cfg, planner, expectations, render_dir)
+        rows, skipped = evaluate_model(model, cfg, planner, expectations, render_dir, bad_frames)
         records += rows
         stationary += skipped
     write_records(out / "frames.csv", records)
@@ -266,6 +286,8 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
         "models": [m.name for m in models],
         "stationary_frames": stationary,
         "nonfinite_plans": nonfinite,
+        "frames_skipped": dict(sorted(bad_frames.items())),
+        "missing_classes": missing_classes(records, not cfg.max_frames) if cfg.classify_by == "gt" else [],
         "summary": result,
         "row": row,
         "dipp_row": dipp_row,

@@ -77,3 +77,24 @@ def test_folder_with_other_files_is_refused(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as err:
         users.main(argv(frames, frames))  # would replace the frames themselves
     assert err.value.code == 2 and len(list(frames.glob("*.npz"))) == 10
+
+
+@pytest.mark.parametrize("kind", ["garbage", "missing_key", "nan"])
+def test_bad_user_set_is_a_message_naming_the_file(tmp_path: Path, kind: str) -> None:
+    frames = tmp_path / "test"
+    write_style_frames(frames, specs())
+    out = tmp_path / "users"
+    assert users.main(argv(frames, out)) == 0
+    path = users.user_set_path(out, 1, 1)
+    if kind == "garbage":
+        path.write_bytes(b"PK\x03\x04" + bytes(30))
+    else:
+        with np.load(path) as d:
+            arrays = {k: d[k] for k in d.files}
+        if kind == "missing_key":
+            arrays.pop("features")
+        else:
+            arrays["ego"][0, 0, 0] = np.nan
+        np.savez(path, **arrays)
+    with pytest.raises(users.UserSetError, match=str(path)):
+        users.load_user_set(out, 1, 1)
