@@ -10,6 +10,7 @@ On any error the temp file is removed and `target` is untouched.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -51,3 +52,23 @@ def atomic_write_bytes(target: str | os.PathLike, payload: bytes, prefix: str | 
 def atomic_write_text(target: str | os.PathLike, text: str) -> None:
     """Write `text` (UTF-8) to `target` atomically and exclusively."""
     atomic_write_bytes(target, text.encode("utf-8"))
+
+
+def other_files(folder: Path, patterns: tuple[str, ...]) -> list[str]:
+    """Names in `folder` matching none of the glob `patterns` ([] when the folder does not exist)."""
+    if not folder.is_dir():
+        return []
+    ours = {p.name for pat in patterns for p in folder.glob(pat)}
+    return sorted(p.name for p in folder.iterdir() if p.name not in ours)
+
+
+def replace_folder(new: Path, out: Path) -> None:
+    """Put the complete folder `new` in place of `out`: the old contents go as a whole, never mixed with
+    the new ones (two renames in the same parent folder, then the old copy is deleted)."""
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+    os.replace(new, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

@@ -29,7 +29,7 @@ import torch
 from sklearn.cluster import KMeans
 from tqdm import tqdm
 
-from dipp_til.atomic import atomic_file
+from dipp_til.atomic import atomic_file, other_files, replace_folder
 from dipp_til.data.dataset import FrameDataset, FrameLoader, list_frames, load_frame
 from dipp_til.style.classify import STYLE_CLASSES, classify_ground_truth
 from dipp_til.style.features import FEATURE_NAMES, PAPER_LABELS, ground_truth_features
@@ -184,21 +184,7 @@ OUTPUT_PATTERNS = ("*_user*.npz", "user_expectations.*")
 
 def foreign_files(folder: Path) -> list[str]:
     """Names in `folder` that `users` did not write (a folder holding them is never replaced)."""
-    if not folder.is_dir():
-        return []
-    ours = {p.name for pat in OUTPUT_PATTERNS for p in folder.glob(pat)}
-    return sorted(p.name for p in folder.iterdir() if p.name not in ours)
-
-
-def replace_folder(new: Path, out: Path) -> None:
-    """Put the complete folder `new` in place of `out` (old contents removed as a whole, never mixed)."""
-    old = None
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        os.replace(out, old / out.name)
-    os.replace(new, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    return other_files(folder, OUTPUT_PATTERNS)
 
 
 def build_users(
