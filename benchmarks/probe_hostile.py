@@ -55,7 +55,7 @@ def run_cli(
     except subprocess.TimeoutExpired:
         return None, "timeout", 0.0
     peak = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
-    return p.returncode, (p.stderr or "")[-2000:], peak
+    return p.returncode, p.stderr or "", peak
 
 
 def synth_scenarios(n: int, duration: float = 9.1):
@@ -198,14 +198,14 @@ def planted_temp_symlink(tmp: Path, code: Path) -> tuple[str, str]:
     out = tmp / "out"
     out.mkdir()
     victim = tmp / "victim.txt"
-    victim.write_text("precious")
+    victim.write_bytes(b"precious")
     (out / f".f_20.npz.{pio._HOST}.{os.getpid()}.tmp").symlink_to(victim)
     try:
         pio.write_frame(out / "f_20.npz", {k: np.zeros(s, np.float32) for k, s in FRAME_SHAPES.items()})
     except OSError as exc:
         return "handled", f"refused: {type(exc).__name__}"
-    return ("handled" if victim.read_text() == "precious" else "wrong"), (
-        "victim intact" if victim.read_text() == "precious" else "victim overwritten through the link"
+    return ("handled" if victim.read_bytes() == b"precious" else "wrong"), (
+        "victim intact" if victim.read_bytes() == b"precious" else "victim overwritten through the link"
     )
 
 
@@ -368,12 +368,14 @@ def not_a_zip(tmp: Path, code: Path) -> tuple[str, str]:
 
 @case("frames")
 def decompression_bomb(tmp: Path, code: Path) -> tuple[str, str]:
-    """A ~1 MB frame whose map_lanes member inflates to 1 GiB: peak memory of loading it."""
+    """A few-MB frame whose map_lanes member declares (and inflates to) a 1 GiB array: peak memory of
+    loading it (the shape is wrong, so it must be refused, ideally before decompressing)."""
     path = tmp / "bomb.npz"
+    shape = f"({(1 << 30) // 4},)"
     header = (
         b"\x93NUMPY\x01\x00"
         + b"v\x00"
-        + ("{'descr': '<f4', 'fortran_order': False, 'shape': (11, 6, 100, 17), }".ljust(117) + "\n").encode()
+        + (f"{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}".ljust(117) + "\n").encode()
     )
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
         for k, v in _frame().items():
@@ -396,7 +398,9 @@ def decompression_bomb(tmp: Path, code: Path) -> tuple[str, str]:
     lines = p.stdout.split()
     peak = int(lines[-1]) if lines and lines[-1].isdigit() else -1
     mb = path.stat().st_size / 2**20
-    return ("oom-risk" if peak > 500 else "handled"), f"{mb:.1f} MB file -> peak RSS {peak} MiB ({lines[:1]})"
+    refused = lines[:1] == ["FrameLoadError"]
+    outcome = "oom-risk" if peak > 700 else "handled" if refused else "wrong"
+    return outcome, f"{mb:.1f} MB file -> peak RSS {peak} MiB, {lines[0] if refused else 'no error'}"
 
 
 def _npy(arr: np.ndarray) -> bytes:
@@ -575,9 +579,11 @@ def users_corrupt_frame(tmp: Path, code: Path) -> tuple[str, str]:
     ), f"rc {rc}{', traceback' if crashed else ''}"
 
 
-def run_all(code: Path) -> list[dict]:
+def run_all(code: Path, only: list[str] | None = None) -> list[dict]:
     results = []
     for group, name, fn in CASES:
+        if only and name not in only:
+            continue
         with tempfile.TemporaryDirectory() as d:
             t = time.perf_counter()
             try:
@@ -619,11 +625,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--code", type=Path, default=Path(__file__).resolve().parents[1])
     p.add_argument("--out", type=Path)
     p.add_argument("--table", type=Path, nargs=2, metavar=("BEFORE", "AFTER"))
+    p.add_argument("--only", nargs="*", help="run only these cases")
     a = p.parse_args(argv)
     if a.table:
         print(table(*(json.loads(x.read_text()) for x in a.table)))
         return 0
-    results = run_all(a.code.resolve())
+    results = run_all(a.code.resolve(), a.only)
     if a.out:
         a.out.write_text(json.dumps(results, indent=1))
     print(dict(Counter(r["outcome"] for r in results)))
