@@ -196,11 +196,22 @@ def scan_records(path: str | os.PathLike) -> Iterator[tuple[int, bytes | Corrupt
             if nxt is not None and reason.startswith("truncated"):
                 reason = f"length runs past the end of the file ({reason[len('truncated file: '):]})"
             yield offset, CorruptRecordError(path, offset, reason)
+            if reason == "data CRC mismatch" and _next_header_ok(f, end, nxt, size):
+                offset = end  # the next record is damaged too: report it on its own
+                continue
             if nxt is None:
                 return
             if nxt != _end_of(head, offset):
                 logger.warning("%s: resynchronised at byte %d after a bad record at %d", path, nxt, offset)
             offset = nxt
+
+
+def _next_header_ok(f, end: int, nxt: int | None, size: int) -> bool:
+    """Whether a header with a valid length CRC starts at `end`, before the next fully valid record."""
+    if end + _HEADER.size > size or (nxt is not None and nxt <= end):
+        return False
+    f.seek(end)
+    return _header_ok(f.read(_HEADER.size))
 
 
 def _end_of(head: bytes, offset: int) -> int:

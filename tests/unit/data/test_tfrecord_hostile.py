@@ -84,3 +84,15 @@ def test_only_declared_error_type(tmp_path: Path) -> None:
     path.write_bytes(_header(5) + b"ab")  # truncated after a valid header
     (item,) = [x for _, x in scan_records(path)]
     assert isinstance(item, CorruptRecordError) and "truncated file" in item.reason
+
+
+def test_two_damaged_payloads_in_a_row_are_reported_separately(tmp_path: Path) -> None:
+    recs = [bytearray(encode_record(p)) for p in PAYLOADS]
+    recs[1][14] ^= 1
+    recs[2][20] ^= 1
+    path = tmp_path / "d.tfrecord"
+    path.write_bytes(b"".join(recs))
+    got = _scan(path)
+    offs = np.cumsum([0] + [len(r) for r in recs]).tolist()
+    assert got == [(offs[0], PAYLOADS[0]), (offs[1], "E:data CRC mismatch"), (offs[2], "E:data CRC mismatch"),
+                   (offs[3], PAYLOADS[3])]  # fmt: skip
