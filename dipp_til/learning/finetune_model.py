@@ -17,7 +17,13 @@ from typing import Any
 import torch
 
 from dipp_til.config import FinetuneConfig, ModelConfig
-from dipp_til.learning.checkpoint import CheckpointError, build_state, load_checkpoint, save_checkpoint
+from dipp_til.learning.checkpoint import (
+    CheckpointError,
+    build_state,
+    load_checkpoint,
+    load_weights,
+    save_checkpoint,
+)
 from dipp_til.learning.cost_weights import ClassCostWeights, initial_weights
 from dipp_til.learning.losses import score_mode, select_mode
 from dipp_til.learning.saved_terms import saved_terms
@@ -43,7 +49,7 @@ class Pretrained:
 
     def build_model(self) -> DIPPPredictor:
         model = DIPPPredictor(self.model_config, self.cost_terms)
-        model.load_state_dict(self.state_dict)
+        load_weights(model, self.state_dict, self.path)
         return model
 
 
@@ -64,7 +70,9 @@ def load_pretrained(cfg: FinetuneConfig) -> Pretrained:
         if not isinstance(data, dict):
             raise CheckpointError(f"{cfg.pretrained} carries no model config; pass --model_config JSON")
         model_cfg = ModelConfig.from_dict(data)
-    return Pretrained(str(cfg.pretrained), state["model"], model_cfg, tuple(cfg.planner.cost_terms))
+    pretrained = Pretrained(str(cfg.pretrained), state["model"], model_cfg, tuple(cfg.planner.cost_terms))
+    pretrained.build_model()  # a size mismatch fails now (CheckpointError), not mid-run
+    return pretrained
 
 
 def make_cost_weights(cfg: FinetuneConfig, model: DIPPPredictor, head: PlanHead) -> ClassCostWeights:
@@ -178,7 +186,7 @@ def load_finetuned(
     names, module = saved_terms(state)
     import_cost_module(module)
     model = DIPPPredictor(ModelConfig.from_dict(state["model_config"]), names)
-    model.load_state_dict(state["model"])
+    load_weights(model, state["model"], path)
     model.to(device).eval()
     classes = [FrameClass[c.upper()] for c in state["cost_weight_classes"]]
     weights = state["cost_weights"]
