@@ -92,7 +92,8 @@ def _agent_maps(ctx: _Context, neighbors: np.ndarray, t: int, cfg: DataConfig) -
     agents = [(ctx.ego, int(ObjectType.VEHICLE))] + [(int(i), int(ctx.tracks.types[i])) for i in neighbors]
     ego_lanes = 0
     for slot, (index, agent_type) in enumerate(agents):
-        pose = ctx.tracks.states[index, t, :3]
+        # upstream searches around the pose as stored in its float32 agent arrays
+        pose = ctx.tracks.states[index, t, :3].astype(np.float32).astype(np.float64)
         lanes[slot], count = agent_lanes(pose, agent_type, ctx.map, signals, cfg)
         cws[slot] = agent_crosswalks(pose, ctx.map, cfg)
         ego_lanes = count if slot == 0 else ego_lanes

@@ -3,15 +3,20 @@
 1. current lanes: vehicles/cyclists take every lane with a point within r and ≤ θ heading difference
    (start = first such point); pedestrians every lane whose polyline is within r_ped (start 0);
    thresholds grow (+3.5 m / +10°, or +5 m) until something is found (at most `lane_search_max_tries`);
-2. DFS over exit lanes until more than `dfs_min_points` points are accumulated;
+2. DFS over exit lanes until more than `dfs_min_points` points are accumulated (work bounded per agent,
+   `SearchBudget`: far above real maps, so hostile lane graphs cannot hang or exhaust memory);
 3. non-pedestrians add the left/right neighbour lanes covering the current index (start = closest
    point) and their DFS sequences;
 4. overlapping sequences are removed; the first 6 are kept, concatenated (≤ 300 points) and resampled
    to 100 points with the linspace-index rule.
 All orderings are the map's own (lanes in map order, exit lanes as listed, discovery order).
+Deviation (README "Deviations"): headings are compared modulo 2π. Upstream folds |a − b| once, which
+for a logged heading outside [−π, π] (WOMD has them) accepts lane points of any direction.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,6 +27,24 @@ from dipp_til.types import LANE_FEATURES, LaneCol, ObjectType
 
 BOX_MARGIN = 1e-9  # m, slack on the segment bounding-box distance bound (floating-point safety)
 MAX_DFS_DEPTH = 64  # guards against zero-length lane cycles (upstream would recurse forever)
+# Work bounds of one agent's search (all its start lanes together). Lane graphs with cycles of short
+# lanes, or lanes listing an exit twice, have exponentially many paths; upstream explores them all.
+# Real WOMD maps stay far below these (the two samples: ≤ 191 lane visits, ≤ 58 sequences per agent),
+# so the result there is upstream's; past them the search stops expanding (first paths kept, in order).
+MAX_SEARCH_NODES = 4096  # lane visits
+MAX_SEARCH_SEQUENCES = 512  # sequences returned before overlap removal (which is quadratic in them)
+
+
+@dataclass
+class SearchBudget:
+    """Work left for one agent's lane-sequence search (mutated by `depth_first_search`)."""
+
+    nodes: int = MAX_SEARCH_NODES
+    sequences: int = MAX_SEARCH_SEQUENCES
+
+    @property
+    def exhausted(self) -> bool:
+        return self.nodes <= 0 or self.sequences <= 0
 
 
 def find_current_lanes(pose: np.ndarray, agent_type: int, m: MapData, cfg: DataConfig) -> dict[int, int]:
@@ -85,15 +108,24 @@ def find_neighbor_lanes(current: dict[int, int], pose: np.ndarray, m: MapData) -
 
 
 def depth_first_search(
-    lane_id: int, m: MapData, dist: int, threshold: int, depth: int = 0
+    lane_id: int, m: MapData, dist: int, threshold: int, depth: int = 0, budget: SearchBudget | None = None
 ) -> list[list[int]]:
-    """Lane-id sequences from `lane_id` along exit lanes until more than `threshold` points accumulate."""
-    if dist > threshold or depth >= MAX_DFS_DEPTH:
-        return [[lane_id]]
+    """Lane-id sequences from `lane_id` along exit lanes until more than `threshold` points accumulate.
+
+    Exits in map order, depth first (upstream's order). `budget` bounds the work (see `SearchBudget`):
+    once it is spent no further lane is expanded and the paths found so far are returned.
+    """
+    budget = SearchBudget() if budget is None else budget
+    budget.nodes -= 1
     below: list[list[int]] = []
-    for child in m.lanes[lane_id].exit:
-        below.extend(depth_first_search(child, m, dist + len(m.lanes[child].points), threshold, depth + 1))
+    if dist <= threshold and depth < MAX_DFS_DEPTH:
+        for child in m.lanes[lane_id].exit:
+            if budget.exhausted:
+                break
+            points = dist + len(m.lanes[child].points)
+            below.extend(depth_first_search(child, m, points, threshold, depth + 1, budget))
     if not below:
+        budget.sequences -= 1
         return [[lane_id]]
     return [[lane_id, *seq] for seq in below]
 
@@ -121,13 +153,21 @@ def lane_sequences(
 ) -> tuple[list[list[int]], dict[int, int]]:
     """Candidate sequences (after overlap removal) and the start index of each start lane."""
     starts = find_current_lanes(pose, agent_type, m, cfg)
-    seqs: list[list[int]] = []
-    for lane_id, start in starts.items():
-        seqs += depth_first_search(lane_id, m, len(m.lanes[lane_id].points) - start, cfg.dfs_min_points)
+    budget = SearchBudget()
+
+    def search(lanes: dict[int, int]) -> list[list[int]]:
+        found: list[list[int]] = []
+        for lane_id, start in lanes.items():
+            if budget.exhausted:
+                break
+            dist = len(m.lanes[lane_id].points) - start
+            found += depth_first_search(lane_id, m, dist, cfg.dfs_min_points, budget=budget)
+        return found
+
+    seqs = search(starts)
     if agent_type != ObjectType.PEDESTRIAN:
         neighbors = find_neighbor_lanes(starts, pose, m)
-        for lane_id, start in neighbors.items():
-            seqs += depth_first_search(lane_id, m, len(m.lanes[lane_id].points) - start, cfg.dfs_min_points)
+        seqs += search(neighbors)
         starts.update(neighbors)
     return remove_overlapping(seqs), starts
 

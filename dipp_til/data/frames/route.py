@@ -7,12 +7,16 @@ a cubic spline sampled at 0.1 m. `Route.ref_line(pose, t)` crops 20 m behind / 1
 pose, fills the info column (0 red-light stop within 0.2 m, 1 inside a crosswalk, else the current
 lane's speed limit in m/s) and pads by repeating the last row. World frame; normalise afterwards.
 
-Deviations (robustness): only valid log states are used as waypoints (upstream uses every state;
-identical when the track is valid throughout, as for the SDC); consecutive identical waypoints are
-merged before the spline fit. Upstream keeps them, and its 1e-3 knot widening then bends x(s), y(s)
-between the coincident knots (uneven 0.1-m spacing, wiggles); they occur whenever the last log
-state is also a 10-step waypoint (9-s scenarios) and for a parked ego (all waypoints snap to one
-lane point).
+Deviations (README "Deviations" 10): only valid log states are used as waypoints (upstream uses every
+state; identical when the track is valid throughout, as for the SDC); consecutive identical waypoints
+are merged before the spline fit (`merge_repeated`). They occur whenever the last log state is also a
+10-step waypoint (9-s scenarios: the suffix starts at the last waypoint) and wherever the ego stands
+still for 10 steps or more (its waypoints snap to one lane point). Upstream keeps them, and its 1e-3
+knot widening turns each zero-length knot interval into a near-stop of x(s), y(s): samples bunch up
+(spacing down to 5 mm instead of 0.1 m), yaw is off by up to 0.15 rad and curvature spikes (9 1/m on the
+real sample), positions move by up to 0.4 m. The effect is local: it dies out within a few knots
+(≈ 10 m) of the repeated waypoint. Where the ego itself stands at that point, its nearest sample (and so
+the whole 1200-row crop) can move by one 0.1-m row: same curve, indices shifted by one.
 """
 
 from __future__ import annotations
@@ -56,6 +60,12 @@ def map_waypoint(pose: np.ndarray, m: MapData, cfg: DataConfig) -> tuple[int, in
     return int(m.lane_ids[m.point_lane[k]]), int(m.point_index[k])
 
 
+def merge_repeated(waypoints: np.ndarray) -> np.ndarray:
+    """Drop each waypoint (n, ≥2) whose x, y equal the previous one's (deviation 10, see module docstring)."""
+    keep = np.concatenate([[True], np.any(np.diff(waypoints[:, :2], axis=0) != 0, axis=1)])
+    return waypoints[keep]
+
+
 def _waypoint_or_raise(pose: np.ndarray, m: MapData, cfg: DataConfig) -> tuple[int, int]:
     wp = map_waypoint(pose, m, cfg)
     if wp is None:
@@ -97,8 +107,7 @@ class Route:
                 np.concatenate(after)[::SUBSAMPLE],
             ]
         )
-        keep = np.concatenate([[True], np.any(np.diff(waypoints[:, :2], axis=0) != 0, axis=1)])
-        waypoints = waypoints[keep]
+        waypoints = merge_repeated(waypoints)
         if len(waypoints) < 2:
             raise RouteError("fewer than 2 distinct route waypoints")
         samples = spline_course(waypoints[:, 0], waypoints[:, 1], REF_LINE_SPACING)

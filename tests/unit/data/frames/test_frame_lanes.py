@@ -118,3 +118,30 @@ def test_agent_lanes_ego_and_neighbor_sequences():
         lanes[1, :, :3], np.column_stack([140.0 + 0.5 * idx, np.full(100, 4.0), np.zeros(100)])
     )
     assert (lanes[2:] == 0).all()
+
+
+def _loop_map(exits_per_lane: int) -> MapData:
+    """Two 2-point lanes exiting into each other (each lists the other `exits_per_lane` times)."""
+    sc = schema.Scenario(scenario_id="loop")
+    add_lane(sc, 1, line(0.0, 0.5, 0.0), exits=[2] * exits_per_lane)
+    add_lane(sc, 2, line(0.5, 1.0, 0.0), exits=[1] * exits_per_lane)
+    return MapData.from_scenario(sc)
+
+
+def test_lane_search_on_short_lanes_exiting_into_each_other_is_bounded():
+    """Hostile graph: 2 points per lane never reach the 200-point threshold; with doubled exit links the
+    unbounded search (upstream's) would enumerate 2^100 paths. Ours stops within its work budget."""
+    from dipp_til.data.frames.lanes import MAX_DFS_DEPTH, MAX_SEARCH_SEQUENCES, SearchBudget, lane_sequences
+
+    single = depth_first_search(1, _loop_map(1), 2, CFG.dfs_min_points)
+    assert single == [[1, 2] * (MAX_DFS_DEPTH // 2) + [1]]  # one path, cut at the depth bound
+    m = _loop_map(2)
+    budget = SearchBudget()
+    seqs = depth_first_search(1, m, 2, CFG.dfs_min_points, budget=budget)
+    assert 0 < len(seqs) <= MAX_SEARCH_SEQUENCES and budget.exhausted
+    assert all(len(s) <= MAX_DFS_DEPTH + 1 and s[:4] == [1, 2, 1, 2] for s in seqs)
+    assert seqs[0] == single[0]  # depth first in exit order: the first path is found as before
+    found, starts = lane_sequences(np.array([0.2, 0.0, 0.0]), 1, m, CFG)
+    assert found == [single[0]] and starts == {1: 0, 2: 0}  # all others overlap the first
+    lanes, count = agent_lanes(np.array([0.2, 0.0, 0.0]), 1, m, {}, CFG)
+    assert count == 1 and lanes[0, :4, 0].tolist() == [0.0, 0.5, 0.5, 1.0]  # lane 1, lane 2, …
