@@ -32,6 +32,7 @@ from dipp_til.data import process
 from dipp_til.data.frames import route as route_mod
 from dipp_til.data.frames import scenario_frames
 from dipp_til.data.frames.agents import Tracks, select_neighbors
+from dipp_til.data.frames.map_data import MapData
 from dipp_til.data.womd import read_scenarios
 
 pytestmark = pytest.mark.womd
@@ -164,8 +165,6 @@ def _has_repeated_waypoints(data, fid: str) -> bool:
         sc = data["scenarios"][fid.rsplit("_", 1)[0]]
         tracks = Tracks.from_scenario(sc)
         ego = sc.sdc_track_index
-        from dipp_til.data.frames.map_data import MapData
-
         route_mod.Route.build(tracks.states[ego, :, :3], tracks.valid[ego], MapData.from_scenario(sc), CFG)
     return bool(np.any(np.all(np.diff(seen[0][:, :2], axis=0) == 0, axis=1)))
 
