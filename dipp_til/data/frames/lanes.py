@@ -53,15 +53,16 @@ def find_current_lanes(pose: np.ndarray, agent_type: int, m: MapData, cfg: DataC
         return {}
     if agent_type == ObjectType.PEDESTRIAN:
         return _pedestrian_lanes(pose, m, cfg)
-    dist = np.hypot(m.all_points[:, 0] - pose[0], m.all_points[:, 1] - pose[1])
-    reach = np.flatnonzero(dist <= cfg.lane_search_radius * cfg.lane_search_max_tries)  # any try
-    dist = dist[reach]
-    ddir = heading_difference(pose[2], m.all_points[reach, 2])
-    for k in range(1, cfg.lane_search_max_tries + 1):
-        hits = reach[(dist <= cfg.lane_search_radius * k) & (ddir <= np.radians(cfg.lane_search_heading * k))]
-        if hits.size:
-            lanes, first = np.unique(m.point_lane[hits], return_index=True)
-            return {int(m.lane_ids[li]): int(m.point_index[hits[fi]]) for li, fi in zip(lanes, first)}
+    r, tries = cfg.lane_search_radius, cfg.lane_search_max_tries
+    # the first try usually succeeds: look within its radius, then within the last try's
+    for reach_radius, last in ((r, 1), (r * tries, tries)):
+        reach, dist = m.points_near(pose, reach_radius)
+        ddir = heading_difference(pose[2], m.all_points[reach, 2])
+        for k in range(1, last + 1):
+            hits = reach[(dist <= r * k) & (ddir <= np.radians(cfg.lane_search_heading * k))]
+            if hits.size:
+                lanes, first = np.unique(m.point_lane[hits], return_index=True)
+                return {int(m.lane_ids[li]): int(m.point_index[hits[fi]]) for li, fi in zip(lanes, first)}
     return {}
 
 
@@ -69,13 +70,9 @@ def _pedestrian_lanes(pose: np.ndarray, m: MapData, cfg: DataConfig) -> dict[int
     """Lanes (≥ 2 points) whose polyline distance to the pedestrian is below a growing threshold."""
     if m.segments.size == 0:
         return {}
-    box = m.segment_boxes
-    gap_x = np.maximum(np.maximum(box[:, 0] - pose[0], pose[0] - box[:, 2]), 0.0)
-    gap_y = np.maximum(np.maximum(box[:, 1] - pose[1], pose[1] - box[:, 3]), 0.0)
-    bound = np.hypot(gap_x, gap_y) - BOX_MARGIN  # ≤ the distance to each segment
     for k in range(1, cfg.lane_search_max_tries + 1):
         radius = cfg.pedestrian_search_radius * k
-        cand = np.flatnonzero(bound < radius)  # only these segments can be closer than `radius`
+        cand = _segments_near(pose, m, radius)  # only these segments can be closer than `radius`
         if cand.size == 0:
             continue
         seg = m.segments[cand]
@@ -86,6 +83,25 @@ def _pedestrian_lanes(pose: np.ndarray, m: MapData, cfg: DataConfig) -> dict[int
         if near.size:
             return {int(m.lane_ids[i]): 0 for i in near}
     return {}
+
+
+def _segments_near(pose: np.ndarray, m: MapData, radius: float) -> np.ndarray:
+    """Indices into `m.segments` (ascending) of the segments whose bounding box is nearer than radius.
+
+    A segment nearer than radius has an end point within radius + half its length: the k-d tree
+    proposes those, the box bound decides as a full scan would.
+    """
+    ends, _ = m.points_near(pose, radius + m.max_segment_length / 2)
+    starts = np.union1d(ends, ends - 1)  # a segment starts at one of its end points or one before
+    pos = np.searchsorted(m.segments, starts)
+    ok = pos < m.segments.size
+    pos, starts = pos[ok], starts[ok]
+    cand = pos[m.segments[pos] == starts]  # ascending, like a full scan
+    box = m.segment_boxes[cand]
+    gap_x = np.maximum(np.maximum(box[:, 0] - pose[0], pose[0] - box[:, 2]), 0.0)
+    gap_y = np.maximum(np.maximum(box[:, 1] - pose[1], pose[1] - box[:, 3]), 0.0)
+    bound = np.hypot(gap_x, gap_y) - BOX_MARGIN  # ≤ the distance to each segment
+    return cand[bound < radius]
 
 
 def find_neighbor_lanes(current: dict[int, int], pose: np.ndarray, m: MapData) -> dict[int, int]:

@@ -11,7 +11,8 @@ missing feature are ignored; map features with no oneof set are skipped.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from operator import attrgetter
 
@@ -36,21 +37,33 @@ class Neighbor:
 
 @dataclass
 class Lane:
-    """One lane centre. points: (n, 3) [x, y, heading]; features: (n, 17) static LaneCol rows."""
+    """One lane centre. points: (n, 3) [x, y, heading]; features: (n, 17) static LaneCol rows.
+
+    `features` is built on first access (boundary look-ups are most of a map's cost, and a frame reads
+    the lanes of its agents' sequences only); `feature_source` builds it.
+    """
 
     id: int
     points: np.ndarray
-    features: np.ndarray
+    feature_source: Callable[[], np.ndarray] = field(repr=False)
     speed_limit: float  # m/s
     entry: tuple[int, ...]
     exit: tuple[int, ...]
     left: list[Neighbor] = field(default_factory=list)
     right: list[Neighbor] = field(default_factory=list)
+    _features: np.ndarray | None = field(default=None, init=False, repr=False)
+
+    @property
+    def features(self) -> np.ndarray:
+        if self._features is None:
+            self._features = self.feature_source()
+        return self._features
 
 
 _XY = attrgetter("x", "y")
 BRUTE_FORCE_PAIRS = 30_000  # lane points × boundary points below which the nearest search is brute force
 TIE_MARGIN = 1e-7  # relative distance gap below which two boundary points count as tied
+NEAR_MARGIN = 1e-6  # m, slack of k-d tree candidate queries (the exact distance test follows)
 
 
 def _points(polyline) -> np.ndarray:
@@ -108,6 +121,27 @@ class SignalStates(Sequence):
         return self._steps[t]
 
 
+class RoadLines(Mapping):
+    """Road lines and edges by id → (polyline (m, 3) [x, y, heading], type), converted from the proto on
+    first access of an id (only boundaries of the lanes a frame uses are read)."""
+
+    def __init__(self, raw: dict) -> None:
+        self._raw = raw  # id → road_line / road_edge message
+        self._done: dict[int, tuple[np.ndarray, int]] = {}
+
+    def __getitem__(self, feature_id: int) -> tuple[np.ndarray, int]:
+        if feature_id not in self._done:
+            data = self._raw[feature_id]
+            self._done[feature_id] = (with_headings(_points(data.polyline)), int(data.type))
+        return self._done[feature_id]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._raw)
+
+    def __len__(self) -> int:
+        return len(self._raw)
+
+
 def _fill_boundaries(feats: np.ndarray, boundaries, roads: dict, xy_col: int, type_col: int) -> None:
     """Write nearest boundary points and boundary types into lane feature rows (in place).
 
@@ -133,7 +167,7 @@ class MapData:
     """Numpy view of a scenario map (see module docstring)."""
 
     lanes: dict[int, Lane]
-    roads: dict[int, tuple[np.ndarray, int]]  # id → (polyline (m, 3), type)
+    roads: Mapping[int, tuple[np.ndarray, int]]  # id → (polyline (m, 3), type); `RoadLines`
     crosswalk_polygons: list[np.ndarray]  # (m, 2) each, map order
     crosswalk_polylines: np.ndarray  # (C, 100, 3) densified and resampled
     stop_sign_lanes: frozenset[int]
@@ -163,6 +197,30 @@ class MapData:
         ]
         self.crosswalk_boxes = np.array(boxes).reshape(-1, 4)
 
+    @functools.cached_property
+    def point_tree(self) -> cKDTree:
+        """k-d tree over the x, y of `all_points` (built on first use)."""
+        return cKDTree(self.all_points[:, :2])
+
+    @functools.cached_property
+    def max_segment_length(self) -> float:
+        """Longest lane segment, m (0 without segments)."""
+        if self.segments.size == 0:
+            return 0.0
+        a, b = self.all_points[self.segments, :2], self.all_points[self.segments + 1, :2]
+        return float(np.hypot(*(b - a).T).max())
+
+    def points_near(self, xy: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Lane points with hypot distance ≤ radius of xy (2+,): indices into `all_points` (ascending)
+        and their distances — exactly the brute-force selection (the tree only proposes candidates)."""
+        if len(self.all_points) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        cand = np.array(self.point_tree.query_ball_point(xy[:2], radius + NEAR_MARGIN), dtype=np.int64)
+        cand.sort()
+        d = np.hypot(self.all_points[cand, 0] - xy[0], self.all_points[cand, 1] - xy[1])
+        keep = d <= radius
+        return cand[keep], d[keep]
+
     @classmethod
     def from_scenario(cls, scenario) -> MapData:
         """Build from a `dipp_til.data.schema.Scenario`."""
@@ -172,12 +230,12 @@ class MapData:
             if kind == "lane":
                 raw_lanes[feature.id] = feature.lane
             elif kind in ("road_line", "road_edge"):
-                data = getattr(feature, kind)
-                roads[feature.id] = (with_headings(_points(data.polyline)), int(data.type))
+                roads[feature.id] = getattr(feature, kind)
             elif kind == "crosswalk":
                 polygons.append(_points(feature.crosswalk.polygon))
             elif kind == "stop_sign":
                 stop_lanes.update(int(lane) for lane in feature.stop_sign.lane)
+        roads = RoadLines(roads)
         lanes = {lid: _build_lane(lid, raw, roads, stop_lanes, raw_lanes) for lid, raw in raw_lanes.items()}
         polylines = [densify_polygon(p) for p in polygons]
         cw = (
@@ -204,18 +262,23 @@ class MapData:
         return table
 
 
-def _build_lane(lane_id: int, raw, roads: dict, stop_lanes: set[int], raw_lanes: dict) -> Lane:
-    points = with_headings(_points(raw.polyline))
-    n = len(points)
-    feats = np.zeros((n, 17))
+def _lane_features(points: np.ndarray, raw, roads: Mapping, stop_sign: bool) -> np.ndarray:
+    """Static (n, 17) LaneCol rows of a lane: centre line, boundaries, speed limit, types, flags."""
+    feats = np.zeros((len(points), 17))
     feats[:, 0:3] = points
     _fill_boundaries(feats, raw.left_boundaries, roads, LaneCol.LEFT_X, LaneCol.LEFT_TYPE)
     _fill_boundaries(feats, raw.right_boundaries, roads, LaneCol.RIGHT_X, LaneCol.RIGHT_TYPE)
-    speed = raw.speed_limit_mph * MPH_TO_MS
-    feats[:, LaneCol.SPEED_LIMIT] = speed
+    feats[:, LaneCol.SPEED_LIMIT] = raw.speed_limit_mph * MPH_TO_MS
     feats[:, LaneCol.LANE_TYPE] = raw.type
     feats[:, LaneCol.INTERPOLATING] = float(raw.interpolating)
-    feats[:, LaneCol.STOP_SIGN] = float(lane_id in stop_lanes)
+    feats[:, LaneCol.STOP_SIGN] = float(stop_sign)
+    return feats
+
+
+def _build_lane(lane_id: int, raw, roads: Mapping, stop_lanes: set[int], raw_lanes: dict) -> Lane:
+    points = with_headings(_points(raw.polyline))
+    speed = raw.speed_limit_mph * MPH_TO_MS
+    stop_sign = lane_id in stop_lanes
 
     def links(ids) -> tuple[int, ...]:
         return tuple(int(i) for i in ids if i in raw_lanes)
@@ -230,7 +293,7 @@ def _build_lane(lane_id: int, raw, roads: dict, stop_lanes: set[int], raw_lanes:
     return Lane(
         lane_id,
         points,
-        feats,
+        lambda: _lane_features(points, raw, roads, stop_sign),
         speed,
         links(raw.entry_lanes),
         links(raw.exit_lanes),

@@ -46,13 +46,13 @@ def map_waypoint(pose: np.ndarray, m: MapData, cfg: DataConfig) -> tuple[int, in
     """(lane id, point index) of the nearest lane point within `route_heading` degrees of pose (3,)."""
     if len(m.all_points) == 0:
         return None
-    d = np.hypot(m.all_points[:, 0] - pose[0], m.all_points[:, 1] - pose[1])
     max_turn = np.radians(cfg.route_heading)
-    near = np.flatnonzero(d <= WAYPOINT_NEAR)  # usually holds the answer: test headings only there
-    near = near[heading_difference(pose[2], m.all_points[near, 2]) <= max_turn]
-    if near.size:  # every point nearer than the best of `near` is in `near`; ties keep map order
-        k = int(near[np.argmin(d[near])])
+    near, d_near = m.points_near(pose, WAYPOINT_NEAR)  # usually holds the answer
+    ok = heading_difference(pose[2], m.all_points[near, 2]) <= max_turn
+    if ok.any():  # every point nearer than the best of `near` is in `near`; ties keep map order
+        k = int(near[ok][np.argmin(d_near[ok])])
     else:
+        d = np.hypot(m.all_points[:, 0] - pose[0], m.all_points[:, 1] - pose[1])
         ok = heading_difference(pose[2], m.all_points[:, 2]) <= max_turn
         if not ok.any():
             return None
