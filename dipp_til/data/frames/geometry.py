@@ -45,6 +45,23 @@ def with_headings(xy: np.ndarray) -> np.ndarray:
     return np.column_stack([xy, polyline_headings(xy)]) if len(xy) else np.zeros((0, 3))
 
 
+def many_with_headings(lines: list[np.ndarray]) -> list[np.ndarray]:
+    """`with_headings` of many polylines (each (n, 2)) in one vectorised pass; same values."""
+    counts = np.array([len(xy) for xy in lines], dtype=np.int64)
+    if counts.sum() == 0:
+        return [np.zeros((0, 3)) for _ in lines]
+    xy = np.concatenate([xy.reshape(-1, 2) for xy in lines])
+    d = np.diff(xy, axis=0)
+    seg = wrap_angle(np.arctan2(d[:, 1], d[:, 0]))  # seg[k]: heading from point k to k + 1
+    ends = np.cumsum(counts)  # one past each polyline's last point
+    heading = np.append(seg, 0.0)
+    last = ends[counts >= 2] - 1
+    heading[last] = seg[last - 1]  # the last point repeats its polyline's last segment heading
+    heading[ends[counts == 1] - 1] = 0.0  # a single point gets heading 0
+    out = np.column_stack([xy, heading])
+    return np.split(out, ends[:-1])
+
+
 def densify_polygon(vertices: np.ndarray) -> np.ndarray:
     """Closed polygon (m, 2) → polyline (k, 3) [x, y, heading] at about 0.5 m.
 

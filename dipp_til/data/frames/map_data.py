@@ -19,7 +19,7 @@ from operator import attrgetter
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dipp_til.data.frames.geometry import densify_polygon, resample_indices, with_headings
+from dipp_til.data.frames.geometry import densify_polygon, many_with_headings, resample_indices, with_headings
 from dipp_til.types import NUM_MAP_POINTS, LaneCol
 
 MPH_TO_MS = 1.0 / 2.237  # upstream's conversion factor
@@ -236,7 +236,11 @@ class MapData:
             elif kind == "stop_sign":
                 stop_lanes.update(int(lane) for lane in feature.stop_sign.lane)
         roads = RoadLines(roads)
-        lanes = {lid: _build_lane(lid, raw, roads, stop_lanes, raw_lanes) for lid, raw in raw_lanes.items()}
+        points = many_with_headings([_points(raw.polyline) for raw in raw_lanes.values()])
+        lanes = {
+            lid: _build_lane(lid, raw, pts, roads, stop_lanes, raw_lanes)
+            for (lid, raw), pts in zip(raw_lanes.items(), points)
+        }
         polylines = [densify_polygon(p) for p in polygons]
         cw = (
             np.stack([p[resample_indices(len(p), NUM_MAP_POINTS)] for p in polylines])
@@ -275,8 +279,9 @@ def _lane_features(points: np.ndarray, raw, roads: Mapping, stop_sign: bool) -> 
     return feats
 
 
-def _build_lane(lane_id: int, raw, roads: Mapping, stop_lanes: set[int], raw_lanes: dict) -> Lane:
-    points = with_headings(_points(raw.polyline))
+def _build_lane(
+    lane_id: int, raw, points: np.ndarray, roads: Mapping, stop_lanes: set[int], raw_lanes: dict
+) -> Lane:
     speed = raw.speed_limit_mph * MPH_TO_MS
     stop_sign = lane_id in stop_lanes
 

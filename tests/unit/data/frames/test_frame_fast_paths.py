@@ -144,3 +144,16 @@ def test_tracks_read_valid_states_and_zero_the_rest():
     np.testing.assert_array_equal(tracks.states[0, 2], [7.0, 0, 0, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(tracks.states[1], [[9.0, 0, 0, 0, 0, 0, 0, 0], [0] * 8, [0] * 8])
     np.testing.assert_array_equal(tracks.types, [1, 2])
+
+
+def test_points_near_equals_brute_force_at_the_radius(grid_map):
+    pts = grid_map.all_points
+    rng = np.random.default_rng(3)
+    for i in rng.integers(0, len(pts), 20):
+        centre = pts[i, :2] + rng.normal(0, 2, 2)
+        d = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1])
+        radius = float(np.sort(d)[rng.integers(1, 200)])  # exactly some point's distance
+        idx, dist = grid_map.points_near(centre, radius)
+        np.testing.assert_array_equal(idx, np.flatnonzero(d <= radius))
+        np.testing.assert_array_equal(dist, d[idx])
+

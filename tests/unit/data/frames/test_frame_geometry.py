@@ -98,3 +98,13 @@ def test_points_in_polygon_and_polygon_intersection():
 def test_detection_fan_corners():
     fan = geo.detection_fan(100.0, 50.0, np.pi / 2, 50.0)
     np.testing.assert_allclose(fan, [[105.0, 50.0], [120.0, 100.0], [80.0, 100.0], [95.0, 50.0]], atol=1e-9)
+
+
+def test_many_with_headings_equals_with_headings_per_line():
+    from dipp_til.data.frames.geometry import many_with_headings, with_headings
+
+    rng = np.random.default_rng(0)
+    lines = [rng.normal(size=(n, 2)) for n in (5, 0, 1, 2, 7, 1, 0, 3)]
+    for got, xy in zip(many_with_headings(lines), lines, strict=True):
+        np.testing.assert_array_equal(got, with_headings(xy))
+    assert [len(x) for x in many_with_headings([np.zeros((0, 2))])] == [0]
