@@ -41,7 +41,9 @@ def bench_file(path: Path, ego: str, repeats: int = 1) -> dict[str, Any]:
     for _ in range(repeats):
         parse_s = extract_s = save_s = 0.0
         frames, skipped, sizes, raw_sizes, first, later = 0, {}, [], [], [], []
+        cpu_s = 0.0  # process CPU time of parse + extraction + compression (steadier on a loaded machine)
         for _, data in read_records(path):
+            c0 = time.process_time()
             t0 = time.perf_counter()
             scenario = parse_scenario(data)
             t1 = time.perf_counter()
@@ -63,13 +65,16 @@ def bench_file(path: Path, ego: str, repeats: int = 1) -> dict[str, Any]:
                 if len(KEPT) < 8:
                     KEPT.append(fr.arrays)
                 save_s += time.perf_counter() - t2
-                raw_sizes.append(_npz_bytes(fr.arrays, compressed=False))
                 frames += 1
+            cpu_s += time.process_time() - c0
+            kept = [fr.arrays for fr in results if fr.arrays is not None]
+            raw_sizes.extend(_npz_bytes(arrays, compressed=False) for arrays in kept)
         total = parse_s + extract_s + save_s
         run = {
             "file": path.name, "ego": ego, "frames": frames, "skipped": skipped,
             "parse_s": parse_s, "extract_s": extract_s, "compress_s": save_s, "total_s": total,
             "frames_per_s_per_worker": frames / total if total > 0 and frames else None,
+            "cpu_s": cpu_s, "frames_per_s_per_worker_cpu": frames / cpu_s if cpu_s > 0 and frames else None,
             # per-scenario set-up (map, route) shows in the first frame; later frames are incremental
             "first_frame_s": float(np.mean(first)) if first else None,
             "later_frame_s": float(np.mean(later)) if later else None,
@@ -159,6 +164,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             out[source] = {"skipped": "no input"}
             continue
         frames, total = sum(e["frames"] for e in sel), sum(e["total_s"] for e in sel)
+        cpu = sum(e["cpu_s"] for e in sel)
         comp = sum(e["bytes_per_frame_compressed"] * e["frames"] for e in sel) / frames
         raw = sum(e["bytes_per_frame_uncompressed_npz"] * e["frames"] for e in sel) / frames
         first = float(np.mean([e["first_frame_s"] for e in sel]))
@@ -166,6 +172,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         overhead = sum(e["parse_s"] + e["compress_s"] for e in sel) / frames  # per frame
         out[source] = {
             "frames": frames, "seconds": total, "frames_per_s_per_worker": frames / total,
+            "cpu_seconds": cpu, "frames_per_s_per_worker_cpu": frames / cpu if cpu > 0 else None,
             # a 20-s WOMD training scenario has 13 frames: one set-up frame and 12 incremental ones
             "projected_frames_per_s_per_worker_13_frame_scenario": 13 / (first + 12 * later + 13 * overhead),
             "bytes_per_frame_compressed": comp, "bytes_per_frame_uncompressed_npz": raw,
