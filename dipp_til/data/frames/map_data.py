@@ -1,9 +1,10 @@
 """A scenario's map as numpy structures, built once per scenario (upstream_reference §2.2).
 
 `MapData.from_scenario` converts the protobuf map into: lanes by id (map order) with polyline points and
-headings, their static 17-column feature rows (everything except the per-step traffic-light columns),
-a flat concatenation of every lane point for vectorised searches, road lines/edges, crosswalks
-(polygons and their densified 100-point polylines), stop-sign lanes and per-step signal states.
+headings, their static 17-column feature rows (all but the per-step traffic-light columns; built on
+first use, like road-line polylines), a flat concatenation of every lane point for vectorised searches
+(with a k-d tree), road lines/edges, crosswalks (polygons and their densified 100-point polylines),
+stop-sign lanes and per-step signal states.
 
 Robustness (not in upstream, which raises): lane graph links, neighbours and boundaries that name a
 missing feature are ignored; map features with no oneof set are skipped.
@@ -142,7 +143,7 @@ class RoadLines(Mapping):
         return len(self._raw)
 
 
-def _fill_boundaries(feats: np.ndarray, boundaries, roads: dict, xy_col: int, type_col: int) -> None:
+def _fill_boundaries(feats: np.ndarray, boundaries, roads: Mapping, xy_col: int, type_col: int) -> None:
     """Write nearest boundary points and boundary types into lane feature rows (in place).
 
     A boundary segment [lane_start_index, lane_end_index] covers those point indices; boundaries are
