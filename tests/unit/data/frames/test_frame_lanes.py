@@ -145,3 +145,15 @@ def test_lane_search_on_short_lanes_exiting_into_each_other_is_bounded():
     assert found == [single[0]] and starts == {1: 0, 2: 0}  # all others overlap the first
     lanes, count = agent_lanes(np.array([0.2, 0.0, 0.0]), 1, m, {}, CFG)
     assert count == 1 and lanes[0, :4, 0].tolist() == [0.0, 0.5, 0.5, 1.0]  # lane 1, lane 2, …
+
+
+def test_frames_finish_with_a_cyclic_lane_pair_next_to_a_neighbour():
+    """Whole extraction (`scenario_frames`) with the hostile pair under the neighbour at t = 20."""
+    from dipp_til.data.frames import scenario_frames
+
+    sc = straight_scenario()  # the neighbour drives along y = 4 from x = 30 at 5 m/s: x = 40 at t = 20
+    add_lane(sc, 50, line(40.0, 40.5, 4.2), exits=[51, 51])
+    add_lane(sc, 51, line(40.5, 41.0, 4.2), exits=[50, 50])
+    frame = next(f for f in scenario_frames(sc, CFG, "sdc") if f.t == 20)
+    assert frame.skip_reason is None
+    assert (frame.arrays["map_lanes"][1, :, 0, 0] != 0).sum() >= 2  # lane 2's and the loop's sequences
