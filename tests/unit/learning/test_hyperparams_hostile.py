@@ -44,7 +44,7 @@ def _script(name: str):
         (PlannerConfig, "train_step_size", math.nan),
         (PlannerConfig, "test_step_size", 0.0),
         (DataConfig, "lane_search_radius", math.inf),
-        (ModelConfig, "cost_scale", (1.0, math.nan)),
+        (ModelConfig, "dropout", math.nan),
     ],
 )
 def test_configs_refuse(cls, field: str, value) -> None:
