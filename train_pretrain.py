@@ -53,8 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     from dipp_til.learning.pretrain import pretrain
 
     result = pretrain(config, resume=resume)
-    logging.getLogger("train_pretrain").info("done: %s (last checkpoint %s)", result["run_dir"],
-                                             result["last_checkpoint"])
+    if result["is_main"]:  # under torchrun only rank 0 reports
+        logging.getLogger("train_pretrain").info(
+            "done: %s (last checkpoint %s)", result["run_dir"], result["last_checkpoint"]
+        )
     return 0
 
 

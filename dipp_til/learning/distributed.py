@@ -68,12 +68,14 @@ def teardown_distributed() -> None:
 
 
 def wrap_model(model: torch.nn.Module, info: DistInfo) -> torch.nn.Module:
-    """DDP-wrap `model` under a process group (unused parameters allowed: the cost-weight head
-    gets no gradient in the stage without planner); the model itself otherwise."""
+    """DDP-wrap `model` under a process group; the model itself otherwise.
+
+    Every parameter reaches the loss (the stage without planner adds `0 · cost_weights`), so DDP runs
+    without the unused-parameter search (which costs an extra graph traversal and warns on every step)."""
     if not info.distributed:
         return model
     ids = [info.device.index] if info.device.type == "cuda" else None
-    return DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
+    return DistributedDataParallel(model, device_ids=ids, find_unused_parameters=False)
 
 
 def make_sampler(dataset: Dataset, info: DistInfo, seed: int, shuffle: bool) -> DistributedSampler:

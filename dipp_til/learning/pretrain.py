@@ -163,7 +163,7 @@ class Pretrainer:
             out.mkdir(parents=True, exist_ok=True)
             torch.save(self.net.state_dict(), out / f"rank{self.info.rank}.pt")
         return {"run_dir": self.run_dir, "last_checkpoint": self.last_checkpoint, "history": self.history,
-                "skipped_steps": self.step.skipped}
+                "skipped_steps": self.step.skipped, "is_main": self.info.is_main}
 
     def _write_outputs(self, epoch: int, row: dict[str, float]) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)

@@ -30,6 +30,9 @@ def test_torchrun_two_ranks_gloo_identical_weights(tiny_frames, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    output = proc.stdout + proc.stderr
+    assert "find_unused_parameters" not in output  # DDP built without the unused-parameter search
+    assert output.count("done: ") == 1  # only rank 0 reports
 
     rank0 = torch.load(dump / "rank0.pt", weights_only=True)
     rank1 = torch.load(dump / "rank1.pt", weights_only=True)
