@@ -182,7 +182,8 @@ class Pretrainer:
         return {"run_dir": self.run_dir, "last_checkpoint": self.last_checkpoint, "history": self.history,
                 "skipped_steps": self.step.skipped,
                 "skipped_frames": {"train": dict(self.train_loader.skipped),
-                                   "valid": dict(self.valid_loader.skipped)}}
+                                   "valid": dict(self.valid_loader.skipped)},
+                "is_main": self.info.is_main}
 
     def _write_outputs(self, epoch: int, row: dict[str, float]) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
