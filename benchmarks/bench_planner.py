@@ -1,15 +1,22 @@
-"""Planner benchmark (SPEC §12): reference (all AutoDiffCostFunction) vs analytic-Jacobian planner.
+"""Planner benchmark (SPEC §12, issues 7 and 16): planner variants against the all-AutoDiff reference.
 
-Measures, in one run and on the same inputs: train-mode forward+backward (B = 32, 2 GN iterations)
-and test-mode solve (B = 32, 50 iterations, no grad), the fast/reference ratios (goal ≤ 0.4), and
-the maximum difference between the two planners' solutions.
+Variants (`PlannerConfig.jacobians`), all measured in one run on the same inputs, interleaved:
+- "autodiff": the reference, one `th.AutoDiffCostFunction` per term;
+- "analytic": the issue-7 path ("before"), one hand-written cost function per term;
+- "fused": the issue-16 path ("after", the default), one cost function built from the term list with
+  the normal equations assembled from shared rollout rows and batched weights.
+
+For each batch size (1, 32, 128) and mode: train = forward + backward (2 GN iterations, unrolled),
+test = solve (50 iterations, no grad). Reports min wall / CPU seconds over interleaved repeats, each
+variant's ratio to the reference (goals: train ≤ 0.15, test ≤ 0.08) and the maximum absolute
+difference of its solution from the reference's.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 
@@ -19,15 +26,16 @@ from dipp_til.planning.scenes import random_scene
 
 log = logging.getLogger(__name__)
 DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0)
+REFERENCE = "autodiff"
+VARIANTS = ("autodiff", "analytic", "fused")
+GOALS = {"train": 0.15, "test": 0.08}
 
 
-def _timed_pair(
-    fns: dict[str, Callable[[], torch.Tensor]], repeats: int, warmup: bool = True
-) -> tuple[dict, dict, dict]:
-    """Interleaved timing of several callables (one warm-up each if asked, then `repeats` alternating rounds).
+def _timed(fns: dict[str, Callable[[], torch.Tensor]], repeats: int, warmup: bool = True):
+    """Interleaved timing (one warm-up each if asked, then `repeats` alternating rounds).
 
     Returns (min wall s, min CPU s of this process, last result) per name; minima are the robust
-    statistic on a shared machine, interleaving keeps both planners under the same load.
+    statistic on a shared machine, interleaving keeps the variants under the same load.
     """
     results = {name: fn() for name, fn in fns.items()} if warmup else {}
     wall: dict[str, list[float]] = {name: [] for name in fns}
@@ -41,7 +49,9 @@ def _timed_pair(
     return {n: min(v) for n, v in wall.items()}, {n: min(v) for n, v in cpu.items()}, results
 
 
-def _train_step(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights: torch.Tensor):
+def train_step(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights: torch.Tensor):
+    """One training-style call: forward through the planner, a loss on the plan, backward."""
+
     def step():
         init = scene["controls"].clone().requires_grad_(True)
         w = weights.clone().requires_grad_(True)
@@ -52,7 +62,7 @@ def _train_step(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights:
     return step
 
 
-def _test_solve(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights: torch.Tensor):
+def solve_call(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights: torch.Tensor):
     def solve():
         with torch.no_grad():
             return planner(
@@ -62,39 +72,87 @@ def _test_solve(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights:
     return solve
 
 
-def run(quick: bool = False, batch: int = 32, seed: int = 0) -> dict:
-    """Time both planners on the same inputs; seconds per call, fast/reference ratios, solution gaps."""
+def bench_scene(batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
     scene = {k: v.float() for k, v in random_scene(batch, seed).items()}
     scene["controls"] = scene["controls"] * 0.5
+    return scene
+
+
+def _case(mode: str, batch: int, variants: Sequence[str], repeats: int, warmup: bool, seed: int) -> dict:
+    scene = bench_scene(batch, seed)
     weights = torch.tensor([DEFAULT_WEIGHTS])
-    repeats = 1 if quick else 3
-    results: dict = {
+    make = train_step if mode == "train" else solve_call
+    fns = {
+        v: make(MotionPlanner(config=PlannerConfig(jacobians=v), mode=mode), scene, weights) for v in variants
+    }
+    wall, cpu, solutions = _timed(fns, repeats, warmup)
+    case: dict = {"mode": mode, "batch": batch}
+    for v in variants:
+        case[f"{v}_s"], case[f"{v}_cpu_s"] = wall[v], cpu[v]
+        if v != REFERENCE and REFERENCE in variants:
+            case[f"{v}_ratio"] = wall[v] / wall[REFERENCE]
+            case[f"{v}_cpu_ratio"] = cpu[v] / cpu[REFERENCE]
+            case[f"{v}_max_abs_diff"] = (solutions[v] - solutions[REFERENCE]).abs().max().item()
+        log.info("planner %s B=%d %s: %.4f s wall, %.4f s cpu", mode, batch, v, wall[v], cpu[v])
+    return case
+
+
+def table(cases: Sequence[dict], variants: Sequence[str]) -> str:
+    """Markdown before/after table: seconds per call and wall ratio to the reference."""
+    head = "| mode | B | " + " | ".join(variants) + " | goal |"
+    lines = [head, "|" + "---|" * (len(variants) + 3)]
+    for c in cases:
+        cells = []
+        for v in variants:
+            ratio = c.get(f"{v}_ratio")
+            cells.append(f"{c[f'{v}_s']:.4f} s" + ("" if ratio is None else f" ({ratio:.3f}×)"))
+        lines.append(f"| {c['mode']} | {c['batch']} | " + " | ".join(cells) + f" | ≤ {GOALS[c['mode']]}× |")
+    return "\n".join(lines)
+
+
+def run(
+    quick: bool = False,
+    batches: Sequence[int] = (1, 32, 128),
+    variants: Sequence[str] = VARIANTS,
+    repeats: int | None = None,
+    seed: int = 0,
+    threads: int | None = 2,
+) -> dict:
+    """Time the variants per batch size and mode; seconds per call, ratios to the reference, gaps."""
+    old_threads = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(threads)
+    repeats = repeats or (1 if quick else 3)
+    try:
+        cases = [
+            _case(mode, b, variants, repeats, not quick, seed) for b in batches for mode in ("train", "test")
+        ]
+    finally:
+        torch.set_num_threads(old_threads)
+    fused = [c for c in cases if "fused_ratio" in c]
+    return {
         "quick": quick,
-        "batch": batch,
-        "threads": torch.get_num_threads(),
+        "threads": threads or old_threads,
         "repeats": repeats,
         "statistic": "min over interleaved repeats",
+        "goals": GOALS,
+        "cases": cases,
+        "table": table(cases, variants),
+        "goal_met": bool(fused) and all(c["fused_ratio"] <= GOALS[c["mode"]] for c in fused),
     }
-    for mode, make, key in (("train", _train_step, "train_fwd_bwd"), ("test", _test_solve, "test_solve")):
-        fns = {
-            jac: make(MotionPlanner(config=PlannerConfig(jacobians=jac), mode=mode), scene, weights)
-            for jac in ("autodiff", "analytic")
-        }
-        wall, cpu, solutions = _timed_pair(fns, repeats, warmup=not quick)
-        for jac in fns:
-            results[f"{key}_{jac}_s"] = wall[jac]
-            results[f"{key}_{jac}_cpu_s"] = cpu[jac]
-            log.info("planner %s %s: %.3f s wall, %.3f s cpu", mode, jac, wall[jac], cpu[jac])
-        results[f"{mode}_ratio"] = wall["analytic"] / wall["autodiff"]
-        results[f"{mode}_cpu_ratio"] = cpu["analytic"] / cpu["autodiff"]
-        results[f"{mode}_max_abs_diff"] = (solutions["analytic"] - solutions["autodiff"]).abs().max().item()
-    results["goal_ratio"] = 0.4
-    results["goal_met"] = results["train_ratio"] <= 0.4 and results["test_ratio"] <= 0.4
-    return results
 
 
 if __name__ == "__main__":
+    import argparse
     import json
 
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--batches", type=int, nargs="*", default=[1, 32, 128])
+    parser.add_argument("--variants", nargs="*", default=list(VARIANTS))
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
     logging.basicConfig(level=logging.INFO)
-    print(json.dumps(run(), indent=2))
+    result = run(batches=args.batches, variants=args.variants, repeats=args.repeats, threads=args.threads)
+    print(json.dumps({k: v for k, v in result.items() if k != "table"}, indent=2))
+    print(result["table"])

@@ -170,7 +170,9 @@ class PlannerConfig(ConfigBase):
     test_solver: str = "cholesky"
     abs_err_tolerance: float = 1e-2
     autograd_mode: str = "vmap"
-    jacobians: str = "analytic"  # "analytic" (fast cost functions) | "autodiff" (reference)
+    # "fused" (one cost function from the term list, fused normal equations; issue 16) | "analytic"
+    # (one hand-written cost function per term; issue 7) | "autodiff" (all AutoDiff, the reference)
+    jacobians: str = "fused"
     cost_terms: tuple[str, ...] = DEFAULT_COST_TERMS  # registered term names, in weight order
     cost_module: str = ""  # module(s) imported before the terms are built (they register user terms)
 
@@ -182,8 +184,8 @@ class PlannerConfig(ConfigBase):
             _positive(name, getattr(self, name))
         if self.train_solver not in ("lu", "cholesky") or self.test_solver not in ("lu", "cholesky"):
             raise ValueError("solvers must be 'lu' or 'cholesky'")
-        if self.jacobians not in ("analytic", "autodiff"):
-            raise ValueError("jacobians must be 'analytic' or 'autodiff'")
+        if self.jacobians not in ("fused", "analytic", "autodiff"):
+            raise ValueError("jacobians must be 'fused', 'analytic' or 'autodiff'")
         _positive("train_iterations", self.train_iterations)
         _positive("test_iterations", self.test_iterations)
 

@@ -18,6 +18,25 @@ from dipp_til.planning.jacobians import RolloutLinearization
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 
 
+class PreparedCache:
+    """A term's `prepare(aux)` constants, recomputed only when an aux tensor changes (identity, version)."""
+
+    def __init__(self) -> None:
+        self._key: list | None = None
+        self._value: dict[str, torch.Tensor] = {}
+
+    def get(self, term: RolloutTerm, aux: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        key = [(t, t._version) for t in aux.values()]
+        if self._key is None or any(a is not b or va != vb for (a, va), (b, vb) in zip(self._key, key)):
+            with torch.no_grad():
+                self._value = term.prepare(aux)
+            self._key = key
+        return self._value
+
+    def clear(self) -> None:
+        self._key, self._value = None, {}
+
+
 class LinearControlCost(th.CostFunction):
     """r = u·Aᵀ for controls u (B, 2T) and the term's constant Jacobian A (E, 2T)."""
 
@@ -70,23 +89,15 @@ class RolloutCost(th.CostFunction):
             setattr(self, f"aux_{i}", var)
         self.register_aux_vars([f"aux_{i}" for i in range(len(aux_vars))])
         self.linearization = linearization
-        self._prepared_key: list | None = None
-        self._prepared: dict[str, torch.Tensor] = {}
+        self._prepared = PreparedCache()
 
     def _aux(self) -> dict[str, torch.Tensor]:
         """Aux tensors by name plus the term's prepared constants (recomputed when an aux tensor changes)."""
         aux = {n: getattr(self, f"aux_{i}").tensor for i, n in enumerate(self._aux_names)}
-        key = [(t, t._version) for t in aux.values()]
-        if self._prepared_key is None or any(
-            a is not b or va != vb for (a, va), (b, vb) in zip(self._prepared_key, key)
-        ):
-            with torch.no_grad():
-                self._prepared = self.term.prepare(aux)
-            self._prepared_key = key
-        return {**aux, **self._prepared}
+        return {**aux, **self._prepared.get(self.term, aux)}
 
     def clear_cache(self) -> None:
-        self._prepared_key, self._prepared = None, {}
+        self._prepared.clear()
 
     def _with_nearest(self, traj: torch.Tensor, aux: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Add the shared nearest-row search of this rollout when the term declares its steps."""

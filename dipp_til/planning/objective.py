@@ -49,16 +49,18 @@ def check_terms(terms: Sequence[CostTerm]) -> None:
 @dataclass
 class BuiltObjective:
     objective: th.Objective
-    linearization: RolloutLinearization
+    linearization: RolloutLinearization | None  # the per-term fast path's shared cache (else None)
     input_names: tuple[str, ...]  # every name the objective must receive
     analytic: tuple[bool, ...]  # per term: built with an exact hand-written Jacobian
 
     def clear_caches(self) -> None:
         """Drop per-solve caches (rollout Jacobian, prepared constants) so no tensors outlive a solve."""
-        self.linearization.clear()
+        if self.linearization is not None:
+            self.linearization.clear()
         for cost in self.objective.cost_functions.values():
-            if isinstance(cost, RolloutCost):
-                cost.clear_cache()
+            clear = getattr(cost, "clear_cache", None)
+            if clear is not None:
+                clear()
 
 
 def _autodiff_cost(term, controls, aux_vars, weight, mode) -> th.AutoDiffCostFunction:

@@ -16,6 +16,8 @@ from torch import nn
 
 from dipp_til.config import PlannerConfig
 from dipp_til.planning.costs import CostTerm, import_cost_module, make_terms, objective_dim, style_mask
+from dipp_til.planning.fused import build_fused_objective
+from dipp_til.planning.fused_solver import linear_solver_class
 from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.objective import (
     AUX_SHAPES,
@@ -31,7 +33,6 @@ from dipp_til.planning.objective import (
 from dipp_til.types import FUTURE_LEN, PlannerOutput
 
 log = logging.getLogger(__name__)
-_SOLVERS = {"lu": th.LUDenseSolver, "cholesky": th.CholeskyDenseSolver}
 
 
 def term_signature(terms: Sequence[CostTerm]) -> list[str]:
@@ -98,12 +99,15 @@ class MotionPlanner(nn.Module):
         key = (dtype, device)
         if key not in self._built:
             cfg = self.config
-            built = build_objective(self.terms, cfg.jacobians, cfg.autograd_mode, dtype, device)
+            if cfg.jacobians == "fused":
+                built = build_fused_objective(self.terms, dtype, device)
+            else:
+                built = build_objective(self.terms, cfg.jacobians, cfg.autograd_mode, dtype, device)
             train = self.mode == "train"
             kwargs = {} if train else {"abs_err_tolerance": cfg.abs_err_tolerance}
             optimizer = th.GaussNewton(
                 built.objective,
-                _SOLVERS[cfg.train_solver if train else cfg.test_solver],
+                linear_solver_class(cfg.jacobians, cfg.train_solver if train else cfg.test_solver),
                 vectorize=False,
                 max_iterations=cfg.train_iterations if train else cfg.test_iterations,
                 step_size=cfg.train_step_size if train else cfg.test_step_size,

@@ -32,9 +32,29 @@ def pairwise_sq_dist(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tens
     return dx * dx + dy * dy  # per coordinate: no (..., T, R, 2) intermediate
 
 
+_SEARCH_BLOCK = 1 << 20  # elements of one (..., t, R) distance block in `nearest_index`
+
+
 def nearest_index(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
-    """Index (..., T) of the nearest ref-line row for each point (..., T, 2)."""
-    return pairwise_sq_dist(points, ref_line).argmin(dim=-1)
+    """Index (..., T) of the nearest ref-line row for each point (..., T, 2).
+
+    The same squared distances as `pairwise_sq_dist` (an index carries no gradient), computed in place
+    and in blocks of points so the (..., t, R) temporaries stay small: large temporaries cost far more
+    than their arithmetic on a CPU."""
+    with torch.no_grad():
+        lead = torch.broadcast_shapes(points.shape[:-2], ref_line.shape[:-2])
+        rows = ref_line.shape[-2]
+        per_point = rows * max(1, int(torch.Size(lead).numel()))
+        step = max(1, _SEARCH_BLOCK // per_point)
+        ref_x, ref_y = ref_line[..., None, :, RefCol.X], ref_line[..., None, :, RefCol.Y]
+        blocks = []
+        for start in range(0, points.shape[-2], step):
+            chunk = points[..., start : start + step, :]
+            dx = chunk[..., :, None, 0] - ref_x
+            dy = chunk[..., :, None, 1] - ref_y
+            dist = dx.mul_(dx).add_(dy.mul_(dy))
+            blocks.append(dist.argmin(dim=-1))
+        return blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=-1)
 
 
 def nearest_distance(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,327 @@
+"""One Theseus cost function built from the whole term list (the fused planner path, issue 16).
+
+The user-facing API stays one `CostTerm` per term (add, remove or replace terms in the list); this
+module assembles them into a single `FusedTermsCost` whose error is the concatenation of the terms'
+residuals in term order, weighted row-wise by `TermWeights` (one scale variable per term, the same
+`{term}_weight` names as the per-term objective). Per evaluation point it computes the rollout, the
+terms' prepared constants and one nearest-row search (the union of the terms' `nearest_steps`) once
+for all terms. `normal_equations()` gives JᵀJ and Jᵀb without building J: constant Gram matrices for
+the linear control terms (Σ_k w_k² A_kᵀA_k), and for the rollout terms rows from the shared
+`RolloutRows` factors; terms without an analytic Jacobian get rows from `torch.func.jacrev` of their
+residual. `fused_solver.py` feeds these to Theseus' dense solvers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import theseus as th
+import torch
+
+from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlTerm, RolloutTerm
+from dipp_til.planning.fast_costs import PreparedCache
+from dipp_til.planning.kinematics import bicycle_rollout
+from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
+from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
+from dipp_til.planning.reference import nearest_index
+from dipp_til.planning.rollout_rows import RolloutRows
+from dipp_til.types import FUTURE_LEN
+
+
+class TermWeights(th.CostWeight):
+    """Row-wise weights of a fused error: rows of term k are scaled by that term's weight variable.
+
+    weights: K variables, each (1|B, 1); dims: the terms' error dims, in the same order."""
+
+    def __init__(self, weights: Sequence[th.Variable], dims: Sequence[int], name: str | None = None):
+        super().__init__(name=name)
+        self._names = [f"w_{k}" for k in range(len(weights))]
+        for n, w in zip(self._names, weights):
+            setattr(self, n, w)
+        self.register_aux_vars(self._names)
+        self.dims = tuple(int(d) for d in dims)
+        self._row_term = torch.repeat_interleave(torch.arange(len(self.dims)), torch.tensor(self.dims))
+
+    def stacked(self) -> torch.Tensor:
+        """(1|B, K) weights in term order."""
+        ws = [getattr(self, n).tensor for n in self._names]
+        batch = max(w.shape[0] for w in ws)
+        return torch.cat([w if w.shape[0] == batch else w.expand(batch, -1) for w in ws], dim=1)
+
+    def rows(self, stacked: torch.Tensor | None = None, index: torch.Tensor | None = None) -> torch.Tensor:
+        """(1|B, D) weight of each error row (or of the rows `index` selects)."""
+        w = self.stacked() if stacked is None else stacked
+        idx = self._row_term if index is None else index
+        return w[:, idx.to(w.device)]
+
+    def is_zero(self) -> torch.Tensor:
+        return (self.stacked() == 0).all(dim=1)
+
+    def weight_error(self, error: torch.Tensor) -> torch.Tensor:
+        return error * self.rows()
+
+    def weight_jacobians_and_error(
+        self, jacobians: list[torch.Tensor], error: torch.Tensor
+    ) -> tuple[list[torch.Tensor], torch.Tensor]:
+        w = self.rows()
+        return [j * w[..., None] for j in jacobians], error * w
+
+    def _copy_impl(self, new_name: str | None = None) -> TermWeights:
+        return TermWeights([getattr(self, n).copy() for n in self._names], self.dims, name=new_name)
+
+
+@dataclass
+class _Point:
+    """Everything evaluated at one control tensor (B, 2T): residuals and the rows' ingredients."""
+
+    controls: torch.Tensor
+    grad: bool  # evaluated with autograd recording (the rows are built in the same mode)
+    ego: torch.Tensor | None
+    residual: torch.Tensor  # (B, D) in term order
+    nonlinear_residual: torch.Tensor | None  # (B, E_nl) residuals of the row terms, in row order
+    steps: torch.Tensor | None = None  # (E_r,) rollout step of each analytic rollout row
+    grads: torch.Tensor | None = None  # (B, E_r, 5) d residual / d [x, y, θ, v, s] at that step
+    autodiff_aux: list[dict[str, torch.Tensor]] = field(default_factory=list)
+    rows: torch.Tensor | None = None  # (B, E_nl, 2T), computed on demand
+
+
+class FusedTermsCost(th.CostFunction):
+    """All terms as one cost function: error (B, Σ error_dim) in term order, optim var = controls."""
+
+    def __init__(
+        self,
+        terms: Sequence[CostTerm],
+        controls: th.Vector,
+        aux_vars: Mapping[str, th.Variable],
+        weight: TermWeights,
+        name: str = "terms",
+    ):
+        super().__init__(weight, name=name)
+        self.terms = list(terms)
+        self.controls = controls
+        self.register_optim_vars(["controls"])
+        self._aux_names = list(aux_vars)
+        for i, var in enumerate(aux_vars.values()):
+            setattr(self, f"aux_{i}", var)
+        self.register_aux_vars([f"aux_{i}" for i in range(len(aux_vars))])
+        kinds = [_kind(t) for t in self.terms]
+        self.analytic = tuple(k != "autodiff" for k in kinds)
+        self._linear = [k for k, kind in enumerate(kinds) if kind == "linear"]
+        self._rollout = [k for k, kind in enumerate(kinds) if kind == "rollout"]
+        self._autodiff = [k for k, kind in enumerate(kinds) if kind == "autodiff"]
+        horizon = controls.dof() // 2
+        dtype, device = controls.dtype, controls.device
+        mats = [self.terms[k].matrix(horizon, dtype, device) for k in self._linear]  # type: ignore[attr-defined]
+        self._lin_matrix = torch.cat(mats) if mats else None
+        self._gram = torch.stack([m.T @ m for m in mats]) if mats else None
+        nonlinear = self._rollout + self._autodiff
+        self._nl_row_term = (
+            torch.cat([torch.full((self.terms[k].error_dim,), k, dtype=torch.long) for k in nonlinear])
+            if nonlinear
+            else None
+        )
+        self._prepared = {k: PreparedCache() for k in self._rollout}
+        self._setup_nearest()
+        self._point: _Point | None = None
+        self._key: tuple | None = None
+        self.evaluations = 0  # points evaluated (rollout, residuals, search) since construction
+
+    def _setup_nearest(self) -> None:
+        """One search for the union of the rollout terms' `nearest_steps`; each term reads its columns."""
+        wanted = {
+            k: tuple(self.terms[k].nearest_steps)  # type: ignore[attr-defined]
+            for k in self._rollout
+            if self.terms[k].nearest_steps is not None and REF_LINE in self.terms[k].aux_names  # type: ignore[attr-defined]
+        }
+        union = sorted({s for steps in wanted.values() for s in steps})
+        pos = {s: i for i, s in enumerate(union)}
+        self._union_steps = torch.tensor(union, dtype=torch.long)
+        self._nearest_cols = {k: torch.tensor([pos[s] for s in steps]) for k, steps in wanted.items()}
+
+    def dim(self) -> int:
+        return sum(t.error_dim for t in self.terms)
+
+    def _aux(self) -> dict[str, torch.Tensor]:
+        return {n: getattr(self, f"aux_{i}").tensor for i, n in enumerate(self._aux_names)}
+
+    def _evaluate(self) -> _Point:
+        """The point for the current tensors; reused while controls, aux and the grad mode are unchanged.
+
+        Controls that require grad are evaluated with grad even inside `no_grad` (Theseus' initial error):
+        the unrolled iterations linearise at the same point next, and reuse this evaluation."""
+        u = self.controls.tensor
+        aux = self._aux()
+        grad = torch.is_grad_enabled() or u.requires_grad
+        key = (u, u._version, grad, *((t, t._version) for t in aux.values()))
+        if (
+            self._key is not None
+            and len(key) == len(self._key)
+            and all(
+                (a is b) if isinstance(a, torch.Tensor) else a == b
+                for a, b in zip(_flat(key), _flat(self._key))
+            )
+        ):
+            return self._point  # type: ignore[return-value]
+        with torch.set_grad_enabled(grad):
+            self._point, self._key = self._compute(u, aux), key
+        self.evaluations += 1
+        return self._point
+
+    def _compute(self, u: torch.Tensor, aux: dict[str, torch.Tensor]) -> _Point:
+        parts: list[torch.Tensor | None] = [None] * len(self.terms)
+        batch = u.shape[0]
+        if self._lin_matrix is not None:
+            lin = u @ self._lin_matrix.T
+            for k, r in zip(self._linear, lin.split([self.terms[k].error_dim for k in self._linear], 1)):
+                parts[k] = r
+        controls = u.view(batch, -1, 2)
+        ego = aux[CURRENT_STATE][..., 0, :] if CURRENT_STATE in aux else None
+        steps, grads = [], []
+        if self._rollout:
+            traj = bicycle_rollout(controls, ego)
+            index = None
+            if self._union_steps.numel():
+                points = traj[:, self._union_steps.to(u.device), :2].detach()
+                index = nearest_index(points, aux[REF_LINE].detach())
+            for k in self._rollout:
+                term = self.terms[k]
+                term_aux = {n: aux[n] for n in term.aux_names}
+                term_aux = {**term_aux, **self._prepared[k].get(term, term_aux)}  # type: ignore[arg-type]
+                if k in self._nearest_cols:
+                    term_aux[NEAREST_INDEX] = index[:, self._nearest_cols[k].to(u.device)]  # type: ignore[index]
+                r, s, g = term.traj_residual_grad(traj, term_aux)  # type: ignore[attr-defined]
+                parts[k] = r
+                steps.append(s)
+                grads.append(g)
+        autodiff_aux = []
+        for k in self._autodiff:
+            term_aux = {n: aux[n] for n in self.terms[k].aux_names}
+            parts[k] = self.terms[k].residual(controls, term_aux)
+            autodiff_aux.append(term_aux)
+        nonlinear = [parts[k] for k in self._rollout + self._autodiff]
+        return _Point(
+            controls=u,
+            grad=torch.is_grad_enabled(),
+            ego=ego,
+            residual=torch.cat(parts, dim=1),  # type: ignore[arg-type]
+            nonlinear_residual=torch.cat(nonlinear, dim=1) if nonlinear else None,  # type: ignore[arg-type]
+            steps=torch.cat(steps) if steps else None,
+            grads=torch.cat(grads, dim=1) if grads else None,
+            autodiff_aux=autodiff_aux,
+        )
+
+    def _rows(self, point: _Point) -> torch.Tensor:
+        """Jacobian rows (B, E_nl, 2T) of the rollout and autodiff terms, in row order."""
+        if point.rows is None:
+            with torch.set_grad_enabled(point.grad):
+                point.rows = self._compute_rows(point)
+        return point.rows
+
+    def _compute_rows(self, point: _Point) -> torch.Tensor:
+        u = point.controls
+        blocks = []
+        if point.steps is not None:
+            blocks.append(RolloutRows(u.view(u.shape[0], -1, 2), point.ego).rows(point.steps, point.grads))
+        for k, term_aux in zip(self._autodiff, point.autodiff_aux):
+            blocks.append(_autodiff_rows(self.terms[k], u, term_aux))
+        return blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)
+
+    def error(self) -> torch.Tensor:
+        return self._evaluate().residual
+
+    def jacobians(self) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """The full Jacobian (B, D, 2T) in term order (generic use; the planner uses `normal_equations`)."""
+        point = self._evaluate()
+        batch, n = point.controls.shape
+        blocks: list[torch.Tensor | None] = [None] * len(self.terms)
+        if self._lin_matrix is not None:
+            mats = self._lin_matrix.split([self.terms[k].error_dim for k in self._linear])
+            for k, m in zip(self._linear, mats):
+                blocks[k] = m.expand(batch, *m.shape)
+        nonlinear = self._rollout + self._autodiff
+        if nonlinear:
+            rows = self._rows(point).split([self.terms[k].error_dim for k in nonlinear], 1)
+            for k, r in zip(nonlinear, rows):
+                blocks[k] = r
+        return [torch.cat(blocks, dim=1)], point.residual  # type: ignore[arg-type]
+
+    def normal_equations(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(AᵀA (B, 2T, 2T), Aᵀb (B, 2T, 1)) of the weighted linearisation, b = −weighted error."""
+        point = self._evaluate()
+        u = point.controls
+        weights = self.weight.stacked()  # type: ignore[attr-defined]
+        ata = atb = None
+        if self._gram is not None:
+            w2 = weights[:, self._linear].square()
+            ata = (w2 @ self._gram.flatten(1)).view(-1, *self._gram.shape[1:])
+            atb = -(ata @ u[..., None])
+        if self._nl_row_term is not None:
+            w = self.weight.rows(weights, self._nl_row_term)  # type: ignore[attr-defined]
+            rows_w = self._rows(point) * w[..., None]
+            rows_t = rows_w.transpose(1, 2)
+            gram = rows_t @ rows_w
+            ata = gram if ata is None else ata + gram
+            rhs = -(rows_t @ (w * point.nonlinear_residual)[..., None])
+            atb = rhs if atb is None else atb + rhs
+        return ata.expand(u.shape[0], -1, -1), atb.expand(u.shape[0], -1, -1)  # type: ignore[union-attr]
+
+    def clear_cache(self) -> None:
+        self._point, self._key = None, None
+        for cache in self._prepared.values():
+            cache.clear()
+
+    def to(self, *args, **kwargs) -> None:
+        super().to(*args, **kwargs)
+        if self._lin_matrix is not None:
+            self._lin_matrix = self._lin_matrix.to(*args, **kwargs)
+            self._gram = self._gram.to(*args, **kwargs)  # type: ignore[union-attr]
+
+    def _copy_impl(self, new_name: str | None = None) -> FusedTermsCost:
+        aux = {n: getattr(self, f"aux_{i}").copy() for i, n in enumerate(self._aux_names)}
+        return FusedTermsCost(
+            self.terms, self.controls.copy(), aux, self.weight.copy(), name=new_name or self.name
+        )
+
+
+def _kind(term: CostTerm) -> str:
+    if isinstance(term, LinearControlTerm) and term.has_analytic_jacobian:
+        return "linear"
+    if isinstance(term, RolloutTerm) and term.has_analytic_jacobian:
+        return "rollout"
+    return "autodiff"
+
+
+def _flat(key: tuple) -> list:
+    out: list = []
+    for item in key:
+        out.extend(item if isinstance(item, tuple) else (item,))
+    return out
+
+
+def _autodiff_rows(term: CostTerm, u: torch.Tensor, aux: dict[str, torch.Tensor]) -> torch.Tensor:
+    """d residual / d controls (B, E, 2T) by `torch.func.jacrev` of the batch-summed residual.
+
+    Valid because residuals are per-sample (the term contract: vmap-safe, no mixing of batch rows)."""
+
+    def summed(flat: torch.Tensor) -> torch.Tensor:
+        return term.residual(flat.view(flat.shape[0], -1, 2), aux).sum(dim=0)
+
+    return torch.func.jacrev(summed)(u).permute(1, 0, 2)
+
+
+def build_fused_objective(
+    terms: Sequence[CostTerm], dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu"
+) -> BuiltObjective:
+    """An objective with one `FusedTermsCost` over `terms` (same variable and weight names as per-term)."""
+    check_terms(terms)
+    controls = th.Vector(dof=2 * FUTURE_LEN, name=CONTROLS, dtype=dtype)
+    used = [n for n in AUX_NAMES if any(n in t.aux_names for t in terms)]
+    aux = {n: th.Variable(torch.zeros(1, *AUX_SHAPES[n], dtype=dtype), name=n) for n in used}
+    weights = [th.Variable(torch.ones(1, 1, dtype=dtype), name=weight_name(t)) for t in terms]
+    cost = FusedTermsCost(terms, controls, aux, TermWeights(weights, [t.error_dim for t in terms]))
+    objective = th.Objective(dtype=dtype)
+    objective.add(cost)
+    objective.to(device=device, dtype=dtype)
+    names = (CONTROLS, *used, *(weight_name(t) for t in terms))
+    return BuiltObjective(objective, None, names, cost.analytic)

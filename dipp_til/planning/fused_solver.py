@@ -1,0 +1,71 @@
+"""Theseus dense solvers on the fused normal equations (issue 16).
+
+`FusedLinearization` is a `th.DenseLinearization` that, for an objective holding one `FusedTermsCost`,
+takes AᵀA and Aᵀb from `FusedTermsCost.normal_equations()` instead of assembling A and multiplying
+it out (any other objective falls back to the dense assembly). Theseus' dense solvers only accept
+`DenseLinearization` itself, so `FusedLUSolver` / `FusedCholeskySolver` are those solvers with the
+linearisation swapped in; the Gauss-Newton loop, step, convergence and backward modes are Theseus'.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import theseus as th
+import torch
+from theseus.optimizer import DenseLinearization
+
+from dipp_til.planning.fused import FusedTermsCost
+
+
+class FusedLinearization(DenseLinearization):
+    def __init__(self, objective: th.Objective, ordering=None, **kwargs):
+        super().__init__(objective, ordering, **kwargs)
+        costs = list(objective.cost_functions.values())
+        single = len(costs) == 1 and isinstance(costs[0], FusedTermsCost) and len(self.var_dims) == 1
+        self._fused: FusedTermsCost | None = costs[0] if single else None  # type: ignore[assignment]
+
+    def _linearize_hessian_impl(self, _detach_hessian: bool = False) -> None:
+        if self._fused is None:
+            super()._linearize_hessian_impl(_detach_hessian)
+            return
+        ata, atb = self._fused.normal_equations()
+        self.A = self.b = None  # type: ignore[assignment]  # built only if `Av` asks
+        self._AtA = ata.detach() if _detach_hessian else ata
+        self._Atb = atb
+
+    def Av(self, v: torch.Tensor) -> torch.Tensor:
+        if self.A is None:
+            self._linearize_jacobian_impl()
+        return super().Av(v)
+
+
+class _FusedSolverMixin:
+    def __init__(
+        self,
+        objective: th.Objective,
+        linearization_cls: Any = None,
+        linearization_kwargs: dict[str, Any] | None = None,
+        check_singular: bool = False,
+    ):
+        super().__init__(objective, DenseLinearization, linearization_kwargs, check_singular)  # type: ignore[call-arg]
+        self.linearization = FusedLinearization(objective, **(linearization_kwargs or {}))
+
+
+class FusedLUSolver(_FusedSolverMixin, th.LUDenseSolver):
+    """`th.LUDenseSolver` on a `FusedLinearization`."""
+
+
+class FusedCholeskySolver(_FusedSolverMixin, th.CholeskyDenseSolver):
+    """`th.CholeskyDenseSolver` on a `FusedLinearization`."""
+
+
+_DENSE = {"lu": th.LUDenseSolver, "cholesky": th.CholeskyDenseSolver}
+_FUSED = {"lu": FusedLUSolver, "cholesky": FusedCholeskySolver}
+
+
+def linear_solver_class(jacobians: str, solver: str) -> type:
+    """The Theseus linear solver for a planner path ("fused" or per-term) and a solver name."""
+    if solver not in _DENSE:
+        raise ValueError(f"solver must be one of {sorted(_DENSE)}, got {solver!r}")
+    return (_FUSED if jacobians == "fused" else _DENSE)[solver]

@@ -1,0 +1,155 @@
+"""Fused path (issue 16): one cost function from the term list equals the per-term reference."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from dipp_til.config import PlannerConfig
+from dipp_til.planning import MotionPlanner
+from dipp_til.planning.costs import SpeedTerm, default_terms
+from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
+from dipp_til.planning.jacobians import rollout_jacobian
+from dipp_til.planning.objective import CONTROLS, build_objective, weight_name
+from dipp_til.planning.reference import nearest_index, pairwise_sq_dist
+from dipp_til.planning.rollout_rows import RolloutRows
+from dipp_til.planning.scenes import random_scene
+
+F64 = torch.float64
+WEIGHTS = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0]], dtype=F64)
+
+
+def _inputs(scene: dict[str, torch.Tensor], weights: torch.Tensor, terms) -> dict[str, torch.Tensor]:
+    out = {
+        CONTROLS: scene["controls"].reshape(-1, 100),
+        "predictions": scene["predictions"],
+        "ref_line_info": scene["ref_line"],
+        "current_state": scene["current_state"],
+    }
+    out.update({weight_name(t): weights[:, k : k + 1] for k, t in enumerate(terms)})
+    return out
+
+
+class CautiousSpeed(SpeedTerm):
+    """A user term with only a residual (no analytic Jacobian): the fused path differentiates it."""
+
+    name = "cautious_speed"
+
+    def traj_residual(self, traj, aux):
+        return traj[..., 3] - 0.8 * aux["ref_line_info"][..., 4].amax(dim=-1, keepdim=True)
+
+
+def test_rollout_rows_equal_the_rollout_jacobian():
+    scene = random_scene(5, 2)
+    controls = scene["controls"] * 3.0  # clipped steering / acceleration
+    controls[0, :, 0] -= 3.0  # the speed reaches 0 and stays clamped
+    ego = scene["current_state"][:, 0]
+    steps = torch.arange(50).repeat_interleave(5)
+    grads = torch.eye(5, dtype=F64).repeat(50, 1).expand(5, -1, -1)
+    rows = RolloutRows(controls, ego).rows(steps, grads).view(5, 50, 5, 100)
+    full = rollout_jacobian(controls, ego).flatten(-2)
+    torch.testing.assert_close(rows, full, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_fused_error_jacobian_and_normal_equations_equal_autodiff(seed):
+    scene = random_scene(4, seed)
+    terms = default_terms()
+    weights = WEIGHTS * torch.rand(4, 9, dtype=F64, generator=torch.Generator().manual_seed(seed)) + 0.1
+    fused = build_fused_objective(terms, dtype=F64)
+    ref = build_objective(terms, "autodiff", dtype=F64)
+    assert all(fused.analytic) and len(fused.objective.cost_functions) == 1
+    assert fused.input_names == ref.input_names
+    for built in (fused, ref):
+        built.objective.update(_inputs(scene, weights, terms))
+    torch.testing.assert_close(fused.objective.error(), ref.objective.error(), rtol=1e-10, atol=1e-10)
+    (cost,) = fused.objective.cost_functions.values()
+    (jac,), err = cost.weighted_jacobians_error()
+    ref_jac = torch.cat(
+        [c.weighted_jacobians_error()[0][0] for c in ref.objective.cost_functions.values()], 1
+    )
+    torch.testing.assert_close(jac, ref_jac, rtol=1e-9, atol=1e-9)
+    ata, atb = cost.normal_equations()
+    torch.testing.assert_close(ata, ref_jac.transpose(1, 2) @ ref_jac, rtol=1e-9, atol=1e-8)
+    torch.testing.assert_close(atb, -(ref_jac.transpose(1, 2) @ err[..., None]), rtol=1e-9, atol=1e-8)
+
+
+def _solve(config: PlannerConfig, scene, terms=None, weights=WEIGHTS, mode="train"):
+    planner = MotionPlanner(terms, config=config, mode=mode)
+    dtype = scene["controls"].dtype
+    init = scene["controls"].clone().requires_grad_(True)
+    w = weights.to(dtype).expand(init.shape[0], -1).clone().requires_grad_(True)
+    preds = scene["predictions"].clone().requires_grad_(True)
+    out = planner(init, preds, scene["ref_line"], scene["current_state"], w)
+    (out.trajectory[..., :2].square().mean() + planner.plan_cost(out)).backward()
+    return out, (init.grad, w.grad, preds.grad)
+
+
+def _assert_grads_close(grads, ref_grads, rtol):
+    for g, r in zip(grads, ref_grads):
+        assert torch.isfinite(g).all() and r.abs().sum() > 0
+        torch.testing.assert_close(g, r, rtol=rtol, atol=rtol * r.abs().max().item())
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fused_planner_equals_reference_float64(seed):
+    scene = random_scene(4, seed)
+    scene["controls"] = scene["controls"] * 0.5
+    fused, g_fused = _solve(PlannerConfig(jacobians="fused"), scene)
+    ref, g_ref = _solve(PlannerConfig(jacobians="autodiff"), scene)
+    torch.testing.assert_close(fused.controls, ref.controls, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(fused.cost, ref.cost, rtol=1e-9, atol=1e-9)
+    _assert_grads_close(g_fused, g_ref, 1e-6)
+
+
+def test_fused_planner_equals_reference_float32_train_and_test():
+    scene = {k: v.float() for k, v in random_scene(4, 4).items()}
+    scene["controls"] = scene["controls"] * 0.5
+    fused, g_fused = _solve(PlannerConfig(jacobians="fused"), scene)
+    ref, g_ref = _solve(PlannerConfig(jacobians="autodiff"), scene)
+    torch.testing.assert_close(fused.controls, ref.controls, rtol=0, atol=1e-4)
+    _assert_grads_close(g_fused, g_ref, 1e-3)
+    with torch.no_grad():
+        outs = [
+            MotionPlanner(config=PlannerConfig(jacobians=j, test_iterations=5), mode="test")(
+                scene["controls"],
+                scene["predictions"],
+                scene["ref_line"],
+                scene["current_state"],
+                WEIGHTS.float(),
+            )
+            for j in ("fused", "autodiff")
+        ]
+    torch.testing.assert_close(outs[0].controls, outs[1].controls, rtol=0, atol=1e-4)
+
+
+def test_swapped_terms_in_the_fused_path():
+    """Replace a term by a user term without an analytic Jacobian and drop another: still the reference."""
+    terms = [CautiousSpeed() if t.name == "speed" else t for t in default_terms() if t.name != "lane_theta"]
+    weights = torch.cat([WEIGHTS[:, :6], WEIGHTS[:, 7:]], dim=1)
+    built = build_fused_objective(terms, dtype=F64)
+    assert built.analytic == (False, *[True] * 7)
+    scene = random_scene(3, 5)
+    fused, g_fused = _solve(PlannerConfig(jacobians="fused"), scene, terms, weights)
+    ref, g_ref = _solve(PlannerConfig(jacobians="autodiff"), scene, terms, weights)
+    torch.testing.assert_close(fused.controls, ref.controls, rtol=1e-9, atol=1e-9)
+    _assert_grads_close(g_fused, g_ref, 1e-6)
+
+
+def test_one_evaluation_per_point():
+    """Train mode, 2 iterations: the initial point and the two retracted points; linearisations reuse them."""
+    planner = MotionPlanner(config=PlannerConfig(jacobians="fused"), mode="train")
+    scene = random_scene(2, 0)
+    init = scene["controls"].clone().requires_grad_(True)
+    planner(init, scene["predictions"], scene["ref_line"], scene["current_state"], WEIGHTS)
+    built, _layer = planner._built[(F64, torch.device("cpu"))]
+    (cost,) = built.objective.cost_functions.values()
+    assert isinstance(cost, FusedTermsCost) and cost.evaluations == 3
+    assert cost._point is None  # caches dropped after the solve
+
+
+def test_blocked_nearest_index_equals_the_dense_search():
+    gen = torch.Generator().manual_seed(0)
+    points = torch.randn(3, 700, 2, generator=gen) * 30  # 3 × 700 × 1200 > one block: several blocks
+    ref = random_scene(3, 1)["ref_line"].float()
+    torch.testing.assert_close(nearest_index(points, ref), pairwise_sq_dist(points, ref).argmin(dim=-1))
