@@ -42,18 +42,28 @@ class TermWeights(th.CostWeight):
         self.register_aux_vars(self._names)
         self.dims = tuple(int(d) for d in dims)
         self._row_term = torch.repeat_interleave(torch.arange(len(self.dims)), torch.tensor(self.dims))
+        self._stacked: tuple[list, torch.Tensor] | None = None
 
     def stacked(self) -> torch.Tensor:
-        """(1|B, K) weights in term order."""
+        """(1|B, K) weights in term order (reused while the weight tensors are unchanged)."""
         ws = [getattr(self, n).tensor for n in self._names]
-        batch = max(w.shape[0] for w in ws)
-        return torch.cat([w if w.shape[0] == batch else w.expand(batch, -1) for w in ws], dim=1)
+        key = [(w, w._version, torch.is_grad_enabled()) for w in ws]
+        if self._stacked is None or any(
+            a[0] is not b[0] or a[1:] != b[1:] for a, b in zip(key, self._stacked[0])
+        ):
+            batch = max(w.shape[0] for w in ws)
+            value = torch.cat([w if w.shape[0] == batch else w.expand(batch, -1) for w in ws], dim=1)
+            self._stacked = (key, value)
+        return self._stacked[1]
+
+    def clear_cache(self) -> None:
+        self._stacked = None
 
     def rows(self, stacked: torch.Tensor | None = None, index: torch.Tensor | None = None) -> torch.Tensor:
         """(1|B, D) weight of each error row (or of the rows `index` selects)."""
         w = self.stacked() if stacked is None else stacked
         idx = self._row_term if index is None else index
-        return w[:, idx.to(w.device)]
+        return w[:, _on(idx, w)]
 
     def is_zero(self) -> torch.Tensor:
         return (self.stacked() == 0).all(dim=1)
@@ -182,14 +192,14 @@ class FusedTermsCost(th.CostFunction):
             traj = bicycle_rollout(controls, ego)
             index = None
             if self._union_steps.numel():
-                points = traj[:, self._union_steps.to(u.device), :2].detach()
+                points = traj[:, _on(self._union_steps, u), :2].detach()
                 index = nearest_index(points, aux[REF_LINE].detach())
             for k in self._rollout:
                 term = self.terms[k]
                 term_aux = {n: aux[n] for n in term.aux_names}
                 term_aux = {**term_aux, **self._prepared[k].get(term, term_aux)}  # type: ignore[arg-type]
                 if k in self._nearest_cols:
-                    term_aux[NEAREST_INDEX] = index[:, self._nearest_cols[k].to(u.device)]  # type: ignore[index]
+                    term_aux[NEAREST_INDEX] = index[:, _on(self._nearest_cols[k], u)]  # type: ignore[index]
                 r, s, g = term.traj_residual_grad(traj, term_aux)  # type: ignore[attr-defined]
                 parts[k] = r
                 steps.append(s)
@@ -268,6 +278,7 @@ class FusedTermsCost(th.CostFunction):
 
     def clear_cache(self) -> None:
         self._point, self._key = None, None
+        self.weight.clear_cache()  # type: ignore[attr-defined]
         for cache in self._prepared.values():
             cache.clear()
 
@@ -290,6 +301,10 @@ def _kind(term: CostTerm) -> str:
     if isinstance(term, RolloutTerm) and term.has_analytic_jacobian:
         return "rollout"
     return "autodiff"
+
+
+def _on(index: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    return index if index.device == like.device else index.to(like.device)
 
 
 def _flat(key: tuple) -> list:

@@ -42,9 +42,8 @@ def nearest_index(points: torch.Tensor, ref_line: torch.Tensor) -> torch.Tensor:
     and in blocks of points so the (..., t, R) temporaries stay small: large temporaries cost far more
     than their arithmetic on a CPU."""
     with torch.no_grad():
-        lead = torch.broadcast_shapes(points.shape[:-2], ref_line.shape[:-2])
-        rows = ref_line.shape[-2]
-        per_point = rows * max(1, int(torch.Size(lead).numel()))
+        lead = max(points.shape[:-2].numel(), ref_line.shape[:-2].numel())  # the broadcast size
+        per_point = ref_line.shape[-2] * max(1, lead)
         step = max(1, _SEARCH_BLOCK // per_point)
         ref_x, ref_y = ref_line[..., None, :, RefCol.X], ref_line[..., None, :, RefCol.Y]
         blocks = []

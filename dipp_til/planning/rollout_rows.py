@@ -23,6 +23,8 @@ full Jacobian. Pure tensor code, differentiable (unrolled backward).
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE
@@ -37,6 +39,12 @@ def _in_range(u: torch.Tensor, bound: float) -> torch.Tensor:
 def _shifted(z: torch.Tensor) -> torch.Tensor:
     """Z_{k-1} along the last axis (Z_{-1} = 0)."""
     return torch.nn.functional.pad(z[..., :-1], (1, 0))
+
+
+@functools.lru_cache(maxsize=8)
+def _causal_mask(horizon: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(T, 2T) constant: [k ≤ t] for the interleaved columns [a_k, δ_k]."""
+    return torch.ones(horizon, horizon, dtype=dtype, device=device).tril().repeat_interleave(2, dim=1)
 
 
 class RolloutRows:
@@ -76,10 +84,7 @@ class RolloutRows:
         self._basis = torch.cat(
             [torch.stack([basis_a, zeros_a], -1), torch.stack([zeros_d, basis_d], -1)], 1
         ).flatten(-2)
-        horizon = controls.shape[-2]
-        self._causal = (
-            torch.ones(horizon, horizon, dtype=v.dtype, device=v.device).tril().repeat_interleave(2, dim=1)
-        )
+        self._causal = _causal_mask(controls.shape[-2], v.dtype, v.device)
 
     def rows(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
         """steps (E,) long, grads (B, E, 5) d residual / d [x, y, θ, v, s] at that step → rows (B, E, 2T)."""
