@@ -4,11 +4,12 @@ The user-facing API stays one `CostTerm` per term (add, remove or replace terms 
 module assembles them into a single `FusedTermsCost` whose error is the concatenation of the terms'
 residuals in term order, weighted row-wise by `TermWeights` (one scale variable per term, the same
 `{term}_weight` names as the per-term objective). Per evaluation point it computes the rollout, the
-terms' prepared constants and one nearest-row search (the union of the terms' `nearest_steps`) once
-for all terms. `normal_equations()` gives JᵀJ and Jᵀb without building J: constant Gram matrices for
-the linear control terms (Σ_k w_k² A_kᵀA_k), and for the rollout terms rows from the shared
-`RolloutRows` factors; terms without an analytic Jacobian get rows from `torch.func.jacrev` of their
-residual. `fused_solver.py` feeds these to Theseus' dense solvers.
+terms' prepared constants and one nearest-row search (the union of the terms' `nearest_steps`, by the
+exact pruned `nearest.BlockedSearch`) once for all terms. `normal_equations()` gives JᵀJ and Jᵀb
+without building J: constant Gram matrices for the linear control terms (Σ_k w_k² A_kᵀA_k), and for
+the rollout terms rows from the shared `RolloutRows` factors; terms without an analytic Jacobian get
+rows from `torch.func.jacrev` of their residual. `fused_solver.py` feeds these to Theseus' dense
+solvers.
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlT
 from dipp_til.planning.fast_costs import PreparedCache
 from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
+from dipp_til.planning.nearest import BlockedSearch
 from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
-from dipp_til.planning.reference import nearest_index
 from dipp_til.planning.rollout_rows import RolloutRows
 from dipp_til.types import FUTURE_LEN
 
@@ -136,6 +137,7 @@ class FusedTermsCost(th.CostFunction):
         self._point: _Point | None = None
         self._key: tuple | None = None
         self.evaluations = 0  # points evaluated (rollout, residuals, search) since construction
+        self._blocked: tuple[tuple, BlockedSearch] | None = None
 
     def _setup_nearest(self) -> None:
         """One search for the union of the rollout terms' `nearest_steps`; each term reads its columns."""
@@ -148,6 +150,13 @@ class FusedTermsCost(th.CostFunction):
         pos = {s: i for i, s in enumerate(union)}
         self._union_steps = torch.tensor(union, dtype=torch.long)
         self._nearest_cols = {k: torch.tensor([pos[s] for s in steps]) for k, steps in wanted.items()}
+
+    def _search(self, ref_line: torch.Tensor) -> BlockedSearch:
+        """The pruned search structure of this ref-line tensor (built once per solve)."""
+        key = (ref_line, ref_line._version)
+        if self._blocked is None or self._blocked[0][0] is not ref_line or self._blocked[0][1] != key[1]:
+            self._blocked = (key, BlockedSearch(ref_line))
+        return self._blocked[1]
 
     def dim(self) -> int:
         return sum(t.error_dim for t in self.terms)
@@ -193,7 +202,7 @@ class FusedTermsCost(th.CostFunction):
             index = None
             if self._union_steps.numel():
                 points = traj[:, _on(self._union_steps, u), :2].detach()
-                index = nearest_index(points, aux[REF_LINE].detach())
+                index = self._search(aux[REF_LINE]).index(points)
             for k in self._rollout:
                 term = self.terms[k]
                 term_aux = {n: aux[n] for n in term.aux_names}
@@ -277,7 +286,7 @@ class FusedTermsCost(th.CostFunction):
         return ata.expand(u.shape[0], -1, -1), atb.expand(u.shape[0], -1, -1)  # type: ignore[union-attr]
 
     def clear_cache(self) -> None:
-        self._point, self._key = None, None
+        self._point, self._key, self._blocked = None, None, None
         self.weight.clear_cache()  # type: ignore[attr-defined]
         for cache in self._prepared.values():
             cache.clear()

@@ -10,6 +10,7 @@ from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import SpeedTerm, default_terms
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
 from dipp_til.planning.jacobians import rollout_jacobian
+from dipp_til.planning.nearest import BlockedSearch
 from dipp_til.planning.objective import CONTROLS, build_objective, weight_name
 from dipp_til.planning.reference import nearest_index, pairwise_sq_dist
 from dipp_til.planning.rollout_rows import RolloutRows
@@ -153,3 +154,17 @@ def test_blocked_nearest_index_equals_the_dense_search():
     points = torch.randn(3, 700, 2, generator=gen) * 30  # 3 × 700 × 1200 > one block: several blocks
     ref = random_scene(3, 1)["ref_line"].float()
     torch.testing.assert_close(nearest_index(points, ref), pairwise_sq_dist(points, ref).argmin(dim=-1))
+
+
+def test_blocked_search_equals_the_dense_search():
+    ref = random_scene(4, 2)["ref_line"].float()
+    gen = torch.Generator().manual_seed(1)
+    near = ref[:, 5::40, :2] + 0.3 * torch.randn(4, 30, 2, generator=gen)  # pruned path
+    far = torch.randn(4, 30, 2, generator=gen) * 40  # mostly the dense fallback
+    on_rows = ref[:, 7::40, :2]  # exact hits, ties between duplicate rows resolve to the first
+    search = BlockedSearch(ref)
+    for points in (near, far, on_rows):
+        torch.testing.assert_close(search.index(points), pairwise_sq_dist(points, ref).argmin(dim=-1))
+    assert 0 < search.fallbacks < 3 * 4 * 30
+    odd = ref[:, :1195]  # not a whole number of blocks: dense search
+    torch.testing.assert_close(BlockedSearch(odd).index(near), pairwise_sq_dist(near, odd).argmin(dim=-1))
