@@ -98,14 +98,15 @@ def _case(mode: str, batch: int, variants: Sequence[str], repeats: int, warmup: 
 
 
 def table(cases: Sequence[dict], variants: Sequence[str]) -> str:
-    """Markdown before/after table: seconds per call and wall ratio to the reference."""
+    """Markdown before/after table: wall seconds per call and wall (CPU) ratio to the reference."""
     head = "| mode | B | " + " | ".join(variants) + " | goal |"
     lines = [head, "|" + "---|" * (len(variants) + 3)]
     for c in cases:
         cells = []
         for v in variants:
             ratio = c.get(f"{v}_ratio")
-            cells.append(f"{c[f'{v}_s']:.4f} s" + ("" if ratio is None else f" ({ratio:.3f}×)"))
+            extra = "" if ratio is None else f" ({ratio:.3f}×, CPU {c[f'{v}_cpu_ratio']:.3f}×)"
+            cells.append(f"{c[f'{v}_s']:.4f} s" + extra)
         lines.append(f"| {c['mode']} | {c['batch']} | " + " | ".join(cells) + f" | ≤ {GOALS[c['mode']]}× |")
     return "\n".join(lines)
 
