@@ -75,9 +75,14 @@ def parse_config(argv: list[str] | None = None) -> tuple[TrainConfig, Path | Non
 def main(argv: list[str] | None = None) -> int:
     config, resume = parse_config(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from dipp_til.learning.pretrain import pretrain
+    from dipp_til.learning.checkpoint import CheckpointError
+    from dipp_til.learning.pretrain import NoUsableFramesError, pretrain
 
-    result = pretrain(config, resume=resume)
+    try:
+        result = pretrain(config, resume=resume)
+    except (NoUsableFramesError, CheckpointError) as exc:  # bad data or weights: one line, no traceback
+        logging.getLogger("train_pretrain").error("error: %s", exc)
+        return 1
     if result["is_main"]:  # under torchrun only rank 0 reports
         logging.getLogger("train_pretrain").info(
             "done: %s (last checkpoint %s)", result["run_dir"], result["last_checkpoint"]

@@ -3,6 +3,7 @@ an all-bad split is a clear error, non-finite weights are never saved, mismatche
 
 from __future__ import annotations
 
+import logging
 import shutil
 import sys
 from pathlib import Path
@@ -55,12 +56,13 @@ def test_nan_and_corrupt_frames_are_named_skips(frames, tmp_path: Path) -> None:
     assert np.isfinite(state["metrics"]["val-planningADE"])
 
 
-def test_all_bad_validation_is_an_error_not_a_nan_checkpoint(frames, tmp_path: Path) -> None:
+def test_all_bad_validation_is_an_error_not_a_nan_checkpoint(frames, tmp_path: Path, caplog) -> None:
     train, valid = frames
     for path in list(valid.glob("*.npz")):
         _nan_copy(path, path)
-    with pytest.raises(pretrain.NoUsableFramesError, match="3 of 3 frames unusable"):
-        train_pretrain.main(_argv(tmp_path / "logs", train, valid))
+    with caplog.at_level(logging.ERROR):
+        assert train_pretrain.main(_argv(tmp_path / "logs", train, valid)) == 1
+    assert "3 of 3 frames unusable" in caplog.text  # one line naming the problem, no traceback
     assert not list((tmp_path / "logs").rglob("*.pth"))
 
 
