@@ -1,4 +1,6 @@
-"""`python -m dipp_til.experiments {table,ablation-loss,ablation-proportion,steps}`: the paper's grids.
+"""`python -m dipp_til.experiments {table,ablation-loss,ablation-proportion,steps}`: the paper's grids;
+`python -m dipp_til.experiments reproduce --out runs/reproduce [--quick|--full]`: the whole study with
+95 % intervals and findings (see `dipp_til.experiments.reproduce`).
 
     python -m dipp_til.experiments table --pretrained PRE.pth --train_set F/train --test_set F/test \
         --users USERS --out runs/experiments [--repeats 3 --steps 100] [--quick] [--rows "NN: NN / TIL"]
@@ -18,7 +20,7 @@ from pathlib import Path
 from dipp_til.evaluation.tables import write_table
 from dipp_til.experiments.figures import write_step_curves
 from dipp_til.experiments.grid import EXPERIMENTS, QUICK_STEP_GRID, STEP_CURVES, STEP_GRID, build_cells
-from dipp_til.experiments.runner import ExperimentSettings, averaged_rows, run_cells
+from dipp_til.experiments.runner import ExperimentSettings, averaged_rows, check_cells, run_cells
 
 log = logging.getLogger("dipp_til.experiments")
 
@@ -77,7 +79,7 @@ def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, E
             p.error(f"--{name} {getattr(a, name)} is not a folder")
     if not a.pretrained.is_file():
         p.error(f"--pretrained {a.pretrained} not found")
-    s = ExperimentSettings(
+    base = ExperimentSettings(
         pretrained=str(a.pretrained),
         train_set=str(a.train_set),
         test_set=str(a.test_set),
@@ -86,7 +88,7 @@ def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, E
         device=a.device,
         progress=a.progress,
     )
-    s = s.quick() if a.quick else s
+    base = base.quick() if a.quick else base
     overrides = {
         k: getattr(a, k)
         for k in (
@@ -103,13 +105,12 @@ def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, E
         )
         if getattr(a, k) is not None
     }
-    if any(v < 0 for v in overrides.values()):
-        p.error("sizes must be >= 0")
     a.step_grid = tuple(a.step_grid or (QUICK_STEP_GRID if a.quick else STEP_GRID))
-    s = s.replace(**overrides)
-    try:
-        build_cells(a.experiment, s.num_users, s.steps, tuple(a.rows), a.step_grid, tuple(a.curves))
-    except ValueError as exc:  # e.g. an unknown --rows entry
+    try:  # every bad setting stops here, before any cell runs
+        s = base.replace(**overrides)
+        cells = build_cells(a.experiment, s.num_users, s.steps, tuple(a.rows), a.step_grid, tuple(a.curves))
+        check_cells(cells, s)
+    except ValueError as exc:  # e.g. lr 0, an unknown --rows entry, a missing user set
         p.error(str(exc))
     return a, s
 
@@ -137,6 +138,11 @@ def run_experiment(
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["reproduce"]:
+        from dipp_til.experiments.reproduce_cli import main as reproduce_main
+
+        return reproduce_main(argv[1:])
     a, s = parse_settings(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     paths = run_experiment(a.experiment, s, tuple(a.rows), a.step_grid, tuple(a.curves))

@@ -3,8 +3,9 @@
 A cell is one (configuration, user): fine-tune that user's model(s) for every repeat with the cell's
 finetune_til.py options, then evaluate them open loop. Configurations without training (`update
 none`) are one cell with user 0: the pretrained network (inside the planner with the initial cost
-weights for NN&CF), compared with every user. Cell ids are stable strings, so finished cells are
-recognised and skipped when a grid is run again.
+weights for NN&CF), compared with every user. Cell ids name a cell's place in a grid; the runner records
+results under `runner.cell_key` (the settings' hash), so finished cells are recognised and skipped when a
+grid is run again with the same settings.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ STEP_CURVES: dict[str, tuple[str, str]] = {
     "(NN&CF)/CF": ("NN&CF", "CF / TIL"),
     "(NN&CF)/NN&CF": ("NN&CF", "NN&CF / TIL"),
 }
+# Further curves a grid may ask for by name (not in the paper's figure).
+EXTRA_CURVES: dict[str, tuple[str, str]] = {"NN / IL": ("NN", "NN / IL")}
+ALL_CURVES = {**STEP_CURVES, **EXTRA_CURVES}
 STEP_GRID = (0, 100, 200, 400, 600, 800, 1000)
 QUICK_STEP_GRID = (0, 2, 4)
 
@@ -79,7 +83,7 @@ def build_cells(
     curves: tuple[str, ...] = (),
 ) -> list[Cell]:
     """All cells of an experiment. rows: optional "STRUCTURE: label" filter for the table; curves: optional
-    subset of STEP_CURVES names for the step curves."""
+    names from ALL_CURVES for the step curves (default: the paper's STEP_CURVES)."""
     if experiment == "table":
         chosen = [r for r in PAPER_ROWS if not rows or f"{r.structure}: {r.label}" in rows]
         if rows and len(chosen) != len(rows):
@@ -103,10 +107,10 @@ def build_cells(
             )
         ]
     if experiment == "steps":
-        unknown = set(curves) - set(STEP_CURVES)
+        unknown = set(curves) - set(ALL_CURVES)
         if unknown:
-            raise ValueError(f"unknown curves {sorted(unknown)}; valid: {list(STEP_CURVES)}")
-        chosen = [(n, sl) for n, sl in STEP_CURVES.items() if not curves or n in curves]
+            raise ValueError(f"unknown curves {sorted(unknown)}; valid: {list(ALL_CURVES)}")
+        chosen = [(n, sl) for n, sl in ALL_CURVES.items() if n in curves or (not curves and n in STEP_CURVES)]
         return [
             c
             for name, (s, l) in chosen

@@ -101,3 +101,51 @@ def test_bad_rows_exit_2(data):
     with pytest.raises(SystemExit) as exc:
         main(_argv(data, "table", "--rows", "NN: nope"))
     assert exc.value.code == 2
+
+
+def test_bad_settings_exit_2_before_any_cell(data):
+    with pytest.raises(SystemExit) as exc:
+        main(_argv(data, "table", "--rows", "NN: None", "--lr", "0", "--out", str(data / "bad")))
+    assert exc.value.code == 2 and not (data / "bad").exists()
+    with pytest.raises(SystemExit) as exc:  # there is no user 4
+        main(_argv(data, "table", "--rows", "NN: None", "--num_users", "4", "--out", str(data / "bad")))
+    assert exc.value.code == 2 and not (data / "bad").exists()
+
+
+def test_reproduce_quick_writes_every_output(tmp_path, monkeypatch):
+    """The whole study at --quick sizes: synth → process → pretrain → users → cells → intervals → findings."""
+    out = tmp_path / "study"
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
+    for name in ("table", "ablation_alpha", "ablation_proportion", "steps"):
+        rows = list(csv.DictReader((out / f"{name}.csv").open()))
+        assert rows and all(float(r["style_error_out_low"]) <= float(r["style_error_out"]) for r in rows)
+        assert all(float(r["style_error_out"]) <= float(r["style_error_out_high"]) for r in rows)
+        assert int(rows[0]["units"]) >= 1
+    table = list(csv.DictReader((out / "table.csv").open()))
+    assert [(r["structure"], r["label"]) for r in table][:3] == [
+        ("NN", "None"),
+        ("NN", "NN / IL"),
+        ("NN", "NN / TIL"),
+    ]
+    assert int(next(r for r in table if r["label"] == "NN / TIL")["units"]) == 4  # 2 users × 2 repeats
+    assert "[" in (out / "table.md").read_text() and (out / "steps.png").read_bytes()[:4] == b"\x89PNG"
+    lines = [x for x in (out / "findings.md").read_text().splitlines() if x.startswith("- **")]
+    verdicts = ("holds", "does not hold", "inconclusive", "not run")
+    assert len(lines) == 13 and all(any(f"**{v}**" in x for v in verdicts) for x in lines)
+    results = json.loads((out / "results.json").read_text())
+    assert {r["part"] for r in results} == {"table", "alpha", "proportion", "steps"}
+    recovery = json.loads((out / "user_recovery.json").read_text())
+    assert set(recovery) == {"straight", "turn"} and all(
+        -1 <= r["ari"]["value"] <= 1 for r in recovery.values()
+    )
+    assert "adjusted Rand" in (out / "user_recovery.md").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    assert {"synthesise", "process", "pretrain", "users", "cells", "report"} <= set(summary["stage_seconds"])
+    assert set(json.loads((out / "cell_times.json").read_text())) == {"nn", "nn_cf"}
+
+    def fail(*_a, **_k):
+        raise AssertionError("a finished cell was run again")
+
+    monkeypatch.setattr(runner, "run_cell", fail)  # resumed: every stage and cell is done
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
+    assert main(["reproduce", "--quick", "--out", str(out), "--estimate"]) == 0
