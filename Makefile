@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: install test demo bench lint format clean
+.PHONY: install test demo reproduce bench lint format clean
 
 install: $(STAMP)
 
@@ -25,6 +25,10 @@ test: install
 
 demo: install
 	$(PY) -m dipp_til.demo --out runs/demo
+
+# The paper's study on synthetic data with 95 % intervals (hours; resumable: rerun to continue).
+reproduce: install
+	$(PY) -m dipp_til.experiments reproduce --out runs/reproduce
 
 bench: install
 	$(PY) -m benchmarks.run --out benchmarks/results

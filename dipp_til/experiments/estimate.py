@@ -17,6 +17,7 @@ import json
 import math
 from pathlib import Path
 
+from dipp_til.config import FinetuneConfig
 from dipp_til.experiments.presets import PRESETS, Preset
 from dipp_til.experiments.report import cell_times, study_cells
 from dipp_til.experiments.runner import CELLS_FILE, load_done
@@ -41,14 +42,19 @@ def cell_seconds(p: Preset, times: dict, clock: str) -> float:
     """Seconds of a preset's unique cells under measured per-step / per-frame times."""
     seen, total = set(), 0.0
     for c in study_cells(p):
-        o = {**c.options}
+        o = {
+            "alpha": FinetuneConfig.alpha,
+            "proportion": FinetuneConfig.proportion,
+            "steps": p.steps,
+            **c.options,
+        }
         key = (tuple(sorted(o.items())), c.user) if c.trains else (o["structure"], o.get("cost_weights"))
         if key in seen:
             continue
         seen.add(key)
         t = times.get(o["structure"], {})
         models = p.repeats if c.trains else 1
-        steps = o.get("steps", p.steps) if c.trains else 0
+        steps = o["steps"] if c.trains else 0
         in_frames = 2 * p.frames_per_user * (models if c.trains else p.num_users)
         frames = in_frames + models * p.test_frames * t.get("evaluated_share", math.nan)
         total += steps * models * t.get(f"finetune_step_{clock}", math.nan)

@@ -108,7 +108,12 @@ def early_stop(history: list[dict], patience: int) -> tuple[int, bool]:
     """(best epoch by validation plan ADE, whether `patience` epochs have passed without improving it)."""
     if not history:
         return 0, False
-    best = min(history, key=lambda r: (r["val-planningADE"], r["epoch"]))
+
+    def score(r: dict) -> tuple[float, float]:  # a NaN validation ADE never counts as the best
+        ade = r["val-planningADE"]
+        return (ade if ade == ade else float("inf"), r["epoch"])
+
+    best = min(history, key=score)
     return int(best["epoch"]), int(history[-1]["epoch"]) - int(best["epoch"]) >= patience
 
 

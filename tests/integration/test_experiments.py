@@ -127,7 +127,7 @@ def test_reproduce_quick_writes_every_output(tmp_path, monkeypatch):
         ("NN", "NN / IL"),
         ("NN", "NN / TIL"),
     ]
-    assert int(next(r for r in table if r["label"] == "NN / TIL")["units"]) == 4  # 2 users × 2 repeats
+    assert int(next(r for r in table if r["label"] == "NN / TIL")["units"]) == 2  # 1 user × 2 repeats
     assert "[" in (out / "table.md").read_text() and (out / "steps.png").read_bytes()[:4] == b"\x89PNG"
     lines = [x for x in (out / "findings.md").read_text().splitlines() if x.startswith("- **")]
     verdicts = ("holds", "does not hold", "inconclusive", "not run")
@@ -149,3 +149,10 @@ def test_reproduce_quick_writes_every_output(tmp_path, monkeypatch):
     monkeypatch.setattr(runner, "run_cell", fail)  # resumed: every stage and cell is done
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     assert main(["reproduce", "--quick", "--out", str(out), "--estimate"]) == 0
+
+
+def test_reproduce_rejects_bad_settings_before_running(tmp_path):
+    for bad in (["--lr", "0"], ["--repeats", "0"], ["--model_config", "huge"], ["--scenarios", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["reproduce", "--quick", "--out", str(tmp_path / "r"), *bad])
+        assert exc.value.code == 2 and not (tmp_path / "r").exists(), bad

@@ -1,0 +1,57 @@
+"""Reproduction study helpers: early stopping, presets, the cells of a preset."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from dipp_til.experiments.presets import DEFAULT, FULL, QUICK, Preset
+from dipp_til.experiments.report import study_cells
+from dipp_til.experiments.reproduce import early_stop
+
+
+def _h(*ades):
+    return [{"epoch": float(i + 1), "val-planningADE": a} for i, a in enumerate(ades)]
+
+
+def test_early_stop_patience():
+    assert early_stop([], 3) == (0, False)
+    assert early_stop(_h(3.0, 2.0, 2.5, 2.4), 3) == (2, False)
+    assert early_stop(_h(3.0, 2.0, 2.5, 2.4, 2.1), 3) == (2, True)
+    assert early_stop(_h(3.0, 2.0, 1.9), 1) == (3, False)
+    assert early_stop(_h(math.nan, 2.0, math.nan), 1) == (2, True)  # NaN never best
+
+
+def test_presets_cover_the_findings():
+    cells = study_cells(DEFAULT)
+    labels = {(c.experiment, c.structure, c.label) for c in cells}
+    for row in ("None", "NN / IL", "NN / TIL"):
+        assert ("table", "NN", row) in labels
+    for row in ("None", "CF / Human", "NN&CF / IL (DIPP)", "NN&CF / TIL"):
+        assert ("table", "NN&CF", row) in labels
+    assert {c.x for c in cells if c.experiment == "ablation-loss"} == {1.0, 100.0}
+    assert {c.x for c in cells if c.experiment == "ablation-proportion"} == {0.0, 0.5, 1.0}
+    assert {c.label for c in cells if c.experiment == "steps"} == {"NN / IL", "(NN)/NN"}
+    assert all(
+        c.options.get("steps", DEFAULT.steps) == 100 for c in cells if c.experiment == "table" and c.trains
+    )
+    full = study_cells(FULL)
+    assert len({c.group for c in full if c.experiment == "table"}) == 15
+    assert max(c.x for c in full if c.experiment == "steps") == 1000
+    assert {c.x for c in full if c.experiment == "ablation-loss"} == {1.0, 10.0, 100.0, 1000.0}
+    assert {c.structure for c in full if c.experiment == "ablation-proportion"} == {"NN", "NN&CF"}
+    assert QUICK.steps < DEFAULT.steps and (DEFAULT.steps, DEFAULT.batch_size, DEFAULT.repeats) == (
+        100,
+        64,
+        2,
+    )
+
+
+def test_preset_validation():
+    with pytest.raises(ValueError):
+        Preset(model_config="huge")
+    with pytest.raises(ValueError):
+        Preset(test_fraction=1.0)
+    with pytest.raises(ValueError):
+        Preset(ablation_structures=("CF",))
