@@ -57,7 +57,7 @@ class Preset(ConfigBase):
     alphas: tuple[float, ...] = (1.0, 100.0)
     proportions: tuple[float, ...] = (0.0, 0.5, 1.0)
     curves: tuple[str, ...] = ("NN / IL", "(NN)/NN")
-    step_grid: tuple[int, ...] = (0, 100, 300)
+    step_grid: tuple[int, ...] = (0, 100, 200)
     replicates: int = 1000  # bootstrap replicates
     min_test_frames: int = 3000  # the study stops when the test split is smaller
     min_class_frames: int = 2000  # … or when k-means sees fewer frames of a class

@@ -63,16 +63,21 @@ def result_rows(
 
 def write_ci_table(rows: Sequence[ResultRow], stem: Path, title: str, with_paper: bool = False) -> list[Path]:
     """`{stem}.md` (value [95 % CI] per column; the paper's row under ours) and `{stem}.csv`."""
-    header = ["structure", "update / method", "units", *[h for _, h in COLUMNS]]
+    with_x = any(r.x is not None for r in rows)
+    header = ["structure", "update / method", *(["x"] if with_x else []), "units", *[h for _, h in COLUMNS]]
     lines = [f"### {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
         units = next(iter(r.estimates.values())).units
         digits = {k: (2 if k in ("red_light", "off_route", "collision") else 4) for k in COLUMN_KEYS}
         cells = [r.estimates[k].fmt(digits[k] + (1 if k.startswith("style") else 0)) for k in COLUMN_KEYS]
-        lines.append("| " + " | ".join([r.structure, r.label, str(units), *cells]) + " |")
+        x = [("" if r.x is None else f"{r.x:g}")] if with_x else []
+        lines.append("| " + " | ".join([r.structure, r.label, *x, str(units), *cells]) + " |")
         paper = _paper(r) if with_paper else None
         if paper:
-            lines.append("| " + " | ".join(["", "paper", "", *[_num(paper[k]) for k in COLUMN_KEYS]]) + " |")
+            pad = [""] * (2 + with_x)
+            lines.append(
+                "| " + " | ".join(["", "paper", *pad[1:], *[_num(paper[k]) for k in COLUMN_KEYS]]) + " |"
+            )
     lines += ["", "value [95 % CI]; rates in %, errors in m; units = users × repeats (models) behind a row."]
     md = stem.with_suffix(".md")
     md.write_text("\n".join(lines) + "\n")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import os
 import resource
 import time
 from pathlib import Path
@@ -29,7 +30,8 @@ log = logging.getLogger(__name__)
 
 
 def cpu_seconds() -> float:
-    """CPU seconds of this process and its finished children (worker pools)."""
+    """CPU seconds of this process and its reaped children (worker pools; a pool's workers may be reaped,
+    and so counted, during a later stage)."""
     child = resource.getrusage(resource.RUSAGE_CHILDREN)
     return time.process_time() + child.ru_utime + child.ru_stime
 
@@ -46,11 +48,12 @@ class Stages:
             log.info("stage %s: done before (%s)", name, self.times.get(name, {}))
             return None
         log.info("stage %s …", name)
-        t, c = time.perf_counter(), time.process_time()
+        t, c = time.perf_counter(), cpu_seconds()
         result = fn(*args)
         self.times[name] = {
             "wall": round(time.perf_counter() - t, 1),
-            "cpu": round(time.process_time() - c, 1),
+            "cpu": round(cpu_seconds() - c, 1),
+            "load_average": round(os.getloadavg()[0], 1),  # > cores: a shared machine (wall overstated)
         }
         self.path.write_text(json.dumps(self.times, indent=2))
         log.info("stage %s: %s", name, self.times[name])
@@ -134,7 +137,7 @@ def pretrain_early_stopping(p: Preset, frames: Path, out: Path) -> Path:
         best, stop = early_stop(history, p.patience)
         if stop or last >= p.max_epochs:
             break
-        t, c = time.perf_counter(), cpu_seconds()
+        t, c = time.perf_counter(), time.process_time()  # no worker processes here
         pretrain(train_config(p, frames, out, last + 1), resume=ckpts.get(last))
         _append_json(
             run_dir / "epoch_times.jsonl",

@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import shlex
 import shutil
 import time
@@ -245,6 +246,7 @@ def run_cell(cell: Cell, s: ExperimentSettings, key: str | None = None) -> dict:
         "cpu_seconds": clock.cpu,
         "models": len(checkpoints),
         "frames_evaluated": {d: report["summary"][d]["frames"] for d in ("in", "out")},
+        "load_average": round(os.getloadavg()[0], 1),
         "key": key,
         "id": cell.id,
         "group": cell.group,
