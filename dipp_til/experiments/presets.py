@@ -106,7 +106,7 @@ QUICK = DEFAULT.replace(
     planner_iterations=2,
     eval_batch_size=16,
     curves=("NN / IL", "(NN)/NN"),
-    step_grid=(0, 1, 2),
+    step_grid=(0, 2),  # both points shared with the table (None, S = 2): no extra cells
     replicates=100,
     min_test_frames=1,
     min_class_frames=1,
