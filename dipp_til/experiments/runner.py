@@ -139,6 +139,7 @@ def cell_settings(cell: Cell, s: ExperimentSettings) -> dict:
         "num_users": s.num_users,
         "max_frames": s.max_frames,
         "planner_iterations": s.planner_iterations,
+        "eval_batch_size": s.eval_batch_size,  # the planner's stopping test may be batch-wide
         "device": s.device,
         "user": cell.user,
         "structure": cell.options["structure"],

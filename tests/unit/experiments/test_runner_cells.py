@@ -37,11 +37,12 @@ def test_key_changes_with_every_result_setting(inputs):
     cell = _til()
     base = cell_key(cell, inputs)
     for change in ({"steps": 5}, {"batch_size": 8}, {"repeats": 2}, {"lr": 1e-4}, {"seed": 1},
-                   {"max_frames": 16}, {"planner_iterations": 3}):  # fmt: skip
+                   {"max_frames": 16}, {"eval_batch_size": 8}, {"planner_iterations": 3}):  # fmt: skip
         s = inputs.replace(**change)
         c = _til(steps=s.steps)
         assert cell_key(c, s) != base, change
-    assert cell_key(cell, inputs.replace(progress=True, out="elsewhere")) == base  # no effect on results
+    same = inputs.replace(progress=True, out="elsewhere", expert_cache="x.json")  # no effect on results
+    assert cell_key(cell, same) == base
 
 
 def test_key_changes_with_pretrained_bytes(inputs, tmp_path):
