@@ -1,8 +1,10 @@
 """The paper's qualitative claims, each called from the 95 % intervals of `stats` (findings.md).
 
 Calls: "A lower than B" holds when A's interval lies wholly below B's, does not hold when it lies wholly
-above, and is inconclusive when they overlap. "A not higher than B" (no raise in a safety rate) does not
-hold only when A's interval lies wholly above B's. A claim made of several parts holds when every part
+above, and is inconclusive when they overlap. "A not higher than B" (no raise in a safety rate; TIL's
+curve not turning up) does not hold only when A's interval lies wholly above B's. "IL's curve turns up" holds
+when its last point lies wholly above its lowest point and does not hold when the curve ends on its lowest
+point, wholly below the point before. A claim made of several parts holds when every part
 holds, does not hold when any part does not, and is inconclusive otherwise; a claim whose rows were not
 run says so. Nothing here depends on which way the numbers came out.
 """
@@ -107,8 +109,9 @@ def _turns_up(curve: Sequence[ResultRow], should: bool) -> tuple[str, str]:
     last = pts[-1]
     up = lower(low.estimates[STYLE_OUT], last.estimates[STYLE_OUT]) == HOLDS
     text = f"{last.label}: min {_ev(low, STYLE_OUT)}, last {_ev(last, STYLE_OUT)}"
-    if should:
-        return (HOLDS if up else NOT if low is last else INCONCLUSIVE), text
+    if should:  # does not hold only when the curve is still falling significantly at its end
+        falling = low is last and lower(last.estimates[STYLE_OUT], pts[-2].estimates[STYLE_OUT]) == HOLDS
+        return (HOLDS if up else NOT if falling else INCONCLUSIVE), text
     return (NOT if up else HOLDS), text
 
 

@@ -126,6 +126,8 @@ def test_findings_from_rows():
         _row("steps", "NN&CF", "(NN&CF)/NN&CF", v, x=float(x))
         for x, v in ((0, 0.1), (100, 0.06), (300, 0.05))
     ]
+    rows += [_row("steps", "NN", "NN / IL", v, x=float(x)) for x, v in ((0, 0.1), (100, 0.07), (200, 0.04))]
+    rows += [_row("steps", "NN", "(NN)/NN", v, x=float(x)) for x, v in ((0, 0.1), (100, 0.06), (200, 0.05))]
     got = {f.claim: f.verdict for f in fnd.findings(rows)}
     verdicts = list(got.values())
     assert verdicts[0] == fnd.HOLDS and verdicts[1] == fnd.HOLDS  # NN: TIL vs None / IL
@@ -138,10 +140,10 @@ def test_findings_from_rows():
         got["NN&CF: IL's out-of-domain style error turns up with more fine-tuning steps while TIL's does not"]
         == fnd.HOLDS
     )
-    assert (
-        got["NN: IL's out-of-domain style error turns up with more fine-tuning steps while TIL's does not"]
-        == fnd.NOT_RUN
-    )
+    nn_curve = "NN: IL's out-of-domain style error turns up with more fine-tuning steps while TIL's does not"
+    assert got[nn_curve] == fnd.NOT  # IL still falling significantly at 200 steps
+    rows[-4] = _row("steps", "NN", "NN / IL", 0.065, x=200.0)  # ends lowest, but within the previous interval
+    assert {f.claim: f.verdict for f in fnd.findings(rows)}[nn_curve] == fnd.INCONCLUSIVE
 
 
 def test_recovery_helpers():
