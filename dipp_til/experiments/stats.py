@@ -180,7 +180,7 @@ def bootstrap_column(
         samples.append(_nanmean_rows(np.take_along_axis(per_unit, pick, axis=1)))
     boot = np.concatenate(samples)
     finite = boot[np.isfinite(boot)]
-    low, high = (np.percentile(finite, [2.5, 97.5]) if finite.size else (math.nan, math.nan))
+    low, high = np.percentile(finite, [2.5, 97.5]) if finite.size else (math.nan, math.nan)
     return Estimate(point, float(low), float(high), len(units), n_frames), boot
 
 
