@@ -8,8 +8,10 @@ both exist under distinct names and each table uses its own upstream's:
   info == 0 row of the whole line.
 - off route: PP-TIL `off_route` = the plan's *minimum* distance to the ref line > 5 m; DIPP
   `off_route_dipp` = *any* point > 5 m from the ref line.
-- prediction: PP-TIL `prediction_errors` = ADE over valid steps, FDE over agents valid at the end;
-  DIPP `prediction_errors_dipp` = invalid steps count as 0 error over all T steps, FDE at step T.
+- prediction: both count neighbours valid at the first step and average all T steps, FDE at step
+  T. PP-TIL `metrics.prediction_errors_pptil` masks each coordinate by its own GT (x, y ≠ 0) and its
+  table pools neighbours over a batch; DIPP `prediction_errors_dipp` zeroes a step's whole error
+  where GT x = 0, per frame the mean over its neighbours, then the mean over frames.
 - style error: set-level `metrics.style_error` (error of the mean features, PP-TIL open loop) vs
   per-frame `metrics.frame_style_error` averaged over frames (PP-TIL closed loop).
 

@@ -38,6 +38,7 @@ METRIC_KEYS = (
     "route_distance",
     "prediction_ade",
     "prediction_fde",
+    "prediction_agents",
 )
 
 
@@ -123,8 +124,11 @@ def red_light_overshoot(
 ) -> MetricResult:
     """Distance travelled beyond the first red-light stop point ahead (m, ≥ 0); 0 without a red
     light. traj (B, T, ≥2); ref_line (B, 1200, 5); current_state (B, 11, 8). Valid everywhere (a
-    frame without a red light cannot violate one, as in PP-TIL's rate)."""
+    frame without a red light cannot violate one, as in PP-TIL's rate). As PP-TIL's `stop_point != 0`
+    test, a stop at the ego's own row (distance 0) counts as none. Travelled = Σ‖p_k − p_{k−1}‖ from
+    the ego, which is PP-TIL's cumsum(v·0.1) for a bicycle-model plan."""
     stop, has_stop = reference.red_light_stop(ref_line)
+    has_stop = has_stop & (stop > 0)
     travelled = path_length(traj, current_state[:, 0, :2])[:, -1]
     value = torch.where(has_stop, (travelled - stop).clamp(min=0.0), torch.zeros_like(travelled))
     return finite_checked(value, torch.ones_like(has_stop), traj)
@@ -154,25 +158,31 @@ def plan_error(traj: torch.Tensor, gt: torch.Tensor, step: int) -> MetricResult:
     return finite_checked(err, torch.ones_like(err, dtype=torch.bool), traj)
 
 
-def prediction_errors(predictions: torch.Tensor, gt: torch.Tensor) -> tuple[MetricResult, MetricResult]:
-    """Prediction ADE and FDE (m) over neighbours valid at the first future step.
+def prediction_errors_pptil(
+    predictions: torch.Tensor, gt: torch.Tensor
+) -> tuple[MetricResult, MetricResult, MetricResult]:
+    """PP-TIL's prediction ADE and FDE (m) per frame, and the number of neighbours they average.
 
-    predictions: (B, 10, T, ≥2) the chosen mode; gt (B, 11, T, 5). Per neighbour, ADE is the mean
-    L2 over its valid steps and FDE the L2 at the last step (neighbours invalid there are left out
-    of FDE); per frame, the mean over its counted neighbours. A frame without any is invalid.
+    predictions: (B, N, T, ≥2) the chosen mode; gt (B, 1+N, T, 5). As PP-TIL's open-loop test, each
+    coordinate of a prediction is masked by its own ground truth (a coordinate whose GT is 0 counts
+    as 0 error), so the step error is e_ik = sqrt(Σ_{c∈x,y} [g_ikc ≠ 0]·(q_ikc − g_ikc)²), averaged
+    over all T steps (ADE) or taken at step T (FDE) for each neighbour valid at the first future step
+    (GT x ≠ 0). Per frame: the mean over those neighbours (value) and their count (third result,
+    `prediction_agents`); PP-TIL pools neighbours over a batch, which `summary` reproduces as
+    Σ count·value / Σ count per group. A frame without any neighbour is invalid.
     """
-    mask = neighbor_valid(gt)  # (B, N, T)
-    err = torch.linalg.vector_norm(predictions[..., :2] - gt[:, 1:, :, :2], dim=-1)  # (B, N, T)
-    counted = mask[:, :, 0]
-    steps_valid = mask.sum(dim=-1).clamp(min=1)
-    ade_nbr = (err * mask).sum(dim=-1) / steps_valid
-    ade = _masked_mean(ade_nbr, counted)
-    fde_counted = counted & mask[:, :, -1]
-    fde = _masked_mean(err[:, :, -1], fde_counted)
-    ok = torch.isfinite(predictions[..., :2]).flatten(1).all(dim=1)  # a NaN prediction is no score
+    truth = gt[:, 1:, :, :2]
+    diff = torch.where(truth != 0, predictions[..., :2] - truth, torch.zeros_like(truth))
+    err = torch.linalg.vector_norm(diff, dim=-1)  # (B, N, T)
+    counted = neighbor_valid(gt)[:, :, 0]
+    ade = _masked_mean(err.mean(dim=-1), counted)
+    fde = _masked_mean(err[:, :, -1], counted)
+    agents = counted.sum(dim=1).to(predictions.dtype)
+    ok = counted.any(dim=1) & torch.isfinite(predictions[..., :2]).flatten(1).all(dim=1)
     return (
-        MetricResult(ade, counted.any(dim=1) & ok & torch.isfinite(ade)),
-        MetricResult(fde, fde_counted.any(dim=1) & ok & torch.isfinite(fde)),
+        MetricResult(ade, ok & torch.isfinite(ade)),
+        MetricResult(fde, ok & torch.isfinite(fde)),
+        MetricResult(agents, ok),
     )
 
 
@@ -212,5 +222,6 @@ def open_loop_metrics(
     out["route_distance"] = route_distance(traj, batch_ref_line)
     out["off_route"] = off_route(traj, batch_ref_line)
     if predictions is not None:
-        out["prediction_ade"], out["prediction_fde"] = prediction_errors(predictions, gt)
+        ade, fde, agents = prediction_errors_pptil(predictions, gt)
+        out["prediction_ade"], out["prediction_fde"], out["prediction_agents"] = ade, fde, agents
     return out

@@ -116,8 +116,12 @@ def batch_records(
     domain: str,
     user: int,
     expectations: dict,
+    offset: int = -1,
 ) -> tuple[list[dict], object]:
-    """Per-frame records of one batch (stationary frames left out) and the raw BatchOutput."""
+    """Per-frame records of one batch (stationary frames left out) and the raw BatchOutput.
+
+    offset: the batch's first frame's position in the test split (-1 = not the test split); gives
+    each record its PP-TIL test batch `test_batch` (position // summary.UPSTREAM_BATCH, -1 if none)."""
     res = run_batch(model, batch.to(_device(model)), classify_by)
     sub = batch.index(res.kept)
     values = metrics.open_loop_metrics(
@@ -136,6 +140,7 @@ def batch_records(
             "user": user,
             "class": cls,
             "frame_id": sub.frame_ids[i],
+            "test_batch": (offset + int(res.kept[i])) // summary.UPSTREAM_BATCH if offset >= 0 else -1,
             "finite_plan": int(finite[i]),
         }
         row.update({k: float(v.value[i]) if bool(v.valid[i]) else math.nan for k, v in values.items()})
@@ -165,10 +170,13 @@ def evaluate_model(
             rows, res = batch_records(model, batch, cfg.classify_by, "in", u, expectations)
             records += rows
             stationary += res.stationary
-    drawn = 0
+    drawn = position = 0
     loader = test_batches(cfg)
     for batch in tqdm(loader, desc=f"test {model.name}", leave=False):
-        rows, res = batch_records(model, batch, cfg.classify_by, "out", model.user or 0, expectations)
+        rows, res = batch_records(
+            model, batch, cfg.classify_by, "out", model.user or 0, expectations, position
+        )
+        position += len(batch)
         records += rows
         stationary += res.stationary
         if render_dir is not None and drawn < cfg.render:
@@ -214,6 +222,7 @@ def write_records(path: Path, records: Sequence[dict]) -> None:
         "user",
         "class",
         "frame_id",
+        "test_batch",
         *metrics.METRIC_KEYS,
         *summary.FEATURE_KEYS,
         "style_error_frame",

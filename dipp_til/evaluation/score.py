@@ -135,8 +135,9 @@ def score_plans(plans: PlanSet, frames: dict[str, ScenarioBatch]) -> list[dict]:
 
 
 def summarise_scores(rows: list[dict]) -> dict:
-    """Means over valid plans of both sets (rates in %), and the number of plans behind each mean."""
-    pptil = {k: summary.nanmean([r[k] for r in rows]) for k in PPTIL_KEYS}
+    """Means over valid plans of both sets (rates in %; PP-TIL's prediction ADE / FDE pooled over all
+    plans' neighbours, `summary.aggregate`), and the number of plans behind each mean."""
+    pptil = {k: summary.aggregate(rows, k, grouped=False) for k in PPTIL_KEYS}
     pptil.update({k: 100.0 * pptil[k] for k in ("collision", "red_light", "off_route")})
     return {
         "plans": len(rows),
@@ -158,6 +159,7 @@ PPTIL_HEADERS = {
     "route_distance": "min route distance (m)",
     "prediction_ade": "ADE@5s (m)",
     "prediction_fde": "FDE@5s (m)",
+    "prediction_agents": "neighbours / plan",
 }
 
 

@@ -4,8 +4,12 @@ A record is a flat dict: `domain` ("in" user frames / "out" test split), `user` 
 model without a user), `class` (straight / turn), `frame_id`, the metric keys of `metrics.METRIC_KEYS`
 (NaN where invalid), the 7 plan features `f_{name}` and `style_error_frame`.
 
-Aggregation: rates and errors are means over all frames of a domain (pooled over users and classes,
-each metric over its valid frames); the style error of a domain is the mean over its (user, class)
+Aggregation, as PP-TIL's open-loop test: in domain, each metric is the mean over the domain's frames
+(each over its valid frames); out of domain (records with `test_batch`, the frame's batch of
+`UPSTREAM_BATCH` in test-split order, -1 = none), PP-TIL scores each batch of 64 per behaviour class
+and averages those group values: a metric is the mean over (model, test_batch, class) groups of the
+group's mean, the prediction ADE / FDE of a group pools its neighbours (Σ agents·value / Σ agents,
+`prediction_agents`). The style error of a domain is the mean over its (user, class[, test_batch])
 cells of (1/7)·Σ|mean plan features of the cell − the user's class expectation|.
 """
 
@@ -24,6 +28,8 @@ FEATURE_KEYS = tuple(f"f_{n}" for n in FEATURE_NAMES)
 DOMAINS = ("in", "out")
 IN_DOMAIN_KEYS = ("plan_error_1s", "plan_error_3s", "plan_error_5s")
 OUT_DOMAIN_KEYS = ("red_light", "off_route", "collision", "prediction_ade", "prediction_fde")
+UPSTREAM_BATCH = 64  # PP-TIL's open-loop test batch (3_open_loop_batch_Test.py --batch_size)
+POOLED_BY = {"prediction_ade": "prediction_agents", "prediction_fde": "prediction_agents"}
 
 
 def nanmean(values: Sequence[float]) -> float:
@@ -33,25 +39,56 @@ def nanmean(values: Sequence[float]) -> float:
     return float(arr.mean()) if arr.size else math.nan
 
 
+def _pooled(rows: Sequence[dict], key: str) -> float:
+    """A group's value of `key`: the mean over its valid rows, or for POOLED_BY keys the mean over
+    the group's neighbours (Σ agents·value / Σ agents; NaN without any)."""
+    weight_key = POOLED_BY.get(key)
+    if weight_key is None:
+        return nanmean([r.get(key, math.nan) for r in rows])
+    pairs = [(float(r.get(key, math.nan)), float(r.get(weight_key, math.nan))) for r in rows]
+    pairs = [(v, w) for v, w in pairs if math.isfinite(v) and math.isfinite(w) and w > 0]
+    total = sum(w for _, w in pairs)
+    return sum(v * w for v, w in pairs) / total if total else math.nan
+
+
+def record_test_batch(record: dict) -> int:
+    """The record's PP-TIL test batch (-1 = not from the test split)."""
+    return int(record.get("test_batch", -1))
+
+
+def aggregate(rows: Sequence[dict], key: str, grouped: bool) -> float:
+    """`key` over rows: one group (`grouped` False), or the mean over (model, test_batch, class)
+    groups of each group's value (PP-TIL's out-of-domain batches)."""
+    if not grouped:
+        return _pooled(rows, key)
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((str(r.get("model", "")), record_test_batch(r), str(r["class"])), []).append(r)
+    return nanmean([_pooled(g, key) for g in groups.values()])
+
+
 def cell_style_errors(
     records: Sequence[dict], expectations: dict[tuple[int, str], Sequence[float]]
 ) -> dict[str, float]:
-    """{"u{user}/{class}": style error} over the records' (user, class) cells with a known expectation.
-
-    Records of user 0 (a model without a user, e.g. pretrained) count towards every user's cells."""
+    """{"u{user}/{class}[/b{test_batch}]": style error} over the records' (user, class, test_batch)
+    cells with a known expectation (the batch only for test-split records, as PP-TIL's per-batch
+    error). Records of user 0 (a model without a user, e.g. pretrained) count towards every user's
+    cells."""
     all_users = sorted({u for u, _ in expectations})
-    cells: dict[tuple[int, str], list[list[float]]] = {}
+    cells: dict[tuple[int, str, int], list[list[float]]] = {}
     for r in records:
         users = [int(r["user"])] if int(r["user"]) > 0 else all_users  # user 0: a model without a user
         for u in users:
-            cells.setdefault((u, str(r["class"])), []).append([r[k] for k in FEATURE_KEYS])
+            cell = (u, str(r["class"]), record_test_batch(r))
+            cells.setdefault(cell, []).append([r[k] for k in FEATURE_KEYS])
     out = {}
-    for (user, cls), feats in sorted(cells.items()):
+    for (user, cls, batch), feats in sorted(cells.items()):
         target = expectations.get((user, cls))
         if target is None:
             continue
         mean = np.nanmean(np.asarray(feats, dtype=np.float64), axis=0)
-        out[f"u{user}/{cls}"] = float(np.abs(mean - np.asarray(target, dtype=np.float64)).mean())
+        name = f"u{user}/{cls}" + (f"/b{batch}" if batch >= 0 else "")
+        out[name] = float(np.abs(mean - np.asarray(target, dtype=np.float64)).mean())
     return out
 
 
@@ -65,16 +102,15 @@ def summarise(records: Sequence[dict], expectations: dict[tuple[int, str], Seque
         counts: dict[str, int] = {}
         for r in rows:
             counts[r["class"]] = counts.get(r["class"], 0) + 1
+        grouped = domain == "out"
         out[domain] = {
             "frames": len(rows),
             "class_counts": counts,
-            "metrics": {k: nanmean([r.get(k, math.nan) for r in rows]) for k in METRIC_KEYS},
+            "metrics": {k: aggregate(rows, k, grouped) for k in METRIC_KEYS},
             "style_error": nanmean(list(cells.values())),
             "style_cells": cells,
             "per_class": {
-                cls: {
-                    k: nanmean([r.get(k, math.nan) for r in rows if r["class"] == cls]) for k in METRIC_KEYS
-                }
+                cls: {k: aggregate([r for r in rows if r["class"] == cls], k, grouped) for k in METRIC_KEYS}
                 for cls in sorted(counts)
             },
         }

@@ -62,7 +62,8 @@ def _outputs(out: Path) -> tuple[list[dict], dict]:
     header = "| model | frames | Collision % | Red light % | Off route % |"
     assert header in (out / "dipp_results.md").read_text()
     (dipp,) = list(csv.DictReader((out / "dipp_results.csv").open()))
-    assert float(dipp["collision"]) == pytest.approx(report["row"]["collision"])  # one definition
+    flags = [float(r["collision"]) for r in rows if r["domain"] == "out"]  # one per-frame definition,
+    assert float(dipp["collision"]) == pytest.approx(100 * sum(flags) / len(flags))  # DIPP: frame mean
     assert int(dipp["frames"]) == report["summary"]["out"]["frames"] and report["nonfinite_plans"] == 0
     return rows, report
 
@@ -95,7 +96,9 @@ def test_pretrained_network_plan_with_render(setup, tmp_path):
     assert {r["user"] for r in in_rows} == {"1", "2", "3"} and {r["user"] for r in out_rows} == {"0"}
     assert {r["class"] for r in out_rows} == {"straight", "turn"}
     s = report["summary"]
-    assert set(s["out"]["style_cells"]) == {f"u{u}/{c}" for u in (1, 2, 3) for c in ("straight", "turn")}
+    # out of domain: PP-TIL's per-batch cells (8 frames: batch 0 of 64)
+    assert set(s["out"]["style_cells"]) == {f"u{u}/{c}/b0" for u in (1, 2, 3) for c in ("straight", "turn")}
+    assert {r["test_batch"] for r in out_rows} == {"0"} and {r["test_batch"] for r in in_rows} == {"-1"}
     assert 0.0 <= report["row"]["collision"] <= 100.0 and report["row"]["style_error_in"] > 0
     assert len(list((out / "scenes").glob("*.png"))) == 2
     assert all(float(r["acc"]) >= 0 and r["finite_plan"] == "1" for r in out_rows)

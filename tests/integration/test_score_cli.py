@@ -45,6 +45,7 @@ PPTIL_COLUMNS = [
     "route_distance",
     "prediction_ade",
     "prediction_fde",
+    "prediction_agents",
 ]
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dipp_reference"
 

@@ -162,8 +162,9 @@ def test_prediction_errors_dipp_count_invalid_steps_as_zero():
     # neighbour 3: ADE 2·25/50 = 1, FDE 0 (invalid at step 50 → 0 error); frame: means over 2 neighbours
     assert ade.value[0].item() == pytest.approx(1.0) and fde.value[0].item() == pytest.approx(0.5)
     assert ade.valid.tolist() == [True, False] and fde.valid.tolist() == [True, False]  # frame 2: none
-    pp_ade, pp_fde = metrics.prediction_errors(pred, gt)  # PP-TIL's rule on the same case
-    assert pp_ade.value[0].item() == pytest.approx(1.5) and pp_fde.value[0].item() == pytest.approx(1.0)
+    pp_ade, pp_fde, agents = metrics.prediction_errors_pptil(pred, gt)  # PP-TIL: same per frame here
+    assert pp_ade.value[0].item() == pytest.approx(1.0) and pp_fde.value[0].item() == pytest.approx(0.5)
+    assert agents.value[0].item() == 2.0  # what PP-TIL's batch pooling weighs the frame by
 
 
 def test_prediction_errors_dipp_skip_neighbours_invalid_at_step_zero():
@@ -200,10 +201,10 @@ def test_non_finite_plans_are_invalid_in_every_metric_of_both_sets():
     traj, pred, ref, cs, gt = _batch(traj)
     both = {**metrics.open_loop_metrics(traj, pred, ref, cs, gt), **dm.dipp_metrics(traj, pred, ref, cs, gt)}
     plan_keys = set(both) - {"human_acc", "human_jerk", "human_lat_acc", "prediction_ade", "prediction_fde"}
-    plan_keys -= {"prediction_ade_dipp", "prediction_fde_dipp"}
+    plan_keys -= {"prediction_ade_dipp", "prediction_fde_dipp", "prediction_agents"}
     assert all(not both[k].valid.item() for k in plan_keys), [k for k in plan_keys if both[k].valid.item()]
     assert both["human_acc"].valid.item() and both["prediction_ade_dipp"].valid.item()  # not the plan's
     assert not metrics.finite_plan(traj).item()
     pred[0, 0, 3, 1] = math.inf
     assert not dm.prediction_errors_dipp(pred, gt)[0].valid.item()
-    assert not metrics.prediction_errors(pred, gt)[0].valid.item()
+    assert not metrics.prediction_errors_pptil(pred, gt)[0].valid.item()

@@ -140,6 +140,11 @@ def test_red_light_overshoot_known_answers():
     assert metrics.red_light(_drive(3.0), ref, cs).value.item() == 0.0  # stops short (15 m)
     assert metrics.red_light(_drive(5.0), _ref_line(), cs).value.item() == 0.0  # no red light
     assert metrics.red_light(_drive(5.0), _ref_line(red_rows=(100,)), cs).value.item() == 0.0  # behind
+    # PP-TIL's `stop_point != 0`: a stop at the ego's own row counts as none, one row on counts
+    assert metrics.red_light(_drive(5.0), _ref_line(red_rows=(200, 450)), cs).value.item() == 0.0
+    assert metrics.red_light_overshoot(_drive(5.0), _ref_line(red_rows=(201,)), cs).value.item() == (
+        pytest.approx(24.9)
+    )
 
 
 def test_off_route_uses_minimum_distance():
@@ -163,19 +168,40 @@ def test_plan_errors_at_1s_and_3s():
     assert metrics.plan_error(traj, gt, 49).value.item() == pytest.approx(0.0)
 
 
-def test_prediction_ade_fde_masks_neighbours():
+def test_prediction_pptil_counts_all_steps_and_neighbours_valid_at_step_one():
     gt = torch.zeros(2, 11, T, 5)
-    gt[0, 1, :, 0] = 10.0 + torch.arange(T)  # valid everywhere
-    gt[0, 2, 5:, 0] = 20.0  # invalid at the first future step → not counted
-    gt[0, 3, :25, 0] = 30.0  # valid at first step, padded after step 25
+    gt[0, 1, :, :2] = 10.0  # valid everywhere, error 1
+    gt[0, 2, 5:, :2] = 20.0  # invalid at the first future step → not counted
+    gt[0, 3, :25, :2] = 30.0  # valid at the first step, padded after step 25, error 2 while valid
     pred = gt[:, 1:, :, :3].clone()
     pred[0, 0, :, 0] += 1.0
     pred[0, 1, :, 0] += 50.0
     pred[0, 2, :, 0] += 2.0
-    ade, fde = metrics.prediction_errors(pred, gt)
-    assert ade.value[0].item() == pytest.approx(1.5)
-    assert fde.value[0].item() == pytest.approx(1.0)
-    assert ade.valid.tolist() == [True, False] and fde.valid.tolist() == [True, False]
+    ade, fde, agents = metrics.prediction_errors_pptil(pred, gt)
+    # neighbour 3: ADE 2·25/50 = 1 (padded steps count as 0 error), FDE 0; frame: mean over 2
+    assert ade.value[0].item() == pytest.approx(1.0) and fde.value[0].item() == pytest.approx(0.5)
+    assert agents.value[0].item() == 2.0
+    assert ade.valid.tolist() == [True, False] and agents.valid.tolist() == [True, False]
+
+
+def test_prediction_pptil_masks_each_coordinate_unlike_dipp():
+    # PP-TIL multiplies the prediction by (GT ≠ 0) per coordinate; DIPP zeroes the whole step error
+    # where GT x = 0. A neighbour on the ego's x axis (GT y = 0) and one crossing x = 0 differ.
+    from dipp_til.evaluation import dipp_metrics
+
+    gt = torch.zeros(1, 11, T, 5, dtype=torch.float64)
+    gt[0, 1, :, 0] = 12.0  # y = 0 exactly
+    gt[0, 2, :, 0], gt[0, 2, :, 1] = 5.0, 3.0
+    gt[0, 2, 25:, 0] = 0.0  # x = 0 from step 26 on (y still logged)
+    pred = gt[:, 1:, :, :3].clone()
+    pred[0, 0, :, 1] += 1.0  # off by 1 m in y, where the truth is y = 0
+    pred[0, 1, :, 1] += 4.0  # off by 4 m in y throughout
+    ade, fde, _ = metrics.prediction_errors_pptil(pred, gt)
+    # PP-TIL: neighbour 1 error 0 (y masked); neighbour 2 error 4 at every step → ADE 2, FDE 2
+    assert ade.value.item() == pytest.approx(2.0) and fde.value.item() == pytest.approx(2.0)
+    d_ade, d_fde = dipp_metrics.prediction_errors_dipp(pred, gt)
+    # DIPP: neighbour 1 error 1; neighbour 2 error 4 on 25 steps, 0 after → ADE (1 + 2)/2, FDE 0.5
+    assert d_ade.value.item() == pytest.approx(1.5) and d_fde.value.item() == pytest.approx(0.5)
 
 
 def test_style_error_uses_batch_mean():

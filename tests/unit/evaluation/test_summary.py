@@ -61,3 +61,29 @@ def test_dipp_row_rates_in_percent_and_valid_counts():
     assert row["acc"] == pytest.approx(3.0) and row["prediction_ade_dipp"] == pytest.approx(1.0)
     assert math.isnan(row["jerk"]) and row["frames"] == 3 and row["frames_note"] == "x"
     assert summary.valid_counts(records, ("collision", "jerk")) == {"collision": 2, "jerk": 0}
+
+
+def test_out_of_domain_averages_pptil_batch_groups_and_pools_neighbours():
+    # PP-TIL's test: per batch of 64 and behaviour class, rates over the group's frames and
+    # prediction errors pooled over the group's neighbours; then the mean over groups.
+    def out(batch, cls, ade, agents, collision, feats):
+        r = _rec("out", 1, cls, feats, prediction_ade=ade, prediction_agents=agents, collision=collision)
+        return r | {"model": "m", "test_batch": batch}
+
+    records = [
+        out(0, "straight", 1.0, 1.0, 1.0, [0.0] * 7),
+        out(0, "straight", 3.0, 3.0, 0.0, [0.4] * 7),  # group (0, straight): ADE (1 + 9) / 4
+        out(0, "straight", math.nan, math.nan, 0.0, [0.2] * 7),  # no neighbour: rate only
+        out(1, "straight", 0.5, 2.0, 0.0, [0.5] * 7),  # group (1, straight)
+        out(0, "turn", 2.0, 1.0, 1.0, [0.3] * 7),  # group (0, turn)
+    ]
+    s = summary.summarise(records, {(1, "straight"): [0.1] * 7, (1, "turn"): [0.3] * 7})
+    assert s["out"]["metrics"]["prediction_ade"] == pytest.approx((2.5 + 0.5 + 2.0) / 3)
+    assert s["out"]["metrics"]["collision"] == pytest.approx((1 / 3 + 0.0 + 1.0) / 3)
+    assert s["out"]["per_class"]["straight"]["prediction_ade"] == pytest.approx(1.5)
+    cells = {"u1/straight/b0": 0.1, "u1/straight/b1": 0.4, "u1/turn/b0": 0.0}
+    assert s["out"]["style_cells"] == pytest.approx(cells)
+    # DIPP's aggregation of the same frames differs: the mean of the frame means
+    assert summary.dipp_row([{"prediction_ade_dipp": r["prediction_ade"]} for r in records], "m")[
+        "prediction_ade_dipp"
+    ] == pytest.approx((1 + 3 + 0.5 + 2) / 4)
