@@ -2,7 +2,7 @@
 
 `Policy.__call__(batch)` returns a `PolicyPlan`; the driver rolls its controls out with the one
 bicycle model (`planning.kinematics`). `NetworkPolicy` is the evaluated model (DIPP / PP-TIL: the
-argmax-score mode, refined by the test-mode planner for structure nn_cf); `LogReplayPolicy` replays
+argmax-score mode through the model's plan head, `planning.plan_head`); `LogReplayPolicy` replays
 the logged ego path (controls obtained by inverting the bicycle model on the ground-truth future).
 """
 
@@ -39,16 +39,16 @@ class Policy(Protocol):
 
 
 class NetworkPolicy:
-    """An `EvalModel`: network → argmax-score mode; for nn_cf the test-mode planner refines it with the
-    cost weights of the network plan's class (PP-TIL: classify the network plan every step; a
-    stationary plan, which has no style class, uses the straight row — upstream drops the scenario).
-    With class weights all equal across classes (DIPP's cost head, Human / equal weights) the class
-    does not matter."""
+    """An `EvalModel`: network → argmax-score mode → the model's plan head (`nn`: the network plan;
+    `nn_cf`: the test-mode planner refines it with the cost weights of the network plan's class).
+    PP-TIL classifies the network plan every step; a stationary plan, which has no style class, uses
+    the straight row (upstream drops the scenario). With class weights all equal across classes
+    (DIPP's cost head, Human / equal weights) the class does not matter."""
 
-    def __init__(self, model: EvalModel, planner=None):
-        if model.structure == "nn_cf" and planner is None:
-            raise ValueError("structure nn_cf needs the test-mode planner")
-        self.model, self.planner, self.name = model, planner, model.name
+    def __init__(self, model: EvalModel):
+        if model.structure == "nn_cf" and model.class_weights is None:
+            raise ValueError(f"{model.name}: structure nn_cf needs per-class cost weights")
+        self.model, self.name = model, model.name
 
     @torch.no_grad()
     def __call__(self, batch: ScenarioBatch) -> PolicyPlan:
@@ -57,17 +57,16 @@ class NetworkPolicy:
         controls, predictions = select_mode(out, score_mode(out))
         ego = batch.current_state[:, 0]
         classes = classify(rollout_to_states(bicycle_rollout(controls, ego)))
-        if self.model.structure == "nn_cf":
+        weights = None
+        if self.model.class_weights is not None:
             styled = torch.where(
                 classes == int(FrameClass.STATIONARY),
                 torch.full_like(classes, int(FrameClass.STRAIGHT)),
                 classes,
             )
             weights = class_weight_rows(styled, self.model.class_weights)
-            controls = self.planner(
-                controls, predictions, batch.ref_line, batch.current_state, weights
-            ).controls
-        return PolicyPlan(controls, predictions, classes)
+        plan = self.model.head(controls, predictions, batch.ref_line, batch.current_state, weights)
+        return PolicyPlan(plan.controls, predictions, classes)
 
 
 def controls_from_path(path: torch.Tensor, current: torch.Tensor, min_speed: float = 1e-3) -> torch.Tensor:

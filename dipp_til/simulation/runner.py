@@ -21,7 +21,7 @@ from dipp_til.config import ConfigBase, DataConfig
 from dipp_til.data.process_io import resolve_inputs
 from dipp_til.data.womd import read_scenarios
 from dipp_til.evaluation.models import load_eval_model
-from dipp_til.evaluation.open_loop import load_expectations, make_planner
+from dipp_til.evaluation.open_loop import load_expectations, planner_config
 from dipp_til.evaluation.summary import json_safe
 from dipp_til.simulation.driver import simulate
 from dipp_til.simulation.episode import Episode, SimConfig
@@ -39,7 +39,9 @@ class ClosedLoopConfig(ConfigBase):
     files; structure / cost_weights: overrides ("" = the checkpoint's); users / user: user-set folder and
     the user whose expectations score the style (0 = the model's own user); max_scenarios: cap (0 = all);
     render: scenarios animated per model; batch_scenarios: scenarios simulated per policy call;
-    planner_iterations: test-mode GN iterations (0 = SPEC's 50); horizon: steps (DIPP's 150)."""
+    planner_iterations: test-mode GN iterations (0 = SPEC's 50); horizon: steps (DIPP's 150);
+    cost_terms / cost_module: planner term list (() = each checkpoint's own; a list that disagrees with
+    a checkpoint's is an error) and module(s) registering user terms ("" = the checkpoint's)."""
 
     name: str = "closed_loop"
     test_set: str = ""
@@ -55,6 +57,8 @@ class ClosedLoopConfig(ConfigBase):
     batch_scenarios: int = 4
     planner_iterations: int = 0
     horizon: int = 150
+    cost_terms: tuple[str, ...] = ()
+    cost_module: str = ""
 
     def __post_init__(self) -> None:
         if self.structure not in ("", "nn", "nn_cf"):
@@ -173,14 +177,17 @@ def run_closed_loop(cfg: ClosedLoopConfig) -> dict:
     scenarios = list(iter_scenarios(cfg.test_set, cfg.max_scenarios))
     log.info("closed loop: %d scenarios from %s", len(scenarios), cfg.test_set)
     sim = SimConfig(horizon=cfg.horizon)
-    planner = make_planner(cfg.device, cfg.planner_iterations) if cfg.structure != "nn" else None
     expectations = load_expectations(cfg.users)
+    pcfg, heads = planner_config(cfg), {}  # test-mode planner settings; plan heads shared between models
+    terms = cfg.cost_terms or None
     rows: list[dict] = []
     for path in cfg.checkpoints:
-        model = load_eval_model(path, cfg.structure or None, cfg.cost_weights or None, planner, cfg.device)
+        model = load_eval_model(
+            path, cfg.structure or None, cfg.cost_weights or None, pcfg, cfg.device, terms, heads
+        )
         user = cfg.user or model.user or 0
         mine = {cls: v for (u, cls), v in expectations.items() if u == user}
-        policy = NetworkPolicy(model, planner if model.structure == "nn_cf" else None)
+        policy = NetworkPolicy(model)
         render_dir = out / "animations" if cfg.render else None
         part = run_policy(
             policy, scenarios, sim, cfg.batch_scenarios, cfg.device, mine, render_dir, cfg.render

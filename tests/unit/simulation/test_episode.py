@@ -20,6 +20,7 @@ from dipp_til.data.frames.extract import frame_at, scenario_context, scenario_fr
 from dipp_til.evaluation.inference import EvalModel  # noqa: E402
 from dipp_til.evaluation.metrics import COLLISION_DIVISOR  # noqa: E402
 from dipp_til.model import DIPPPredictor  # noqa: E402
+from dipp_til.planning.plan_head import make_plan_head  # noqa: E402
 from dipp_til.simulation.driver import simulate  # noqa: E402
 from dipp_til.simulation.episode import Episode, SimConfig  # noqa: E402
 from dipp_til.simulation.policies import LogReplayPolicy, NetworkPolicy  # noqa: E402
@@ -101,7 +102,8 @@ def test_frame_hook_is_the_process_code_path():
 
 def test_batched_scenarios_equal_one_at_a_time():
     torch.manual_seed(0)
-    policy = NetworkPolicy(EvalModel(DIPPPredictor(ModelConfig.small()).eval(), name="small"))
+    head = make_plan_head("nn")
+    policy = NetworkPolicy(EvalModel(DIPPPredictor(ModelConfig.small()).eval(), head, name="small"))
     scenarios = [synthetic(0), synthetic(2), synthetic(3)]
     sim = SimConfig(horizon=5)
     alone, batched = _run(scenarios, policy, sim, 1), _run(scenarios, policy, sim, 3)
