@@ -19,7 +19,9 @@ import sys
 from pathlib import Path
 
 from dipp_til.data.process_io import resolve_inputs
-from dipp_til.evaluation.inference import STRUCTURES
+from dipp_til.evaluation.open_loop import check_cost_terms
+from dipp_til.planning.costs import add_cost_term_args
+from dipp_til.planning.plan_head import STRUCTURES
 from dipp_til.simulation.runner import ClosedLoopConfig, run_closed_loop
 
 
@@ -50,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=int, default=150, help="simulated steps (DIPP: 150 = 15 s)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, default=Path("testing_log"))
+    add_cost_term_args(p)
     return p
 
 
@@ -87,13 +90,25 @@ def parse_config(argv: list[str] | None = None) -> ClosedLoopConfig:
             batch_scenarios=a.batch_scenarios,
             planner_iterations=a.planner_iterations,
             horizon=a.horizon,
+            cost_terms=a.cost_terms or (),
+            cost_module=a.cost_module,
         )
     except ValueError as exc:
         p.error(str(exc))
 
 
+def check_checkpoints(cfg: ClosedLoopConfig) -> None:
+    """Exit 2 before anything is written where a checkpoint's term list disagrees with --cost_terms
+    (the message names both lists), a term is not registered or a --cost_weights preset lacks one."""
+    try:
+        check_cost_terms(cfg)
+    except (ValueError, KeyError) as exc:
+        build_parser().error(str(exc))
+
+
 def main(argv: list[str] | None = None) -> int:
     cfg = parse_config(argv)
+    check_checkpoints(cfg)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     summary = run_closed_loop(cfg)
     return 0 if any(s["scenarios"] for s in summary.values()) else 1

@@ -108,3 +108,21 @@ def test_run_dir_and_user_pick_that_users_checkpoints(setup, tmp_path):
     assert cfg.user == 1 and cfg.name == "Test1" and cfg.horizon == 150
     every = closed_loop_test.parse_config(["--test_set", glob, "--run_dir", str(run)])
     assert len(every.checkpoints) == 3
+
+
+def test_disagreeing_cost_terms_exit_2_naming_both_lists(setup, tmp_path, capsys):
+    from dipp_til.config import DEFAULT_COST_TERMS
+
+    root, pre = setup
+    argv = ["--name", "bad", "--test_set", str(root / "scen.tfrecord"), "--checkpoint", str(pre)]
+    argv += ["--out", str(tmp_path)]
+    with pytest.raises(SystemExit) as exc:
+        closed_loop_test.main([*argv, "--cost_terms", "speed,safety"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--cost_terms speed,safety disagrees" in err and ",".join(DEFAULT_COST_TERMS) in err
+    assert not (tmp_path / "bad").exists()
+    # the checkpoint's own list, given explicitly, is accepted
+    cfg = closed_loop_test.parse_config([*argv, "--cost_terms", ",".join(DEFAULT_COST_TERMS)])
+    closed_loop_test.check_checkpoints(cfg)
+    assert cfg.cost_terms == DEFAULT_COST_TERMS
