@@ -34,21 +34,21 @@ def _policies(quick: bool) -> dict[str, Any]:
     from dipp_til.evaluation.inference import EvalModel
     from dipp_til.learning.cost_weights import initial_weights
     from dipp_til.model import DIPPPredictor
-    from dipp_til.planning import MotionPlanner
+    from dipp_til.planning.plan_head import make_plan_head
     from dipp_til.simulation.policies import LogReplayPolicy, NetworkPolicy
     from dipp_til.style import STYLE_CLASSES
 
     torch.manual_seed(0)
-    planner = MotionPlanner(config=PlannerConfig(), mode="test")
-    weights = initial_weights("equal", planner.term_names)[None].expand(len(STYLE_CLASSES), -1).clone()
+    heads = {s: make_plan_head(s, PlannerConfig(), "test") for s in ("nn", "nn_cf")}
+    weights = initial_weights("equal", heads["nn_cf"].terms)[None].expand(len(STYLE_CLASSES), -1).clone()
     out: dict[str, Any] = {"log_replay": LogReplayPolicy()}
     sizes = (
         {"small": ModelConfig.small()} if quick else {"small": ModelConfig.small(), "default": ModelConfig()}
     )
     for size, cfg in sizes.items():
         net = DIPPPredictor(cfg).eval()
-        out[f"{size}_nn"] = NetworkPolicy(EvalModel(net, "nn", name=size))
-        out[f"{size}_nn_cf"] = NetworkPolicy(EvalModel(net, "nn_cf", weights, name=size), planner)
+        out[f"{size}_nn"] = NetworkPolicy(EvalModel(net, heads["nn"], name=size))
+        out[f"{size}_nn_cf"] = NetworkPolicy(EvalModel(net, heads["nn_cf"], weights, name=size))
     return out
 
 
