@@ -9,6 +9,8 @@
 The ego is driven by the model's own plans from step 19 (15 s), the other agents replay the log.
 Writes OUT/NAME/scenarios.csv (one row per scenario and model), summary.json, summary.md and, with
 --render N, OUT/NAME/animations/*.gif (+ *_last.png) for the first N scenarios of each model.
+The planner term list is each checkpoint's own; --cost_terms, if given, must match it (exit 2 naming
+both lists) and --cost_module imports user terms, as in open_loop_test.py.
 """
 
 from __future__ import annotations
