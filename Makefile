@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed-stamp
 
 install: $(STAMP)
 
-# Two-step install (SPEC §2): torch pinned first, then theseus-ai without build isolation / deps,
+# Two-step install (README "Quick start"): torch pinned first, then theseus-ai without build isolation / deps,
 # then its real runtime deps (in requirements.txt) and this package in editable mode.
 $(STAMP): setup.py requirements.txt Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)

@@ -1,4 +1,4 @@
-"""PP-TIL fine-tuning (paper Algorithm 1, SPEC §9.4): one personalised model per user and repeat.
+"""PP-TIL fine-tuning (paper Algorithm 1, README "Fine-tuning"): one personalised model per user and repeat.
 
 Example (the paper's NN&CF / NN&CF / TIL row for all users):
     python finetune_til.py --pretrained training_log/pre/model_5.pth --train_set data/train \

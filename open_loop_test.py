@@ -1,4 +1,4 @@
-"""Open-loop test of a pretrained or fine-tuned model (SPEC §10).
+"""Open-loop test of a pretrained or fine-tuned model (README "Open-loop evaluation").
 
     python open_loop_test.py --checkpoint training_log/DIPP/model_5_0.7052.pth --test_set FRAMES/test \
         --users USERS --out testing_log/pretrained [--structure nn_cf --cost_weights human]
@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--planner_iterations",
         type=int,
         default=0,
-        help="test-mode Gauss-Newton iterations (default 0 = SPEC's 50; fewer for quick runs)",
+        help="test-mode Gauss-Newton iterations (default 0 = upstream's 50; fewer for quick runs)",
     )
     add_cost_term_args(p)
     return p

@@ -1,4 +1,4 @@
-r"""Pretrain the DIPP predictor (+ optional Theseus planner stage): SPEC §8.
+r"""Pretrain the DIPP predictor (+ optional Theseus planner stage): README "Pretraining"
 
     python train_pretrain.py --name DIPP --train_set FRAMES/train --valid_set FRAMES/test \
         --use_planning --pretrain_epochs 5 --train_epochs 20 --batch_size 32 --learning_rate 2e-4
@@ -22,11 +22,16 @@ MODEL_CONFIGS = {"default": ModelConfig, "small": ModelConfig.small}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     add_dataclass_args(parser, TrainConfig)
-    parser.add_argument("--model_config", choices=sorted(MODEL_CONFIGS), default="default",
-                        help="network size: DIPP's default (7.7 M parameters) or the small CPU config")
+    parser.add_argument(
+        "--model_config",
+        choices=sorted(MODEL_CONFIGS),
+        default="default",
+        help="network size: DIPP's default (7.7 M parameters) or the small CPU config",
+    )
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint (.pth) to continue from")
     from dipp_til.planning.costs import add_cost_term_args
 

@@ -1,4 +1,4 @@
-"""Training before/after (issue 7, "Training"): one pretraining step at B = 32 without and with the
+"""Training before/after ("Training"): one pretraining step at B = 32 without and with the
 planner, and one PP-TIL fine-tuning step per structure (nn, nn_cf) at N = 64, each for
 
 - "before": the reference configuration — the literal DIPP network restatement of the tests
@@ -70,12 +70,18 @@ def _measure(step, repeats: int) -> dict[str, Any]:
         walls.append(time.perf_counter() - start)
         cpus.append(time.process_time() - cpu)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"step_s": statistics.median(walls), "step_s_all": walls, "step_cpu_s": statistics.median(cpus),
-            "peak_rss_mb": peak / 1024.0, "peak_rss_steps_mb": (peak - rss_before) / 1024.0}
+    return {
+        "step_s": statistics.median(walls),
+        "step_s_all": walls,
+        "step_cpu_s": statistics.median(cpus),
+        "peak_rss_mb": peak / 1024.0,
+        "peak_rss_steps_mb": (peak - rss_before) / 1024.0,
+    }
 
 
-def _pretrain_case(variant: str, config_name: str, batch: int, planning: bool, repeats: int,
-                   threads: int) -> dict[str, Any]:
+def _pretrain_case(
+    variant: str, config_name: str, batch: int, planning: bool, repeats: int, threads: int
+) -> dict[str, Any]:
     """One pretraining optimisation step (runs in a spawned process)."""
     torch.set_num_threads(threads)
     from benchmarks.bench_training import _batch
@@ -100,12 +106,20 @@ def _pretrain_case(variant: str, config_name: str, batch: int, planning: bool, r
         loss, _ = forward_losses(model, head, data, train=True, plan_loss=planning)
         opt_step(loss)
 
-    return {"kind": "pretrain", "variant": variant, "config": config_name, "batch": batch,
-            "planner": planning, "threads": threads, **_measure(step, repeats)}
+    return {
+        "kind": "pretrain",
+        "variant": variant,
+        "config": config_name,
+        "batch": batch,
+        "planner": planning,
+        "threads": threads,
+        **_measure(step, repeats),
+    }
 
 
-def _finetune_case(variant: str, ws: dict[str, str], structure: str, batch: int, repeats: int,
-                   threads: int, out: str) -> dict[str, Any]:
+def _finetune_case(
+    variant: str, ws: dict[str, str], structure: str, batch: int, repeats: int, threads: int, out: str
+) -> dict[str, Any]:
     """One Algorithm-1 step (straight + turn class steps) for one structure (runs in a spawned process)."""
     torch.set_num_threads(threads)
     from dipp_til.config import FinetuneConfig
@@ -115,9 +129,18 @@ def _finetune_case(variant: str, ws: dict[str, str], structure: str, batch: int,
     from dipp_til.planning import make_plan_head
     from dipp_til.style.classify import STYLE_CLASSES
 
-    cfg = FinetuneConfig(pretrained=ws["pre"], train_set=ws["train"], users=ws["users"], user="1",
-                         num_users=1, structure=structure, update="nn_cf" if structure == "nn_cf" else "nn",
-                         batch_size=batch, out=out, planner=_planner_config(variant))
+    cfg = FinetuneConfig(
+        pretrained=ws["pre"],
+        train_set=ws["train"],
+        users=ws["users"],
+        user="1",
+        num_users=1,
+        structure=structure,
+        update="nn_cf" if structure == "nn_cf" else "nn",
+        batch_size=batch,
+        out=out,
+        planner=_planner_config(variant),
+    )
     inputs = load_inputs(cfg)
     files, classes = expert_classes(cfg.train_set)
     model = inputs.pretrained.build_model()
@@ -133,8 +156,16 @@ def _finetune_case(variant: str, ws: dict[str, str], structure: str, batch: int,
         ok.extend(tuner.class_step(c).get("ok", 0.0) for c in STYLE_CLASSES)
 
     timing = _measure(step, repeats)
-    return {"kind": "finetune", "variant": variant, "structure": structure, "batch": batch,
-            "threads": threads, "class_steps_ok": int(sum(ok)), "class_steps": len(ok), **timing}
+    return {
+        "kind": "finetune",
+        "variant": variant,
+        "structure": structure,
+        "batch": batch,
+        "threads": threads,
+        "class_steps_ok": int(sum(ok)),
+        "class_steps": len(ok),
+        **timing,
+    }
 
 
 def _run_case(fn, *args) -> dict[str, Any]:
@@ -146,6 +177,7 @@ def _run_case(fn, *args) -> dict[str, Any]:
 
 def _ratios(cases: list[dict[str, Any]]) -> dict[str, float]:
     """after / before step time (and peak RSS) per matching case."""
+
     def key(c):
         return tuple(c.get(k) for k in ("kind", "config", "batch", "planner", "structure"))
 
@@ -179,8 +211,13 @@ def run(quick: bool = False) -> dict[str, Any]:
             for variant in ("before", "after"):
                 out = str(Path(tmp) / f"{structure}_{variant}")
                 cases.append(_run_case(_finetune_case, variant, ws, structure, n, repeats, threads, out))
-    return {"quick": quick, "threads": threads, "cases": cases, "ratios": _ratios(cases),
-            "note": "median wall s per step; peak RSS per case process (spawned)"}
+    return {
+        "quick": quick,
+        "threads": threads,
+        "cases": cases,
+        "ratios": _ratios(cases),
+        "note": "median wall s per step; peak RSS per case process (spawned)",
+    }
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ Synthetic 20-s scenarios (in memory), episodes of `steps` steps from step 19, fo
 policy (the simulator alone: observation from the frame-extraction code, rollout, collision and
 off-route checks; the baseline), the network's plan (small and default `ModelConfig`, random
 weights: the network's cost does not depend on them; the planner may stop early on convergence) and
-network + test-mode Theseus planner (equal weights, SPEC's 50 GN iterations, best solution). Each is
+network + test-mode Theseus planner (equal weights, upstream's 50 GN iterations, best solution). Each is
 run one scenario at a time and `batch` scenarios per policy call. ms per step = wall time / simulated
 steps over all scenarios (episodes may end early, e.g. off route); cpu_ms_per_step is the same with
 the process CPU time (robust to other jobs on a shared machine); scenarios per minute are for full

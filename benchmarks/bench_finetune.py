@@ -1,4 +1,4 @@
-"""PP-TIL fine-tuning step time (SPEC §9.4): one Algorithm-1 step (= one straight + one turn optimiser
+"""PP-TIL fine-tuning step time: one Algorithm-1 step (= one straight + one turn optimiser
 step) at N = 64 frames per class step, P = 0.5, TIL, the small network (`ModelConfig.small()`), for each
 structure: `nn` (network plan) and `nn_cf` (network + Theseus planner in the loop, training settings,
 network and cost weights updated). Median over a few steps after one warm-up step; includes loading the

@@ -1,4 +1,4 @@
-"""Frame-extraction benchmark (issue 7, "Processing"): per-scenario set-up, per-frame time, frames/s.
+"""Frame-extraction benchmark ("Processing"): per-scenario set-up, per-frame time, frames/s.
 
 One worker, in-process. Cases: the two real WOMD scenarios (`../shared/data/womd`, skipped when absent;
 file 1 with ego="auto", file 2 with ego="sdc") and a synthetic 20-s scenario: the synth generator's first

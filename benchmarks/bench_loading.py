@@ -1,4 +1,4 @@
-"""Loading benchmark (issue 7, "Loading"): DataLoader frames/s vs. what a pretraining step consumes.
+"""Loading benchmark ("Loading"): DataLoader frames/s vs. what a pretraining step consumes.
 
 In one run: (1) frames are made with the frame extractor from synthetic scenarios
 (`python -m dipp_til.data synth`, falling back to the hand-built grid scene) and the real WOMD files

@@ -3,7 +3,7 @@
 Forward is eval mode under `torch.no_grad()`; forward+backward is train mode (dropout on) with a
 loss touching every output. Times are medians over `repeats` after one warm-up call, with the
 process's current torch thread count (reported). Upstream DIPP on the project's 2-core machine:
-≈ 3.0 s forward, ≈ 10 s per training step at the default (SPEC §5). The full run also times the
+≈ 3.0 s forward, ≈ 10 s per training step at the default (README "Pretraining"). The full run also times the
 literal DIPP restatement of the tests (`tests/unit/model/dipp_reference.py`: nn.MultiheadAttention,
 loops over agents and lanes) with the same weights, interleaved in the same process, and reports
 our time / its time (robust to machine load, unlike the absolute times).

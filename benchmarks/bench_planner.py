@@ -1,4 +1,4 @@
-"""Planner benchmark (SPEC §12, issues 7 and 16): planner variants against the all-AutoDiff reference.
+"""Planner benchmark (README "Benchmarks"): planner variants against the all-AutoDiff reference.
 
 Variants (`PlannerConfig.jacobians`), all measured in one run on the same inputs, interleaved:
 - "autodiff": the reference, one `th.AutoDiffCostFunction` per term;

@@ -1,4 +1,4 @@
-"""Processing benchmark (SPEC §12): frames/s of one worker and bytes per frame on disk.
+"""Processing benchmark (README "Benchmarks"): frames/s of one worker and bytes per frame on disk.
 
 Measured in-process (one worker = one core): read + parse of each scenario record, then frame extraction
 (`dipp_til.data.frames.scenario_frames`), then compressed serialisation. Real WOMD entries are skipped

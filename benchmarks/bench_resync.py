@@ -1,7 +1,7 @@
-"""TFRecord resynchronisation benchmark (issue 14): scanning damaged bytes for the next valid record.
+"""TFRecord resynchronisation benchmark: scanning damaged bytes for the next valid record.
 
 Baseline (same run): the byte-by-byte search (one masked-CRC32C call on the 8 length bytes per position,
-what the reader did before issue 14). New: `tfrecord.header_candidates` (numpy, vectorised per byte
+the old reader). New: `tfrecord.header_candidates` (numpy, vectorised per byte
 phase). Both scan the same buffers (random bytes and zeros) and must find the same candidates; the
 full reader is also timed on a file with the damaged region between two records.
 """

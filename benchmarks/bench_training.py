@@ -1,4 +1,4 @@
-"""Pretraining step time (SPEC §12): one optimisation step at B = 32 without and with the planner,
+"""Pretraining step time (README "Benchmarks"): one optimisation step at B = 32 without and with the planner,
 at the default (DIPP) and the small network config; peak memory; frame-loader throughput.
 
 A step is exactly what `dipp_til.learning.pretrain` runs: forward, MFMA loss (+ Theseus planner in
@@ -7,7 +7,7 @@ fresh spawned process so that its peak RSS (resource.ru_maxrss) is its own; time
 one warm-up step, with the thread count reported; `step_cpu_s` (process CPU seconds per step) is
 less sensitive to other load on a shared machine. Data: the test suite's tiny synthetic frames
 (`tests/conftest.py::write_tiny_frames`), repeated to fill the batch. Upstream DIPP on the project's
-2-core machine: ≈ 10 s per step at the default without planner (SPEC §5).
+2-core machine: ≈ 10 s per step at the default without planner (README "Pretraining").
 """
 
 from __future__ import annotations
@@ -46,8 +46,11 @@ def _batch(batch_size: int):
         for item in range(len(dataset)):
             dataset[item]
         load_s = (time.perf_counter() - start) / len(dataset)
-    return batch, {"frame_load_ms": 1e3 * load_s, "collate_ms": 1e3 * collate_s,
-                   "loader_frames_per_s_one_worker": 1.0 / (load_s + collate_s / batch_size)}
+    return batch, {
+        "frame_load_ms": 1e3 * load_s,
+        "collate_ms": 1e3 * collate_s,
+        "loader_frames_per_s_one_worker": 1.0 / (load_s + collate_s / batch_size),
+    }
 
 
 def _case(config_name: str, batch_size: int, planning: bool, repeats: int, threads: int) -> dict[str, Any]:
@@ -78,18 +81,31 @@ def _case(config_name: str, batch_size: int, planning: bool, repeats: int, threa
     measured = [one_step() for _ in range(repeats)]
     times = [wall for wall, _ in measured]
     rss_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"config": config_name, "batch": batch_size, "planner": planning, "threads": threads,
-            "parameters": num_parameters(model), "step_s": statistics.median(times), "step_s_all": times,
-            "step_cpu_s": statistics.median(cpu for _, cpu in measured),
-            "frames_per_s": batch_size / statistics.median(times), "skipped_steps": step.skipped,
-            "peak_rss_mb": rss_peak / 1024.0, "peak_rss_before_steps_mb": rss_before / 1024.0, **loader}
+    return {
+        "config": config_name,
+        "batch": batch_size,
+        "planner": planning,
+        "threads": threads,
+        "parameters": num_parameters(model),
+        "step_s": statistics.median(times),
+        "step_s_all": times,
+        "step_cpu_s": statistics.median(cpu for _, cpu in measured),
+        "frames_per_s": batch_size / statistics.median(times),
+        "skipped_steps": step.skipped,
+        "peak_rss_mb": rss_peak / 1024.0,
+        "peak_rss_before_steps_mb": rss_before / 1024.0,
+        **loader,
+    }
 
 
 def run(quick: bool = False) -> dict[str, Any]:
     """Quick: small config at B = 4, 1 repeat. Full: default and small at B = 32, 2 repeats each."""
     threads = torch.get_num_threads()
-    cases = ([("small", 4, False, 1), ("small", 4, True, 1)] if quick else
-             [(c, 32, p, 2) for c in ("small", "default") for p in (False, True)])
+    cases = (
+        [("small", 4, False, 1), ("small", 4, True, 1)]
+        if quick
+        else [(c, 32, p, 2) for c in ("small", "default") for p in (False, True)]
+    )
     results = []
     ctx = mp.get_context("spawn")
     for name, batch, planning, repeats in cases:

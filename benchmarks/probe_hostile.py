@@ -1,6 +1,6 @@
-"""Hostile-input probe of the data / training commands (issue 14): one outcome per case, counts per outcome.
+"""Hostile-input probe of the data / training commands: one outcome per case, counts per outcome.
 
-Run it against any checkout (only APIs that exist before and after issue 14 are used), e.g. the code of
+Run it against any checkout (only APIs that exist before and after the hardening are used), e.g. the code of
 `main` unpacked with `git archive main | tar -x -C /tmp/main_code`:
 
     PYTHONPATH=/tmp/main_code python benchmarks/probe_hostile.py --code /tmp/main_code --out /tmp/before.json

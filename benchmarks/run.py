@@ -34,8 +34,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env = {"python": sys.version.split()[0], "torch": torch.__version__, "threads": torch.get_num_threads(),
-           "machine": platform.machine(), "processor": platform.processor()}
+    env = {
+        "python": sys.version.split()[0],
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "machine": platform.machine(),
+        "processor": platform.processor(),
+    }
     failures = 0
     for name in args.only or discover():
         LOG.info("running %s", name)

@@ -1,4 +1,4 @@
-"""Atomic, exclusive file writes shared by every writer of results (issue 14).
+"""Atomic, exclusive file writes shared by every writer of results.
 
 `atomic_file(target)` yields a file object on a fresh temp file in the target's folder, created with
 O_CREAT | O_EXCL | O_NOFOLLOW and a random name (`tempfile.mkstemp`), so a planted file or symlink is
@@ -22,8 +22,9 @@ os.umask(_UMASK)
 
 
 @contextmanager
-def atomic_file(target: str | os.PathLike, mode: str = "wb", prefix: str | None = None,
-                fsync: bool = False) -> Iterator[IO]:
+def atomic_file(
+    target: str | os.PathLike, mode: str = "wb", prefix: str | None = None, fsync: bool = False
+) -> Iterator[IO]:
     """Write `target` atomically through an exclusively created temp file (see the module docstring).
 
     mode: "wb" or "w" (text, newline=""); prefix: temp-name prefix (default ".{name}."), suffix ".tmp".

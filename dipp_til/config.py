@@ -69,7 +69,7 @@ def _in_unit(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class DataConfig(ConfigBase):
-    """Frame extraction constants (SPEC §3.2). Distances in m, angles in degrees where noted."""
+    """Frame extraction constants (docs/FRAME_FORMAT.md). Distances in m, angles in degrees where noted."""
 
     hist_len: int = 20  # steps, current step included
     future_len: int = 50  # steps (5 s at 10 Hz)
@@ -94,15 +94,22 @@ class DataConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         _check_finite(self)
-        for name in ("hist_len", "future_len", "stride", "num_neighbors", "num_lanes", "ref_line_len",
-                     "lane_search_max_tries"):
+        for name in (
+            "hist_len",
+            "future_len",
+            "stride",
+            "num_neighbors",
+            "num_lanes",
+            "ref_line_len",
+            "lane_search_max_tries",
+        ):
             _positive(name, getattr(self, name))
         if self.first_step < self.hist_len - 1:
             raise ValueError("first_step must leave a full history (first_step >= hist_len - 1)")
 
 
 _LEGACY_MODEL_FIELDS = ("cost_scale", "cost_constants")
-# The nine DIPP planner cost terms in SPEC §7 order (registered in `dipp_til.planning.costs`).
+# The nine DIPP planner cost terms in README: cost terms order (registered in `dipp_til.planning.costs`).
 DEFAULT_COST_TERMS = (
     "speed",
     "acceleration",
@@ -160,7 +167,7 @@ class ModelConfig(ConfigBase):
 
 @dataclass(frozen=True)
 class PlannerConfig(ConfigBase):
-    """Theseus planner settings (SPEC §7): train = 2 GN iterations step 0.4, test = 50 step 0.2."""
+    """Theseus planner settings (README: cost terms): train = 2 GN iterations step 0.4, test = 50 step 0.2."""
 
     train_iterations: int = 2
     train_step_size: float = 0.4
@@ -170,8 +177,8 @@ class PlannerConfig(ConfigBase):
     test_solver: str = "cholesky"
     abs_err_tolerance: float = 1e-2
     autograd_mode: str = "vmap"
-    # "fused" (one cost function from the term list, fused normal equations; issue 16) | "analytic"
-    # (one hand-written cost function per term; issue 7) | "autodiff" (all AutoDiff, the reference)
+    # "fused" (one cost function from the term list, fused normal equations) | "analytic"
+    # (one hand-written cost function per term) | "autodiff" (all AutoDiff, the reference)
     jacobians: str = "fused"
     cost_terms: tuple[str, ...] = DEFAULT_COST_TERMS  # registered term names, in weight order
     cost_module: str = ""  # module(s) imported before the terms are built (they register user terms)
@@ -192,7 +199,7 @@ class PlannerConfig(ConfigBase):
 
 @dataclass(frozen=True)
 class TrainConfig(ConfigBase):
-    """Pretraining (train_pretrain.py, SPEC §8). DIPP's defaults."""
+    """Pretraining (train_pretrain.py, README "Pretraining"). DIPP's defaults."""
 
     name: str = "DIPP"
     train_set: str = ""
@@ -262,7 +269,7 @@ FINETUNE_IRL_LOSSES = ("l1", "smooth_l1")
 
 @dataclass(frozen=True)
 class FinetuneConfig(ConfigBase):
-    """PP-TIL fine-tuning (finetune_til.py, SPEC §9.4, paper Algorithm 1). Defaults are the paper's.
+    """PP-TIL fine-tuning (finetune_til.py, README: fine-tuning, paper Algorithm 1). Defaults are the paper's.
 
     Per step and per class (straight, turn): floor(batch_size·proportion) expert frames + the rest
     user frames → one optimiser step. The learning rates are halved every `lr_step` steps.
@@ -298,9 +305,14 @@ class FinetuneConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         _check_finite(self)
-        checks = (("user", FINETUNE_USERS), ("structure", FINETUNE_STRUCTURES), ("update", FINETUNE_UPDATES),
-                  ("method", FINETUNE_METHODS), ("cost_weights", FINETUNE_COST_INITS),
-                  ("irl_loss", FINETUNE_IRL_LOSSES))
+        checks = (
+            ("user", FINETUNE_USERS),
+            ("structure", FINETUNE_STRUCTURES),
+            ("update", FINETUNE_UPDATES),
+            ("method", FINETUNE_METHODS),
+            ("cost_weights", FINETUNE_COST_INITS),
+            ("irl_loss", FINETUNE_IRL_LOSSES),
+        )
         for name, choices in checks:
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")

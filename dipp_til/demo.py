@@ -58,7 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--finetune_cf_lr", type=float, default=1e-2, help="cost-weight lr (paper: 1e-3)")
     p.add_argument("--step_grid", type=int, nargs="+", default=[0, 5, 10])
     p.add_argument("--test_frames", type=int, default=64, help="test frames per evaluation")
-    p.add_argument("--planner_iterations", type=int, default=10, help="test-mode GN iterations (SPEC: 50)")
+    p.add_argument(
+        "--planner_iterations", type=int, default=10, help="test-mode GN iterations (the paper's: 50)"
+    )
     p.add_argument("--render", type=int, default=4, help="scenes to draw")
     p.add_argument("--closed_loop_scenarios", type=int, default=4, help="test scenarios in closed loop")
     p.add_argument("--closed_loop_horizon", type=int, default=150, help="closed-loop steps (DIPP: 150)")

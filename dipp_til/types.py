@@ -13,7 +13,7 @@ from typing import Any
 import torch
 
 # ---------------------------------------------------------------------------------------------
-# Fixed sizes of the DIPP frame contract (SPEC §3.2)
+# Fixed sizes of the DIPP frame contract (docs/FRAME_FORMAT.md)
 # ---------------------------------------------------------------------------------------------
 HIST_LEN = 20
 FUTURE_LEN = 50
@@ -54,7 +54,7 @@ class GTCol(IntEnum):
 
 
 class LaneCol(IntEnum):
-    """The 17 per-point lane features of `map_lanes` (upstream_reference §2.2)."""
+    """The 17 per-point lane features of `map_lanes` (upstream DIPP data_process.py)."""
 
     X = 0
     Y = 1
@@ -111,14 +111,14 @@ class ObjectType(IntEnum):
 
 
 class FrameClass(IntEnum):
-    """Rule-based manoeuvre classes (SPEC §9.2)."""
+    """Rule-based manoeuvre classes (README "Users")."""
 
     STATIONARY = 0
     STRAIGHT = 1
     TURN = 2
 
 
-# Frame .npz keys in DIPP's order, with their shapes (SPEC §3.2).
+# Frame .npz keys in DIPP's order, with their shapes (docs/FRAME_FORMAT.md).
 FRAME_SHAPES: dict[str, tuple[int, ...]] = {
     "ego": (HIST_LEN, 8),
     "neighbors": (NUM_NEIGHBORS, HIST_LEN, 9),
@@ -140,7 +140,7 @@ def _map_tensors(obj: Any, fn) -> Any:
 
 @dataclass
 class ScenarioBatch:
-    """A collated batch of frames (SPEC §3.4).
+    """A collated batch of frames (docs/FRAME_FORMAT.md "Loading").
 
     ego: (B, 20, 8); neighbors: (B, 10, 20, 9); map_lanes: (B, 11, 6, 100, 17);
     map_crosswalks: (B, 11, 4, 100, 3); ref_line: (B, 1200, 5);

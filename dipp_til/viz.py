@@ -1,4 +1,4 @@
-"""Scene rendering in the paper's colours (SPEC §11), ego frame, one PNG per frame.
+"""Scene rendering in the paper's colours (README "Experiments"), ego frame, one PNG per frame.
 
 AV (ego) red, predicted vehicles magenta, other agents black, crosswalks blue, speed bumps orange,
 road edges black, lane centres and road lines light grey; ground truth dotted, plan and predictions
@@ -30,7 +30,7 @@ COLORS = {
     "lane": "lightgrey",
     "route": "green",
 }
-ROAD_EDGE_TYPE_MIN = 8  # boundary types ≥ 8 encode road edges (upstream_reference §2.2)
+ROAD_EDGE_TYPE_MIN = 8  # boundary types ≥ 8 encode road edges (upstream DIPP data_process.py)
 
 
 def _box(ax, x: float, y: float, heading: float, length: float, width: float, color: str, z: int) -> None:

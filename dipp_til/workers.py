@@ -1,4 +1,4 @@
-"""Worker-process hygiene: workers end when their parent dies (issue 14).
+"""Worker-process hygiene: workers end when their parent dies.
 
 `die_with_parent` is a pool initializer / DataLoader `worker_init_fn`: on Linux it asks the kernel to
 send SIGKILL to this process when its parent exits (prctl PR_SET_PDEATHSIG), so killing `process` or a

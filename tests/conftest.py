@@ -49,8 +49,16 @@ def write_tiny_frames(out_dir: Path, num_frames: int = 16, seed: int = 0) -> lis
     def motion(x0, y0, v, a, heading, t):
         s = v * t + 0.5 * a * t**2
         speed = v + a * t
-        return np.stack([x0 + s * np.cos(heading), y0 + s * np.sin(heading), np.full_like(t, heading),
-                         speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
+        return np.stack(
+            [
+                x0 + s * np.cos(heading),
+                y0 + s * np.sin(heading),
+                np.full_like(t, heading),
+                speed * np.cos(heading),
+                speed * np.sin(heading),
+            ],
+            axis=-1,
+        )
 
     def lanes_for(x0, heading):
         out = np.zeros((6, 100, 17))
@@ -99,8 +107,14 @@ def tiny_frames(tmp_path_factory) -> Path:
 # ---------------------------------------------------------------------------------------------
 # Style frames (PP-TIL engineer): frames whose ego future has a chosen speed profile and turn.
 # ---------------------------------------------------------------------------------------------
-def style_frame(v0: float, accel: float = 0.0, curvature: float = 0.0, turn_length: float = 0.0,
-                offset: float = 0.0, v_lim: float = 13.4):
+def style_frame(
+    v0: float,
+    accel: float = 0.0,
+    curvature: float = 0.0,
+    turn_length: float = 0.0,
+    offset: float = 0.0,
+    v_lim: float = 13.4,
+):
     """One frame dict (FRAME_SHAPES, float64) with a path-following ego.
 
     The path (and the ref line, 20 m behind to 100 m ahead) is straight along +x before s = 0, then has
@@ -132,14 +146,19 @@ def style_frame(v0: float, accel: float = 0.0, curvature: float = 0.0, turn_leng
     f["ego"][:, :5] = np.stack([hx, hy, hh, np.full(20, v0), np.zeros(20)], -1)
     f["ego"][:, 5:8] = (4.5, 2.0, 1.5)
     for n, gap in enumerate((20.0, 30.0)):
-        f["neighbors"][n, :, :5] = np.stack([hist * v0 - gap, np.zeros(20), np.zeros(20),
-                                             np.full(20, v0), np.zeros(20)], -1)
+        f["neighbors"][n, :, :5] = np.stack(
+            [hist * v0 - gap, np.zeros(20), np.zeros(20), np.full(20, v0), np.zeros(20)], -1
+        )
         f["neighbors"][n, :, 5:9] = (4.5, 2.0, 1.5, 1)
-        f["gt_future_states"][n + 1, :, :4] = np.stack([t * v0 - gap, np.zeros(50), np.zeros(50),
-                                                        np.full(50, v0)], -1)
+        f["gt_future_states"][n + 1, :, :4] = np.stack(
+            [t * v0 - gap, np.zeros(50), np.zeros(50), np.full(50, v0)], -1
+        )
     rs = -20.0 + 0.1 * np.arange(1200)
-    rx, ry, rh = at(rs) if offset == 0.0 else (np.interp(rs, fine, px), np.interp(rs, fine, py),
-                                              np.interp(rs, fine, heading))
+    rx, ry, rh = (
+        at(rs)
+        if offset == 0.0
+        else (np.interp(rs, fine, px), np.interp(rs, fine, py), np.interp(rs, fine, heading))
+    )
     f["ref_line"] = np.stack([rx, ry, rh, np.zeros(1200), np.full(1200, v_lim)], -1)
     lane_s = 0.25 + np.arange(100)
     lx, ly, lh = np.interp(lane_s, fine, px), np.interp(lane_s, fine, py), np.interp(lane_s, fine, heading)

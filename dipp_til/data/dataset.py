@@ -1,4 +1,4 @@
-"""Frame dataset and collate (SPEC §3.4).
+"""Frame dataset and collate (docs/FRAME_FORMAT.md "Loading").
 
 A frame is one `{scenario_id}_{t}.npz` file with DIPP's keys, shapes and float32 dtype
 (`dipp_til.types.FRAME_SHAPES`); both `np.savez` (upstream) and `np.savez_compressed` (ours) files load.
@@ -110,8 +110,9 @@ class FrameDataset(Dataset):
     (`collate_checked` / `FrameLoader` drop and count it).
     """
 
-    def __init__(self, root_or_files: str | os.PathLike | Sequence[str | os.PathLike],
-                 skip_bad: bool = False) -> None:
+    def __init__(
+        self, root_or_files: str | os.PathLike | Sequence[str | os.PathLike], skip_bad: bool = False
+    ) -> None:
         if isinstance(root_or_files, (str, os.PathLike)):
             self.files = list_frames(root_or_files)
         else:

@@ -1,4 +1,4 @@
-"""Checks on untrusted scenarios before any work proportional to their declared sizes (issue 14).
+"""Checks on untrusted scenarios before any work proportional to their declared sizes.
 
 A scenario id becomes a file name (`{scenario_id}_{t}.npz`), so it must be a plain name: letters,
 digits, `_` and `-` only (WOMD ids are 16 hex digits), never a path. Track arrays are dense

@@ -1,4 +1,4 @@
-"""`python -m dipp_til.data process`: WOMD scenario TFRecords → DIPP frame `.npz` files (SPEC §3.3).
+"""`python -m dipp_til.data process`: WOMD scenario TFRecords → DIPP frame `.npz` files (README: processing).
 
 One worker process per input file; records are streamed; each frame is written compressed and atomically
 (hidden temp file + `os.replace`). Damaged records are logged, counted and skipped; every other record

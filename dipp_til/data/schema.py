@@ -1,4 +1,4 @@
-"""WOMD `Scenario` protobuf schema, built at runtime with protobuf's descriptor API (SPEC §3.1).
+"""WOMD `Scenario` protobuf schema, built at runtime with protobuf's descriptor API (docs/ARCHITECTURE.md).
 
 No `.proto` file and no waymo-open-dataset package: the messages below are declared as data, turned
 into a `FileDescriptorProto` (proto2) and registered in a private `DescriptorPool`, so they can never

@@ -1,4 +1,4 @@
-"""TFRecord framing without TensorFlow (SPEC §3.1).
+"""TFRecord framing without TensorFlow (docs/ARCHITECTURE.md).
 
 Each record is `uint64 length (LE) | uint32 masked_crc32c(length bytes) | data | uint32 masked_crc32c(data)`
 with `mask(c) = ((c >> 15) | (c << 17)) + 0xa282ead8 (mod 2**32)`. Both checksums are verified on read.
@@ -194,7 +194,7 @@ def scan_records(path: str | os.PathLike) -> Iterator[tuple[int, bytes | Corrupt
                     reason = "data CRC mismatch"
             nxt = _resync(f, offset + 1, size)
             if nxt is not None and reason.startswith("truncated"):
-                reason = f"length runs past the end of the file ({reason[len('truncated file: '):]})"
+                reason = f"length runs past the end of the file ({reason[len('truncated file: ') :]})"
             yield offset, CorruptRecordError(path, offset, reason)
             if reason == "data CRC mismatch" and _next_header_ok(f, end, nxt, size):
                 offset = end  # the next record is damaged too: report it on its own

@@ -1,4 +1,4 @@
-"""Users by k-means over ground-truth style features (SPEC §9.3): `python -m dipp_til.data users ...`.
+"""Users by k-means over ground-truth style features (README "Users"): `python -m dipp_til.data users ...`.
 
 1. sample `dataset_size` frames of the test split (seeded); 2. ground-truth features and classes;
 3. per class (straight, turn): k-means (k-means++, restarts, seeded) on the raw 7 features;
@@ -7,7 +7,7 @@
 take a frame of a neighbouring cluster when its own cluster is smaller); 6. write one user set per
 (class, user) `{class}_user{u}.npz` (frame arrays stacked, `frame_ids`, `features`, `center`, `distance`),
 `user_expectations.json`, and the expectation table (`user_expectations.md` / `.csv`, paper layout).
-Deviation from upstream (SPEC §15.3): k-means++ with restarts and the exact nearest frames.
+Deviation from upstream (README deviations): k-means++ with restarts and the exact nearest frames.
 Bad frames (unreadable, NaN / inf) are skipped, named and counted; a style class with fewer frames than
 users is an error. The whole output folder is built beside `save_path` and swapped in as a whole, so a
 rerun or an interrupted run never leaves old user sets beside new ones.
@@ -38,7 +38,7 @@ from dipp_til.types import FRAME_SHAPES, FrameClass
 log = logging.getLogger(__name__)
 EFFICIENCY = FEATURE_NAMES.index("speed_gap")
 EXPECTATIONS_JSON = "user_expectations.json"
-# Paper Table "style feature expectations" (SPEC §10), PAPER_LABELS order.
+# Paper Table "style feature expectations" (README "Open-loop evaluation"), PAPER_LABELS order.
 PAPER_EXPECTATIONS: dict[str, dict[int, tuple[float, ...]]] = {
     "straight": {
         1: (0.03089, 0.00030, 0.00620, 0.00417, 0.03358, 0.00671, 0.00127),
@@ -67,7 +67,10 @@ class UserSetError(ValueError):
 
 
 def frame_features(
-    files: list[Path], batch_size: int = 64, num_workers: int = 0, progress: bool = True,
+    files: list[Path],
+    batch_size: int = 64,
+    num_workers: int = 0,
+    progress: bool = True,
     skipped: dict[str, str] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth features (M, 7) float64 and classes (M,) int of frame files.
@@ -287,8 +290,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--dataset_size, --num_users and --frames_per_user must be >= 1")
     foreign = foreign_files(Path(args.save_path))
     if foreign:
-        p.error(f"--save_path {args.save_path} holds other files ({', '.join(foreign[:5])}); "
-                "use a folder of its own (it is replaced as a whole)")
+        p.error(
+            f"--save_path {args.save_path} holds other files ({', '.join(foreign[:5])}); "
+            "use a folder of its own (it is replaced as a whole)"
+        )
     return args
 
 

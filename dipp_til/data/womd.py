@@ -1,4 +1,4 @@
-"""Read and write WOMD `Scenario` TFRecord files with our own schema (no TensorFlow, SPEC §3.1)."""
+"""Read and write WOMD `Scenario` TFRecord files with our own schema (no TensorFlow, docs/ARCHITECTURE.md)."""
 
 from __future__ import annotations
 

@@ -1,1 +1,1 @@
-"""Open-loop evaluation (SPEC §10): metrics (pure, value + valid mask), inference, runner, paper tables."""
+"""Open-loop evaluation: metrics (pure, value + valid mask), inference, runner, paper tables."""

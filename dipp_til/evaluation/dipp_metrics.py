@@ -1,6 +1,6 @@
-"""DIPP's open-loop metrics with DIPP's own definitions (upstream_reference §2.7).
+"""DIPP's open-loop metrics with DIPP's own definitions (upstream DIPP utils/test_utils.py).
 
-The PP-TIL set lives in `metrics` (SPEC §10); where the two upstreams define a metric differently
+The PP-TIL set lives in `metrics` (README: open loop); where the two upstreams define a metric differently
 both exist under distinct names and each table uses its own upstream's:
 
 - red light: PP-TIL `red_light` = distance travelled beyond the first red stop ahead of the ego

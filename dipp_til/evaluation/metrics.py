@@ -1,4 +1,4 @@
-"""Open-loop metrics (SPEC §10): pure tensor functions returning a `MetricResult(value, valid)`.
+"""Open-loop metrics (README: open loop): pure tensor functions returning a `MetricResult(value, valid)`.
 
 Every metric takes batched tensors in the ego frame and returns one value per frame, shape (B,),
 with a boolean validity mask of the same shape (a frame without any valid neighbour has no ADE, for
@@ -23,7 +23,7 @@ import torch
 from dipp_til.planning import reference
 from dipp_til.types import AgentCol
 
-OFF_ROUTE_DISTANCE = 5.0  # m (SPEC §10)
+OFF_ROUTE_DISTANCE = 5.0  # m (README "Open-loop evaluation")
 COLLISION_DIVISOR = math.sqrt(3.8)  # DIPP: disks collide when closer than (w_ego + w_nbr) / √3.8
 PLAN_ERROR_STEPS = {"plan_error_1s": 9, "plan_error_3s": 29, "plan_error_5s": 49}  # steps 10/30/50
 
@@ -147,7 +147,7 @@ def route_distance(traj: torch.Tensor, ref_line: torch.Tensor) -> MetricResult:
 
 
 def off_route(traj: torch.Tensor, ref_line: torch.Tensor) -> MetricResult:
-    """1.0 where the plan's minimum distance to the ref line exceeds 5 m (SPEC §10, PP-TIL rule)."""
+    """1.0 where the plan's minimum distance to the ref line exceeds 5 m (README: open loop, PP-TIL rule)."""
     d = route_distance(traj, ref_line)
     return MetricResult((d.value > OFF_ROUTE_DISTANCE).to(traj.dtype), d.valid)
 
@@ -192,7 +192,7 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def style_error(features: torch.Tensor, expectation: torch.Tensor) -> torch.Tensor:
-    """Style error (1/7)·Σ_i |mean_b f̂_{b,i} − f_i| of a frame set (SPEC §10).
+    """Style error (1/7)·Σ_i |mean_b f̂_{b,i} − f_i| of a frame set (README "Open-loop evaluation").
 
     features: (B, 7) style features of the model's plans; expectation: (7,) the user's
     class feature expectation. Returns a scalar tensor (NaN for an empty set)."""

@@ -1,4 +1,4 @@
-"""Open-loop evaluation runner (SPEC §10): in-domain on user frames, out-of-domain on the test split.
+"""Open-loop evaluation runner (README: open loop): in-domain on user frames, out-of-domain on the test split.
 
 For each model (one checkpoint, or every user's checkpoint of a fine-tuning run):
 1. in domain: each of its user's sets (all users' for a model without a user) → plan error @1s/@3s,
@@ -40,7 +40,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class OpenLoopConfig(ConfigBase):
-    """checkpoints: .pth files; test_set: test-split frame folder; users: user-set folder (SPEC §9.3);
+    """checkpoints: .pth files; test_set: test-split frame folder; users: user-set folder (README "Users");
     out: output folder; structure / cost_weights: overrides ("" = from the checkpoint); label /
     structure_label: the table row; max_frames: cap on test frames (0 = all); render: scenes to draw."""
 
@@ -158,7 +158,10 @@ def _device(model: EvalModel) -> torch.device:
 
 
 def evaluate_model(
-    model: EvalModel, cfg: OpenLoopConfig, expectations: dict, render_dir: Path | None = None,
+    model: EvalModel,
+    cfg: OpenLoopConfig,
+    expectations: dict,
+    render_dir: Path | None = None,
     skipped: dict[str, str] | None = None,
 ) -> tuple[list[dict], int]:
     """Records of one model over both domains, and the number of stationary frames left out.
@@ -259,8 +262,6 @@ def missing_classes(records: Sequence[dict], out_domain: bool = True) -> list[st
     return missing
 
 
-
-
 def check_cost_terms(cfg: OpenLoopConfig) -> None:
     """Fail early (ValueError / KeyError) where a checkpoint's term list disagrees with `cfg.cost_terms`,
     a term is not registered, or the `cost_weights` preset is missing for one of its terms."""
@@ -269,8 +270,9 @@ def check_cost_terms(cfg: OpenLoopConfig) -> None:
     from dipp_til.planning.costs import make_terms, preset_weights
 
     for path in cfg.checkpoints:
-        pcfg = planner_config_for(load_checkpoint(path), planner_config(cfg), cfg.cost_terms or None,
-                                  cfg.cost_module, path)
+        pcfg = planner_config_for(
+            load_checkpoint(path), planner_config(cfg), cfg.cost_terms or None, cfg.cost_module, path
+        )
         terms = make_terms(pcfg.cost_terms)
         if cfg.cost_weights in ("equal", "human"):
             preset_weights(terms, cfg.cost_weights)
@@ -286,8 +288,9 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
     heads: dict = {}
     terms = cfg.cost_terms or None
     models = [
-        load_eval_model(p, cfg.structure or None, cfg.cost_weights or None, planner_config(cfg), cfg.device,
-                        terms, heads)
+        load_eval_model(
+            p, cfg.structure or None, cfg.cost_weights or None, planner_config(cfg), cfg.device, terms, heads
+        )
         for p in cfg.checkpoints
     ]
     render_dir = out / "scenes" if cfg.render else None

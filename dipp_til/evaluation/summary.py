@@ -1,4 +1,4 @@
-"""Per-frame records → per-domain summary → one row of the paper's table (SPEC §10).
+"""Per-frame records → per-domain summary → one row of the paper's table (README "Open-loop evaluation").
 
 A record is a flat dict: `domain` ("in" user frames / "out" test split), `user` (1-based, 0 for a
 model without a user), `class` (straight / turn), `frame_id`, the metric keys of `metrics.METRIC_KEYS`

@@ -1,4 +1,4 @@
-"""The paper's open-loop table layout, its reference numbers (SPEC §10) and the table writers.
+"""The paper's open-loop table layout, its reference numbers (README: open loop) and the table writers.
 
 A result row is a dict keyed by `COLUMNS` (plus `structure` and `label`); rates are percentages.
 `write_table` writes Markdown + CSV with, for each row, our numbers and the paper's next to them.
@@ -90,7 +90,7 @@ PAPER_ROWS: tuple[PaperRow, ...] = (
 )
 # fmt: on
 
-# The configurations the demo fine-tunes (SPEC §1 / issue 6).
+# The configurations the demo fine-tunes (README "The pipeline").
 DEMO_ROW_LABELS: tuple[tuple[str, str], ...] = (
     ("NN", "None"),
     ("NN", "NN / TIL"),
@@ -164,7 +164,7 @@ def write_table(
     return md, csv_path
 
 
-# DIPP's open-loop table (upstream_reference §2.7): keys of `dipp_metrics.DIPP_METRIC_KEYS`, in order.
+# DIPP's open-loop table (DIPP utils/test_utils.py): keys of `dipp_metrics.DIPP_METRIC_KEYS`, in order.
 DIPP_HEADERS = (
     "Collision %",
     "Red light %",

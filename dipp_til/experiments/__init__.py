@@ -1,1 +1,1 @@
-"""The paper's experiment grids and figures (SPEC §11): `python -m dipp_til.experiments EXPERIMENT`."""
+"""The paper's experiment grids and figures: `python -m dipp_til.experiments EXPERIMENT`."""

@@ -1,4 +1,4 @@
-"""The paper's experiment grids as cells (SPEC §10, §11).
+"""The paper's experiment grids as cells (README "Open-loop evaluation"; README "Experiments").
 
 A cell is one (configuration, user): fine-tune that user's model(s) for every repeat with the cell's
 finetune_til.py options, then evaluate them open loop. Configurations without training (`update

@@ -8,7 +8,7 @@ from dipp_til.config import ConfigBase
 from dipp_til.evaluation.tables import PAPER_ROWS
 from dipp_til.experiments.grid import ALPHAS, PROPORTIONS, STEP_CURVES, STEP_GRID
 
-# The table rows the findings need (issue 17).
+# The table rows the findings need.
 FINDING_ROWS = (
     "NN: None",
     "NN: NN / IL",

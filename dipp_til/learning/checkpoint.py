@@ -36,8 +36,12 @@ def rng_state() -> dict[str, Any]:
     np_state = np.random.get_state(legacy=False)
     return {
         "python": random.getstate(),
-        "numpy": {"key": np_state["state"]["key"].tolist(), "pos": int(np_state["state"]["pos"]),
-                  "has_gauss": int(np_state["has_gauss"]), "gauss": float(np_state["gauss"])},
+        "numpy": {
+            "key": np_state["state"]["key"].tolist(),
+            "pos": int(np_state["state"]["pos"]),
+            "has_gauss": int(np_state["has_gauss"]),
+            "gauss": float(np_state["gauss"]),
+        },
         "torch": torch.get_rng_state(),
     }
 
@@ -47,9 +51,14 @@ def restore_rng_state(state: dict[str, Any]) -> None:
     py = state["python"]
     random.setstate((py[0], tuple(py[1]), py[2]))
     n = state["numpy"]
-    np.random.set_state({"bit_generator": "MT19937", "state": {"key": np.asarray(n["key"], dtype=np.uint32),
-                                                                "pos": n["pos"]},
-                         "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
+    np.random.set_state(
+        {
+            "bit_generator": "MT19937",
+            "state": {"key": np.asarray(n["key"], dtype=np.uint32), "pos": n["pos"]},
+            "has_gauss": n["has_gauss"],
+            "gauss": n["gauss"],
+        }
+    )
     torch.set_rng_state(state["torch"])
 
 
@@ -58,10 +67,17 @@ def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:
     return getattr(model, "module", model)
 
 
-def build_state(model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
-                scheduler: Any = None, config: dict[str, Any] | None = None, epoch: int = 0,
-                step: int = 0, metrics: dict[str, float] | None = None,
-                cost_terms: Sequence[str] = (), **extra: Any) -> dict[str, Any]:
+def build_state(
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler: Any = None,
+    config: dict[str, Any] | None = None,
+    epoch: int = 0,
+    step: int = 0,
+    metrics: dict[str, float] | None = None,
+    cost_terms: Sequence[str] = (),
+    **extra: Any,
+) -> dict[str, Any]:
     """Assemble a checkpoint dict. `epoch` = number of completed epochs; `step` = optimiser steps."""
     state = {
         "format": FORMAT,
@@ -110,8 +126,9 @@ def load_weights(module: torch.nn.Module, weights: dict[str, Any], path: str | o
     except (RuntimeError, KeyError, TypeError) as exc:
         lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()][1:4]
         detail = "; ".join(lines) or str(exc)
-        raise CheckpointError(f"{path}: weights do not fit the {type(module).__name__} built from its "
-                              f"config ({detail})") from exc
+        raise CheckpointError(
+            f"{path}: weights do not fit the {type(module).__name__} built from its config ({detail})"
+        ) from exc
 
 
 def _describe(bad: dict[str, int]) -> str:
@@ -135,8 +152,9 @@ def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
     return path
 
 
-def load_checkpoint(path: str | os.PathLike, cost_terms: Sequence[str] | None = None,
-                    map_location: str | torch.device = "cpu") -> dict[str, Any]:
+def load_checkpoint(
+    path: str | os.PathLike, cost_terms: Sequence[str] | None = None, map_location: str | torch.device = "cpu"
+) -> dict[str, Any]:
     """Load and validate a checkpoint written by `save_checkpoint`.
 
     cost_terms: when given, the checkpoint's term names must match them exactly (same names, same
@@ -150,8 +168,11 @@ def load_checkpoint(path: str | os.PathLike, cost_terms: Sequence[str] | None = 
     except Exception as exc:  # noqa: BLE001 - any unpickling/zip error means an unusable file
         raise CheckpointError(f"cannot read checkpoint {path}: {type(exc).__name__}: {exc}") from exc
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not a dipp_til checkpoint (format {state.get('format')!r}, "
-                              f"expected {FORMAT!r})" if isinstance(state, dict) else f"{path}: not a dict")
+        raise CheckpointError(
+            f"{path} is not a dipp_til checkpoint (format {state.get('format')!r}, expected {FORMAT!r})"
+            if isinstance(state, dict)
+            else f"{path}: not a dict"
+        )
     if not isinstance(state.get("model"), dict):
         raise CheckpointError(f"{path}: no model weights (key 'model')")
     bad = non_finite_parameters(_weights(state))
@@ -168,5 +189,6 @@ def _check_terms(saved: list[str], current: list[str], path: Path) -> None:
     try:
         check_term_names(saved, current)
     except ValueError as exc:
-        raise CheckpointError(f"{path}: {exc}. Build the planner with the checkpoint's term list "
-                              "or retrain.") from exc
+        raise CheckpointError(
+            f"{path}: {exc}. Build the planner with the checkpoint's term list or retrain."
+        ) from exc

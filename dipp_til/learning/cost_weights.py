@@ -1,4 +1,4 @@
-"""Per-class learnable planner cost weights ("CF", SPEC §9.4).
+"""Per-class learnable planner cost weights ("CF", README "Fine-tuning").
 
 One positive weight vector per style class (straight, turn) over the planner terms: the style terms
 are learnable (parameterised as log-weights, so they stay positive), the constraint terms keep their

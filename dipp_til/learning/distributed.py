@@ -1,4 +1,4 @@
-"""PyTorch DDP helpers (SPEC §8, §14): setup from torchrun's environment, samplers, reductions.
+"""PyTorch DDP helpers: setup from torchrun's environment, samplers, reductions.
 
 `torchrun --nproc_per_node=K train_pretrain.py ...` sets RANK / LOCAL_RANK / WORLD_SIZE /
 MASTER_ADDR / MASTER_PORT; `setup_distributed` reads them (gloo on CPU, nccl on CUDA). Without
@@ -81,16 +81,20 @@ def wrap_model(model: torch.nn.Module, info: DistInfo) -> torch.nn.Module:
 def make_sampler(dataset: Dataset, info: DistInfo, seed: int, shuffle: bool) -> DistributedSampler:
     """A DistributedSampler (also for one process): its order depends only on (seed, epoch) via
     `set_epoch`, so a resumed run sees the same batches as an uninterrupted one."""
-    return DistributedSampler(dataset, num_replicas=info.world_size, rank=info.rank, shuffle=shuffle,
-                              seed=seed, drop_last=False)
+    return DistributedSampler(
+        dataset, num_replicas=info.world_size, rank=info.rank, shuffle=shuffle, seed=seed, drop_last=False
+    )
 
 
 def reduce_sums(sums: dict[str, float], counts: dict[str, float], info: DistInfo) -> dict[str, float]:
     """Global means of per-rank weighted sums (`RunningMeans.sums/counts`); local means without DDP."""
     keys = sorted(sums)
     if info.distributed and keys:
-        t = torch.tensor([[sums[k], counts[k]] for k in keys], dtype=torch.float64,
-                         device=info.device if info.device.type == "cuda" else "cpu")
+        t = torch.tensor(
+            [[sums[k], counts[k]] for k in keys],
+            dtype=torch.float64,
+            device=info.device if info.device.type == "cuda" else "cpu",
+        )
         dist.all_reduce(t)
         sums = {k: float(t[i, 0]) for i, k in enumerate(keys)}
         counts = {k: float(t[i, 1]) for i, k in enumerate(keys)}

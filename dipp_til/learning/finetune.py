@@ -1,4 +1,4 @@
-"""PP-TIL fine-tuning (paper Algorithm 1, SPEC §9.4).
+"""PP-TIL fine-tuning (paper Algorithm 1, README "Fine-tuning").
 
     initialise the network (and per-class cost weights) from the pretrained checkpoint
     for step in 1..S:
@@ -177,8 +177,9 @@ class FineTuner:
             "plan_ade_user": float(planner_ade_fde(traj[u], gt[u])[0]) if has_user else nan,
         }
 
-    def run(self, log_path: Path | None = None, progress: bool = True,
-            progress_path: Path | None = None) -> list[dict[str, float]]:
+    def run(
+        self, log_path: Path | None = None, progress: bool = True, progress_path: Path | None = None
+    ) -> list[dict[str, float]]:
         """All S steps; returns the log rows (one per step and class), also written to `log_path`.
 
         progress_path: resume from / save progress to this file (`finetune_resume`).

@@ -3,7 +3,7 @@
 Expert (source-domain) frames come from the training split, classified once by their ground truth
 (cached as `expert_classes.json` in the run folder). A user is one user set per style class
 (`dipp_til.data.users`), kept in memory with its feature expectation (mean GT features, (7,)).
-Deviation from upstream (SPEC §15.4): every per-class batch holds exactly ⌊N·P⌋ expert frames and
+Deviation from upstream (README deviations): every per-class batch holds exactly ⌊N·P⌋ expert frames and
 N − ⌊N·P⌋ user frames (upstream fills the batch by chance).
 """
 
@@ -43,8 +43,9 @@ def _read_gt(path: Path, skipped: dict[str, str] | None = None) -> np.ndarray | 
         return None
 
 
-def classify_frames(files: list[Path], progress: bool = True, chunk: int = 256,
-                    skipped: dict[str, str] | None = None) -> np.ndarray:
+def classify_frames(
+    files: list[Path], progress: bool = True, chunk: int = 256, skipped: dict[str, str] | None = None
+) -> np.ndarray:
     """Ground-truth class (M,) int of each frame file (reads only `gt_future_states`).
 
     skipped: when given, bad frames are recorded there and left out (rows = the good files in order).
@@ -78,8 +79,13 @@ def expert_classes(
         log.warning("%d of %d expert frames skipped as unusable", len(skipped), len(files))
         files = [p for p in files if str(p) not in skipped]
     if cache is not None:
-        data = {"train_set": str(train_set), "listed": listed, "files": [p.name for p in files],
-                "classes": classes.tolist(), "skipped": skipped}
+        data = {
+            "train_set": str(train_set),
+            "listed": listed,
+            "files": [p.name for p in files],
+            "classes": classes.tolist(),
+            "skipped": skipped,
+        }
         atomic_write_text(cache, json.dumps(data))
     counts = {c.name.lower(): int((classes == int(c)).sum()) for c in FrameClass}
     log.info("expert frames by class: %s", counts)

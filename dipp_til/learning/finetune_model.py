@@ -61,8 +61,10 @@ def load_pretrained(cfg: FinetuneConfig) -> Pretrained:
     state = load_checkpoint(cfg.pretrained)
     saved = saved_terms(state)[0]
     if list(saved) != list(cfg.planner.cost_terms):
-        raise CheckpointError(f"{cfg.pretrained} was pretrained with cost terms {list(saved)} but the "
-                              f"fine-tuning planner has {list(cfg.planner.cost_terms)}")
+        raise CheckpointError(
+            f"{cfg.pretrained} was pretrained with cost terms {list(saved)} but the "
+            f"fine-tuning planner has {list(cfg.planner.cost_terms)}"
+        )
     if cfg.model_config:
         model_cfg = ModelConfig.from_json(cfg.model_config)
     else:

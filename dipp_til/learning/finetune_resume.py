@@ -1,4 +1,4 @@
-"""Resuming fine-tuning (issue 14): per (user, repeat) from its final checkpoint, per step from its own
+"""Resuming fine-tuning: per (user, repeat) from its final checkpoint, per step from its own
 progress checkpoint.
 
 A finished `user{u}_rep{r}.pth` written with the same configuration and the same inputs (pretrained

@@ -56,8 +56,13 @@ class OptimStep:
     tolerated before `TrainingDivergedError`. Counters: `skipped` (total), `consecutive_bad`.
     """
 
-    def __init__(self, optimizer: torch.optim.Optimizer, parameters: Iterable[torch.nn.Parameter],
-                 grad_clip: float = 5.0, max_bad_steps: int = 10) -> None:
+    def __init__(
+        self,
+        optimizer: torch.optim.Optimizer,
+        parameters: Iterable[torch.nn.Parameter],
+        grad_clip: float = 5.0,
+        max_bad_steps: int = 10,
+    ) -> None:
         if max_bad_steps < 1:
             raise ValueError(f"max_bad_steps must be >= 1, got {max_bad_steps}")
         self.optimizer = optimizer
@@ -93,12 +98,14 @@ class OptimStep:
     def _skip(self, reason: str) -> StepResult:
         self.skipped += 1
         self.consecutive_bad += 1
-        log.warning("skipping step (%s); %d consecutive, %d total", reason, self.consecutive_bad,
-                    self.skipped)
+        log.warning(
+            "skipping step (%s); %d consecutive, %d total", reason, self.consecutive_bad, self.skipped
+        )
         if self.consecutive_bad >= self.max_bad_steps:
             raise TrainingDivergedError(
                 f"training aborted: {self.consecutive_bad} consecutive bad steps (last: {reason}); "
-                f"{self.skipped} skipped in total. Lower the learning rate or check the data.")
+                f"{self.skipped} skipped in total. Lower the learning rate or check the data."
+            )
         return StepResult(False, float("nan"), float("nan"), reason)
 
     def state_dict(self) -> dict[str, int]:

@@ -1,4 +1,4 @@
-"""Training losses and training-time metrics of DIPP (SPEC §8, upstream_reference §2.6).
+"""Training losses and training-time metrics of DIPP (DIPP utils/train_utils.py).
 
 Shapes: B batch, M = 3 modes, N = 10 neighbours, A = N + 1 agents (ego first), T = 50 steps.
 All trajectories are in the ego frame of the current step, metres / radians.
@@ -39,8 +39,12 @@ def neighbor_mask(ground_truth: torch.Tensor) -> torch.Tensor:
     return (ground_truth[:, 1:, :, :3] != 0).to(ground_truth.dtype)
 
 
-def select_best_mode(traj: torch.Tensor, predictions: torch.Tensor, ground_truth: torch.Tensor,
-                     key_steps: tuple[int, ...] = KEY_STEPS) -> torch.Tensor:
+def select_best_mode(
+    traj: torch.Tensor,
+    predictions: torch.Tensor,
+    ground_truth: torch.Tensor,
+    key_steps: tuple[int, ...] = KEY_STEPS,
+) -> torch.Tensor:
     """GT-best mode (B,) = argmin over modes of plan error + summed neighbour prediction error.
 
     traj: (B, M, T, ≥2) ego rollouts; predictions: (B, M, N, T, ≥2) (already masked);
@@ -48,8 +52,9 @@ def select_best_mode(traj: torch.Tensor, predictions: torch.Tensor, ground_truth
     """
     k = list(key_steps)
     plan_err = torch.linalg.vector_norm(traj[:, :, k, :2] - ground_truth[:, None, 0, k, :2], dim=-1)
-    pred_err = torch.linalg.vector_norm(predictions[:, :, :, k, :2] - ground_truth[:, None, 1:, k, :2],
-                                        dim=-1)
+    pred_err = torch.linalg.vector_norm(
+        predictions[:, :, :, k, :2] - ground_truth[:, None, 1:, k, :2], dim=-1
+    )
     total = plan_err.mean(-1) + pred_err.mean(-1).sum(-1)
     return total.argmin(dim=-1)
 
@@ -74,6 +79,7 @@ def trajectory_smooth_l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tens
 
     pred, target: (B, T, ≥3). Returns a scalar.
     """
+
     def err(p: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return torch.cat([p[..., :2] - t[..., :2], wrap_angle(p[..., 2:3] - t[..., 2:3])], dim=-1)
 
@@ -87,8 +93,9 @@ def imitation_loss(traj: torch.Tensor, gt_ego: torch.Tensor) -> torch.Tensor:
     return trajectory_smooth_l1(traj, gt_ego)
 
 
-def mfma_loss(out: PredictorOutput, batch: ScenarioBatch,
-              traj: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def mfma_loss(
+    out: PredictorOutput, batch: ScenarioBatch, traj: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Multi-future multi-agent loss. Returns (loss scalar, best_mode (B,) long).
 
     out: network outputs; batch: needs `current_state` and `ground_truth` (B, 11, 50, 5);
@@ -123,8 +130,9 @@ def planner_ade_fde(traj: torch.Tensor, gt_ego: torch.Tensor) -> tuple[torch.Ten
     return d.mean(), d[:, -1].mean()
 
 
-def predictor_ade_fde(predictions: torch.Tensor,
-                      gt_neighbors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def predictor_ade_fde(
+    predictions: torch.Tensor, gt_neighbors: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Predictor ADE/FDE over neighbours valid at the first future step (GT x ≠ 0 there), metres.
 
     predictions: (B, N, T, ≥2); gt_neighbors: (B, N, T, ≥2). As upstream, predictions are masked

@@ -1,9 +1,9 @@
-"""DIPP pretraining (SPEC §8): two stages, validation, CSV/log/config outputs, checkpoints, resume, DDP.
+"""DIPP pretraining: two stages, validation, CSV/log/config outputs, checkpoints, resume, DDP.
 
 Stage 1 (epochs < pretrain_epochs, or always without --use_planning): MFMA loss only.
 Stage 2 (--use_planning): the Theseus planner (train settings) starts from the GT-best mode's
 controls and predictions; loss = MFMA + plan imitation + 1e-3·plan cost.
-Validation (no_grad) chooses the mode by score (SPEC §15.6) and runs the planner in stage 2.
+Validation (no_grad) chooses the mode by score (README deviations) and runs the planner in stage 2.
 Outputs under `{log_dir}/{name}/`: train_log.csv, train.log, config.json, model_{epoch}_{valADE:.4f}.pth.
 Data order and dropout depend only on (seed, epoch, rank), so `resume` reproduces an uninterrupted run.
 """
@@ -44,15 +44,30 @@ from dipp_til.types import ScenarioBatch
 
 log = logging.getLogger(__name__)
 
-CSV_COLUMNS = ("epoch", "loss", "lr", "val-loss", "train-planningADE", "train-planningFDE",
-               "train-predictionADE", "train-predictionFDE", "val-planningADE", "val-planningFDE",
-               "val-predictionADE", "val-predictionFDE")
+CSV_COLUMNS = (
+    "epoch",
+    "loss",
+    "lr",
+    "val-loss",
+    "train-planningADE",
+    "train-planningFDE",
+    "train-predictionADE",
+    "train-predictionFDE",
+    "val-planningADE",
+    "val-planningFDE",
+    "val-predictionADE",
+    "val-predictionFDE",
+)
 _METRICS = ("loss", "planningADE", "planningFDE", "predictionADE", "predictionFDE")
 
 
 def forward_losses(
-    model: torch.nn.Module, head: PlanHead, batch: ScenarioBatch, train: bool,
-    plan_cost_weight: float = 1e-3, plan_loss: bool = False,
+    model: torch.nn.Module,
+    head: PlanHead,
+    batch: ScenarioBatch,
+    train: bool,
+    plan_cost_weight: float = 1e-3,
+    plan_loss: bool = False,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """One forward pass: (loss, metrics). The plan head starts from the GT-best mode in training, the
     score-best mode in validation, with the network's cost weights. plan_loss (stage 2): add the plan's
@@ -66,15 +81,23 @@ def forward_losses(
     result = head(controls, predictions, batch.ref_line, batch.current_state, out.cost_weights)
     plan = result.trajectory
     if plan_loss:
-        loss = (loss + losses.imitation_loss(plan, gt[:, 0])
-                + plan_cost_weight * losses.plan_cost_term(result.cost, result.objective_dim))
+        loss = (
+            loss
+            + losses.imitation_loss(plan, gt[:, 0])
+            + plan_cost_weight * losses.plan_cost_term(result.cost, result.objective_dim)
+        )
     else:
         # Zero-weight use of the cost head keeps every parameter in the graph (DDP needs all grads).
         loss = loss + 0.0 * out.cost_weights.sum()
     p_ade, p_fde = losses.planner_ade_fde(plan.detach(), gt[:, 0])
     n_ade, n_fde = losses.predictor_ade_fde(predictions.detach(), gt[:, 1:])
-    metrics = {"loss": float(loss.detach()), "planningADE": float(p_ade), "planningFDE": float(p_fde),
-               "predictionADE": float(n_ade), "predictionFDE": float(n_fde)}
+    metrics = {
+        "loss": float(loss.detach()),
+        "planningADE": float(p_ade),
+        "planningFDE": float(p_fde),
+        "predictionADE": float(n_ade),
+        "predictionFDE": float(n_fde),
+    }
     return loss, metrics
 
 
@@ -96,8 +119,9 @@ class Pretrainer:
         self.net = DIPPPredictor(config.model, self.term_names).to(info.device)
         self.model = wrap_model(self.net, info)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
-        self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, config.scheduler_step,
-                                                         config.scheduler_gamma)
+        self.scheduler = torch.optim.lr_scheduler.StepLR(
+            self.optimizer, config.scheduler_step, config.scheduler_gamma
+        )
         self.step = OptimStep(self.optimizer, self.net.parameters(), config.grad_clip, config.max_bad_steps)
         self.train_loader = self._loader(config.train_set, shuffle=True)
         self.valid_loader = self._loader(config.valid_set, shuffle=False)
@@ -111,8 +135,9 @@ class Pretrainer:
         if len(dataset) == 0:
             raise FileNotFoundError(f"no frame .npz files in {folder}")
         sampler = make_sampler(dataset, self.info, self.config.seed, shuffle)
-        return FrameLoader(dataset, batch_size=self.config.batch_size, sampler=sampler,
-                           num_workers=self.config.num_workers)
+        return FrameLoader(
+            dataset, batch_size=self.config.batch_size, sampler=sampler, num_workers=self.config.num_workers
+        )
 
     def resume(self, path: str | Path) -> None:
         """Continue from a checkpoint written by this trainer (weights, optimiser, scheduler, epoch)."""
@@ -144,8 +169,14 @@ class Pretrainer:
             batch = batch.to(self.info.device)
             with torch.set_grad_enabled(train):
                 try:
-                    loss, metrics = forward_losses(self.model if train else self.net, head, batch, train,
-                                                   self.config.plan_cost_weight, plan_loss=planning)
+                    loss, metrics = forward_losses(
+                        self.model if train else self.net,
+                        head,
+                        batch,
+                        train,
+                        self.config.plan_cost_weight,
+                        plan_loss=planning,
+                    )
                 except torch.linalg.LinAlgError as exc:  # planner solve failed (singular system)
                     log.warning("planner solve failed on batch %d: %s", i, exc)
                     loss, metrics = None, None
@@ -164,34 +195,58 @@ class Pretrainer:
             if not valid:  # never a checkpoint named after a NaN validation ADE
                 raise NoUsableFramesError(
                     f"epoch {epoch + 1}: no validation batch gave metrics ({self.config.valid_set}: "
-                    f"{len(self.valid_loader.skipped)} of {len(self.valid_loader.dataset)} frames unusable)")
+                    f"{len(self.valid_loader.skipped)} of {len(self.valid_loader.dataset)} frames unusable)"
+                )
             self.scheduler.step()
-            row = {"epoch": epoch + 1, "loss": train.get("loss", float("nan")), "lr": lr,
-                   "val-loss": valid.get("loss", float("nan"))}
+            row = {
+                "epoch": epoch + 1,
+                "loss": train.get("loss", float("nan")),
+                "lr": lr,
+                "val-loss": valid.get("loss", float("nan")),
+            }
             row.update({f"train-{k}": train.get(k, float("nan")) for k in _METRICS[1:]})
             row.update({f"val-{k}": valid.get(k, float("nan")) for k in _METRICS[1:]})
             self.history.append(row)
-            log.info("epoch %d: %s (skipped steps so far: %d)", epoch + 1,
-                     ", ".join(f"{k}={v:.4f}" for k, v in row.items() if k != "epoch"), self.step.skipped)
+            log.info(
+                "epoch %d: %s (skipped steps so far: %d)",
+                epoch + 1,
+                ", ".join(f"{k}={v:.4f}" for k, v in row.items() if k != "epoch"),
+                self.step.skipped,
+            )
             if self.info.is_main:
                 self._write_outputs(epoch, row)
         if self.config.debug_state_dir:
             out = Path(self.config.debug_state_dir)
             out.mkdir(parents=True, exist_ok=True)
             torch.save(self.net.state_dict(), out / f"rank{self.info.rank}.pt")
-        return {"run_dir": self.run_dir, "last_checkpoint": self.last_checkpoint, "history": self.history,
-                "skipped_steps": self.step.skipped,
-                "skipped_frames": {"train": dict(self.train_loader.skipped),
-                                   "valid": dict(self.valid_loader.skipped)},
-                "is_main": self.info.is_main}
+        return {
+            "run_dir": self.run_dir,
+            "last_checkpoint": self.last_checkpoint,
+            "history": self.history,
+            "skipped_steps": self.step.skipped,
+            "skipped_frames": {
+                "train": dict(self.train_loader.skipped),
+                "valid": dict(self.valid_loader.skipped),
+            },
+            "is_main": self.info.is_main,
+        }
 
     def _write_outputs(self, epoch: int, row: dict[str, float]) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         _write_csv(self.run_dir / "train_log.csv", self.history)
-        state = build_state(self.net, self.optimizer, self.scheduler, self.config.to_dict(), epoch=epoch + 1,
-                            step=self.step.steps, metrics=row, cost_terms=self.term_names,
-                            cost_module=self.config.planner.cost_module,
-                            optim_step=self.step.state_dict(), model_config=self.config.model.to_dict())
+        state = build_state(
+            self.net,
+            self.optimizer,
+            self.scheduler,
+            self.config.to_dict(),
+            epoch=epoch + 1,
+            step=self.step.steps,
+            metrics=row,
+            cost_terms=self.term_names,
+            cost_module=self.config.planner.cost_module,
+            optim_step=self.step.state_dict(),
+            model_config=self.config.model.to_dict(),
+        )
         name = f"model_{epoch + 1}_{row['val-planningADE']:.4f}.pth"
         self.last_checkpoint = save_checkpoint(self.run_dir / name, state)
 

@@ -1,4 +1,4 @@
-"""PP-TIL losses (SPEC §9.4, paper Algorithm 1).
+"""PP-TIL losses (README "Fine-tuning", paper Algorithm 1).
 
 - L_IL  = pretraining (MFMA) loss on the mixed batch + imitation of the final plan (SmoothL1 on x, y, θ
   over all steps + final step) + 1e-3 · plan cost / objective dim (0 for a network plan).

@@ -1,4 +1,4 @@
-"""DIPP prediction network (SPEC §5) and the DIPP checkpoint key map."""
+"""DIPP prediction network (README "Pretraining") and the DIPP checkpoint key map."""
 
 from dipp_til.model.checkpoint_keys import (
     DIPPStateDictError,

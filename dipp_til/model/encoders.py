@@ -1,4 +1,4 @@
-"""Agent, lane and crosswalk encoders of the DIPP predictor (upstream_reference §2.3).
+"""Agent, lane and crosswalk encoders of the DIPP predictor (upstream DIPP model/predictor.py).
 
 Sub-widths follow DIPP's ratios to the feature width `w` (256 at the default): lane polylines
 Linear(3 → w/2) ×3, speed limit Linear(1 → w/4), categorical embeddings of size w/4, point-net

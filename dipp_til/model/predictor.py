@@ -1,4 +1,4 @@
-"""The DIPP predictor network (SPEC §5, upstream_reference §2.3).
+"""The DIPP predictor network (README "Pretraining", upstream DIPP model/predictor.py).
 
 Encode agents (per-type LSTMs) and map elements (lane / crosswalk point encoders), let agents
 interact (transformer), let every agent attend to its own map elements (shared cross attention,
@@ -53,7 +53,7 @@ class DIPPPredictor(nn.Module):
     forward(ego (B, H, 8), neighbors (B, N, H, 9), map_lanes (B, 1+N, NL, P, 17),
     map_crosswalks (B, 1+N, NC, P, 3)) → PredictorOutput with plans (B, M, T, 2) [a m/s², δ rad],
     predictions (B, M, N, T, 3) [x, y, θ], scores (B, M) logits, cost_weights (1, K) for the planner
-    terms `cost_terms` (names or term objects; default the nine of SPEC §7), which size the cost head.
+    terms `cost_terms` (names or term objects; default the nine), which size the cost head.
     """
 
     def __init__(

@@ -1,4 +1,4 @@
-"""Hand-written Theseus cost functions with exact Jacobians (the fast path, issue 7).
+"""Hand-written Theseus cost functions with exact Jacobians (the fast path).
 
 `LinearControlCost`: r = A·u with a constant matrix A (acceleration, jerk, steering, steering change).
 `RolloutCost`: a rollout-based term whose Jacobian is (∂r/∂rollout)·(∂rollout/∂u), the second factor

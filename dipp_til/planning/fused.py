@@ -1,4 +1,4 @@
-"""One Theseus cost function built from the whole term list (the fused planner path, issue 16).
+"""One Theseus cost function built from the whole term list (the fused planner path).
 
 The user-facing API stays one `CostTerm` per term (add, remove or replace terms in the list); this
 module assembles them into a single `FusedTermsCost` whose error is the concatenation of the terms'

@@ -1,4 +1,4 @@
-"""Theseus dense solvers on the fused normal equations (issue 16).
+"""Theseus dense solvers on the fused normal equations.
 
 `FusedLinearization` is a `th.DenseLinearization` that, for an objective holding one `FusedTermsCost`,
 takes AᵀA and Aᵀb from `FusedTermsCost.normal_equations()` instead of assembling A and multiplying

@@ -1,4 +1,4 @@
-"""The one differentiable kinematic bicycle model (SPEC §6), used by planner, losses, metrics, features.
+"""The one differentiable kinematic bicycle model (README deviation 1) for planner, losses, metrics, features.
 
 Semi-implicit Euler with cumulative sums, dt = 0.1 s, wheelbase 3.089 m:
     a = clip(a, ±5 m/s²), δ = clip(δ, ±0.6 rad)

@@ -1,4 +1,4 @@
-"""Exact pruned nearest-row search for the fused planner path (issue 16).
+"""Exact pruned nearest-row search for the fused planner path.
 
 `reference.nearest_index` compares every point with every ref-line row; in the planner's test mode
 that search is about half of an iteration. `BlockedSearch` gives the same index with far fewer

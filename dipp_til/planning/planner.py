@@ -1,4 +1,4 @@
-"""`MotionPlanner`: the Theseus Gauss-Newton planner over a list of cost terms (SPEC §7).
+"""`MotionPlanner`: the Theseus Gauss-Newton planner over a list of cost terms (README: cost terms).
 
 Train mode: 2 iterations, step 0.4, dense LU/Cholesky, unrolled backward (gradients reach the cost
 weights, the predictions and the initial controls). Test mode: 50 iterations, step 0.2, Cholesky,

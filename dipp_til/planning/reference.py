@@ -1,11 +1,11 @@
 """Reference-line helpers: info-column decoding, nearest points, Frenet projection.
 
 `ref_line`: (..., R, 5) [x, y, yaw, curvature, info] at 0.1 m spacing (types.RefCol). The `info`
-column multiplexes three things (upstream_reference §2.2): 0 = red-light stop point, 1 = inside a
+column multiplexes three things (upstream DIPP data_process.py): 0 = red-light stop point, 1 = inside a
 crosswalk, otherwise the lane speed limit in m/s. Everything here is pure tensor code (vmap-safe:
 no data-dependent Python control flow, no `.item()`).
 
-Deviation from upstream (SPEC §15): upstream assumes the ego sits at row 200 of the cropped line,
+Deviation from upstream (README deviations): upstream assumes the ego sits at row 200 of the cropped line,
 which is false when the crop starts at row 0; here arc length is measured from the ego's own
 nearest row (`ego_index`).
 """

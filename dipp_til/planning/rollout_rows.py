@@ -1,4 +1,4 @@
-"""Rows of the bicycle-rollout Jacobian from O(T) prefix sums (the fused planner path, issue 16).
+"""Rows of the bicycle-rollout Jacobian from O(T) prefix sums (the fused planner path).
 
 Notation as in `jacobians.py` (clip masks m^a_k, m^δ_k, speed mask m^v_t, dw_k = v_k·sec²δ_k·m^δ_k / L,
 un-wrapped heading θ). Every entry ∂c_t/∂u_k of an extended-rollout channel c ∈ {x, y, θ, v, s} w.r.t.

@@ -1,4 +1,4 @@
-"""One log-replay closed-loop episode (DIPP's `utils/simulator.py`, upstream_reference §2.8).
+"""One log-replay closed-loop episode (DIPP's `utils/simulator.py`, upstream DIPP utils/simulator.py).
 
 Reset at step 19 with the logged ego history; every step the plan (ego frame, bicycle rollout) moves
 the ego: position = the plan's first point, velocity = (new − old)/0.1, heading = old + θ[0] clipped

@@ -39,7 +39,7 @@ class ClosedLoopConfig(ConfigBase):
     files; structure / cost_weights: overrides ("" = the checkpoint's); users / user: user-set folder and
     the user whose expectations score the style (0 = the model's own user); max_scenarios: cap (0 = all);
     render: scenarios animated per model; batch_scenarios: scenarios simulated per policy call;
-    planner_iterations: test-mode GN iterations (0 = SPEC's 50); horizon: steps (DIPP's 150);
+    planner_iterations: test-mode GN iterations (0 = upstream's 50); horizon: steps (DIPP's 150);
     cost_terms / cost_module: planner term list (() = each checkpoint's own; a list that disagrees with
     a checkpoint's is an error) and module(s) registering user terms ("" = the checkpoint's)."""
 

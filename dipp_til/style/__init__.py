@@ -1,4 +1,4 @@
-"""PP-TIL style: trajectory features, rule-based classifier, style error (SPEC §9.1, §9.2)."""
+"""PP-TIL style: trajectory features, rule-based classifier, style error (README "Users")."""
 
 from dipp_til.style.classify import STYLE_CLASSES, classify, classify_ground_truth
 from dipp_til.style.error import feature_expectation, style_error

@@ -1,4 +1,4 @@
-"""Rule-based manoeuvre classifier (SPEC §9.2, paper Table "classification rules").
+"""Rule-based manoeuvre classifier (README "Users", paper Table "classification rules").
 
 On the ego's 5-s future (ego frame) between its first and last valid steps:
     stationary  if max speed < 2 m/s and displacement < 2 m
@@ -7,7 +7,7 @@ On the ego's 5-s future (ego frame) between its first and last valid steps:
 A future with no valid first step or fewer than two valid steps is classed stationary, i.e. excluded
 from fine-tuning (upstream returns None and maps it to the same class 0). A step is valid when its
 row is not all zeros (the frame padding), unless an explicit mask is given.
-Deviation from upstream (SPEC §15.1): Δheading is wrapped to [−π, π), so crossing ±π is no turn.
+Deviation from upstream (README deviations): Δheading is wrapped to [−π, π), so crossing ±π is no turn.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Style error between a model's trajectories and a user's feature expectation (SPEC §9.4, §10).
+"""Style error between a model's trajectories and a user's feature expectation.
 
 style error = (1/7) Σ_i |f̂_i − f_i| with f̂ the mean feature vector of the model's trajectories over
 a set of frames and f the user's expectation (the mean over the user's own frames).

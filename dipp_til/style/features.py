@@ -1,4 +1,4 @@
-"""The seven PP-TIL trajectory style features (SPEC §9.1), batched and differentiable.
+"""The seven PP-TIL trajectory style features (README "Users"), batched and differentiable.
 
 Input states (B, T, 5) [x, y, θ, vx, vy] in the ego frame, T = 50, dt = 0.1 s. Ground truth uses the
 recorded velocities; plans use v·cos θ, v·sin θ (`planning.kinematics.rollout_to_states`). With
@@ -16,7 +16,7 @@ and each feature is the absolute value of its scaled sum. The sums telescope, so
 jerk features measure net changes (e.g. acc_x ≈ 0.08·|vx[47] − vx[0]| when unclamped), not
 magnitudes; this is what produced the paper's numbers. Report labels follow the paper (`PAPER_LABELS`):
 its "lat" columns are the ego-frame x components (x points forward, so they are longitudinal).
-Deviation from upstream (SPEC §15.5): speed = hypot(vx, vy) instead of vx / cos θ.
+Deviation from upstream (README "Deviations from upstream"): speed = hypot(vx, vy) instead of vx / cos θ.
 """
 
 from __future__ import annotations

@@ -22,11 +22,40 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.mark.slow
 def test_torchrun_two_ranks_gloo_identical_weights(tiny_frames, tmp_path):
     dump = tmp_path / "dump"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nnodes=1", "--nproc_per_node=2",
-           str(REPO / "train_pretrain.py"), "--name", "ddp", "--log_dir", str(tmp_path), "--train_set",
-           str(tiny_frames), "--valid_set", str(tiny_frames), "--model_config", "small", "--num_workers", "0",
-           "--batch_size", "2", "--max_steps_per_epoch", "2", "--pretrain_epochs", "1", "--train_epochs", "2",
-           "--use_planning", "--seed", "5", "--debug_state_dir", str(dump)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nnodes=1",
+        "--nproc_per_node=2",
+        str(REPO / "train_pretrain.py"),
+        "--name",
+        "ddp",
+        "--log_dir",
+        str(tmp_path),
+        "--train_set",
+        str(tiny_frames),
+        "--valid_set",
+        str(tiny_frames),
+        "--model_config",
+        "small",
+        "--num_workers",
+        "0",
+        "--batch_size",
+        "2",
+        "--max_steps_per_epoch",
+        "2",
+        "--pretrain_epochs",
+        "1",
+        "--train_epochs",
+        "2",
+        "--use_planning",
+        "--seed",
+        "5",
+        "--debug_state_dir",
+        str(dump),
+    ]
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

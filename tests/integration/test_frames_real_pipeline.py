@@ -37,7 +37,7 @@ def test_reference_and_our_frames_run_through_predictor_and_planner(womd_dir, tm
     dataset = FrameDataset(upstream_files + our_files)
     batch = collate_frames([dataset[i] for i in range(len(dataset))])
     assert batch.frame_ids == [p.stem for p in upstream_files] * 2
-    # the current state is the last history row without the type column (SPEC §3.4)
+    # the current state is the last history row without the type column (docs/FRAME_FORMAT.md "Loading")
     np.testing.assert_array_equal(batch.current_state[:, 0].numpy(), batch.ego[:, -1].numpy())
     torch.manual_seed(0)
     net = DIPPPredictor(ModelConfig.small()).eval()

@@ -141,10 +141,21 @@ def test_resume_reproduces_an_uninterrupted_run(tiny_frames, four_frames, tmp_pa
 
 
 def test_validation_plan_error_decreases_on_a_repeated_set(four_frames, tmp_path):
-    config = TrainConfig(name="learn", log_dir=str(tmp_path), train_set=str(four_frames),
-                         valid_set=str(four_frames), seed=3, num_workers=0, batch_size=4, learning_rate=3e-4,
-                         pretrain_epochs=3, train_epochs=5, use_planning=True, scheduler_step=100,
-                         model=ModelConfig.small().replace(dropout=0.0))
+    config = TrainConfig(
+        name="learn",
+        log_dir=str(tmp_path),
+        train_set=str(four_frames),
+        valid_set=str(four_frames),
+        seed=3,
+        num_workers=0,
+        batch_size=4,
+        learning_rate=3e-4,
+        pretrain_epochs=3,
+        train_epochs=5,
+        use_planning=True,
+        scheduler_step=100,
+        model=ModelConfig.small().replace(dropout=0.0),
+    )
     trainer = pretrain.Pretrainer(config, DistInfo())
     # Untrained, the plan is near zero controls: about constant velocity, already a fair guess here;
     # Adam's first step overshoots (epoch 1), then the plan error falls below both.
@@ -171,8 +182,19 @@ def test_repeated_solver_failures_are_skipped_then_abort(four_frames, tmp_path, 
         raise torch.linalg.LinAlgError("singular system")
 
     monkeypatch.setattr(MotionPlanner, "forward", failing_solve)
-    argv = _args("solver", tmp_path, four_frames, four_frames, "--batch_size", "1", "--max_bad_steps", "2",
-                 "--use_planning", "--pretrain_epochs", "0")
+    argv = _args(
+        "solver",
+        tmp_path,
+        four_frames,
+        four_frames,
+        "--batch_size",
+        "1",
+        "--max_bad_steps",
+        "2",
+        "--use_planning",
+        "--pretrain_epochs",
+        "0",
+    )
     with pytest.raises(TrainingDivergedError, match="2 consecutive bad steps.*forward failed"):
         train_pretrain.main(argv)
 

@@ -1,4 +1,4 @@
-"""Over 50 scenarios the three frame classes (SPEC §9.2) all occur; the ego never collides and moves
+"""Over 50 scenarios the three frame classes (README "Users") all occur; the ego never collides and moves
 kinematically consistently (bounded acceleration and jerk, heading along the motion)."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ pytestmark = pytest.mark.slow
 
 
 def frame_classes(sc) -> np.ndarray:
-    """SPEC §9.2 class of the ego's 5-s future at t = 20, 30, ... (frame-invariant, from the raw tracks)."""
+    """Rule-based class of the ego's 5-s future at t = 20, 30, ... (frame-invariant, from the raw tracks)."""
     from dipp_til.style.classify import classify
 
     r = sc.result

@@ -1,4 +1,4 @@
-"""Training against bad inputs (issue 14): a NaN / corrupt frame is a named skip (never `model_1_nan.pth`),
+"""Training against bad inputs: a NaN / corrupt frame is a named skip (never `model_1_nan.pth`),
 an all-bad split is a clear error, non-finite weights are never saved, mismatched weights name the file."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Scenario → DIPP-compatible frames (SPEC §3.2, upstream_reference §2.2).
+"""Scenario → DIPP-compatible frames (docs/FRAME_FORMAT.md, upstream DIPP data_process.py).
 
 `scenario_frames(scenario, config, ego)` yields one `FrameResult` per current step; see `extract`.
 """

@@ -1,4 +1,4 @@
-"""Scenario → DIPP frames (SPEC §3.2): the orchestration of agents, lanes, crosswalks, route, normalisation.
+"""Scenario → DIPP frames: orchestration of agents, lanes, crosswalks, route, normalisation.
 
 Per scenario (once): map → `MapData`, tracks → `Tracks`, ego choice, the ego's whole-log `Route`.
 Per frame at t = first_step, first_step + stride, … while t < num_steps − future_len:
@@ -128,7 +128,7 @@ def _frame(ctx: _Context, t: int, cfg: DataConfig) -> dict[str, np.ndarray] | st
 
 
 def _normalise(ego, neighbors, lanes, cws, ref_line, gt, pose, num_nbrs: int) -> dict[str, np.ndarray] | str:
-    """Everything into the ego frame at `pose` (upstream_reference §2.2, normalisation); float32."""
+    """Everything into the ego frame at `pose` (upstream DIPP data_process.py, normalisation); float32."""
     center, angle = pose[:2], float(pose[2])
     ego = geo.normalise_agents(ego, center, angle)
     neighbors[:num_nbrs, :, :5] = impute(neighbors[:num_nbrs, :, :5])
@@ -176,7 +176,7 @@ def _error_reason(exc: Exception) -> str:
 
 
 def scenario_frames(scenario, config: DataConfig = DataConfig(), ego: str = "sdc") -> Iterator[FrameResult]:
-    """Yield one `FrameResult` per current step of a `Scenario` (SPEC §3.2); never raises on bad data.
+    """Yield one `FrameResult` per current step of a `Scenario`; never raises on bad data.
 
     ego: "sdc" (the scenario's SDC) or "auto" (a moving vehicle when the SDC barely moves).
     A scenario too short for any frame yields one skipped result at t = first_step ("too_short").

@@ -1,7 +1,7 @@
 """Vectorised 2-D geometry for frame extraction: angles, polylines, polygons, ego-frame normalisation.
 
 Conventions: points are (..., 2) [x, y] in metres, headings in radians, wrapped to [-π, π).
-Ego-frame normalisation (upstream_reference §2.2): translate by −center, rotate by −angle; headings
+Ego-frame normalisation (upstream DIPP data_process.py): translate by −center, rotate by −angle; headings
 minus angle, wrapped; velocities rotated. Entries whose raw value is exactly 0 stay 0 (per coordinate),
 which is how DIPP marks padding.
 """
@@ -12,7 +12,7 @@ import functools
 
 import numpy as np
 
-# Detection fan in the agent frame (upstream_reference §2.2): (0,−5), (L,−20), (L,20), (0,5).
+# Detection fan in the agent frame (upstream DIPP data_process.py): (0,−5), (L,−20), (L,20), (0,5).
 FAN_HALF_WIDTH_NEAR = 5.0  # m
 FAN_HALF_WIDTH_FAR = 20.0  # m
 

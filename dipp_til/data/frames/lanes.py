@@ -1,4 +1,4 @@
-"""Per-agent lane sequences: (6, 100, 17) LaneCol rows (upstream_reference §2.2, lane candidate search).
+"""Per-agent lane sequences: (6, 100, 17) LaneCol rows (upstream DIPP data_process.py, lane candidate search).
 
 1. current lanes: vehicles/cyclists take every lane with a point within r and ≤ θ heading difference
    (start = first such point); pedestrians every lane whose polyline is within r_ped (start 0);

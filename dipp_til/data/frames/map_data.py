@@ -1,4 +1,4 @@
-"""A scenario's map as numpy structures, built once per scenario (upstream_reference §2.2).
+"""A scenario's map as numpy structures, built once per scenario (upstream DIPP data_process.py).
 
 `MapData.from_scenario` converts the protobuf map into: lanes by id (map order) with polyline points and
 headings, their static 17-column feature rows (all but the per-step traffic-light columns; built on

@@ -1,4 +1,4 @@
-"""Reference line (route) from the ego's whole logged track (upstream_reference §2.2, reference line).
+"""Reference line (route) from the ego's whole logged track (upstream DIPP data_process.py, reference line).
 
 `Route.build` does the per-scenario part once: map waypoints of the log every 10 steps, a prefix
 (first entry lane if the start index < 40, then start-lane points before the start index) and a suffix

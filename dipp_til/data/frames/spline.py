@@ -1,6 +1,6 @@
 """2-D cubic spline in chord-length arc parameter, sampled at fixed spacing with yaw and curvature.
 
-Matches the reference-line rule of upstream_reference §2.2 step 4: knots at the cumulative chord
+Matches the reference-line rule of upstream DIPP data_process.py step 4: knots at the cumulative chord
 length s of the waypoints; x(s) and y(s) are natural cubic splines whose interval widths are
 h_i = Δs_i + 1e-3 (the 1e-3 keeps repeated waypoints solvable), evaluated at s = 0, ds, 2ds, … < s_end
 with the segment found on the unshifted knots. Vectorised: one banded solve per coordinate.

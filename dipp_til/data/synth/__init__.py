@@ -1,4 +1,4 @@
-"""Synthetic WOMD-format urban scenarios: the embedded default dataset (SPEC §4).
+"""Synthetic WOMD-format urban scenarios: the embedded default dataset (README: synthetic data).
 
 `generate(seed, index)` simulates one scenario (numpy), `to_proto` converts it to a WOMD `Scenario`,
 `write_dataset` / `main` write sharded TFRecords (`python -m dipp_til.data synth`).

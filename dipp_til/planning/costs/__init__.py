@@ -1,4 +1,4 @@
-"""Planner cost terms (SPEC §7): one class per term, a registry, and the default term list."""
+"""Planner cost terms (README: cost terms): one class per term, a registry, and the default term list."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ for _cls in (
 
 
 def default_terms() -> list[CostTerm]:
-    """The nine DIPP terms in SPEC §7 order (new instances)."""
+    """The nine DIPP terms in README "Swapping a planner cost term" order (new instances)."""
     return make_terms(DEFAULT_TERM_NAMES)
 
 

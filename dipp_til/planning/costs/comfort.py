@@ -1,4 +1,4 @@
-"""Linear comfort terms on the raw controls (upstream_reference §2.5, terms 2–5)."""
+"""Linear comfort terms on the raw controls (upstream DIPP model/planner.py, terms 2–5)."""
 
 from __future__ import annotations
 

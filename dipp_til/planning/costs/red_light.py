@@ -2,7 +2,7 @@
 
 s_t = dt·Σ_{k≤t} v_k is the travelled distance (m); `stop` is the arc length from the ego's own
 nearest ref-line row to the first red-light row at or ahead of it (`reference.red_light_stop`;
-upstream assumes the ego sits at row 200, SPEC §15).
+upstream assumes the ego sits at row 200, README "Deviations from upstream").
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Safety term (upstream_reference §2.5, term 9) and the shared `safety_residual`.
+"""Safety term (upstream DIPP model/planner.py, term 9) and the shared `safety_residual`.
 
 At key steps t: Frenet-project (detached) the ego rollout and the neighbours onto the ref line;
 a neighbour is *interactive* if it is valid (current-state height ≠ 0), ahead in s and within the

@@ -1,6 +1,6 @@
 """Term lists by name: user modules, name → term objects, checkpoint agreement, per-term metadata.
 
-Everything that depends on the term list derives from the terms' declared class attributes (SPEC §7):
+Everything that depends on the term list derives from the terms' declared class attributes:
 the cost head's layout (`head_layout`), the fine-tuning presets (`preset_weights`), the learnable-weight
 mask (`style_mask`) and the objective dimension (`objective_dim`). No list elsewhere has to follow the
 term order by hand.

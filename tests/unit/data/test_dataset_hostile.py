@@ -1,4 +1,4 @@
-"""Hostile frame files (issue 14): non-finite values, decompression bombs, lying headers, bad zlib
+"""Hostile frame files: non-finite values, decompression bombs, lying headers, bad zlib
 streams; the skipping loader counts and names each bad frame and keeps the rest."""
 
 from __future__ import annotations

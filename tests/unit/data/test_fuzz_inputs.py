@@ -1,4 +1,4 @@
-"""Seeded fuzzing of untrusted inputs (issue 14): corrupted TFRecords (real WOMD samples when present,
+"""Seeded fuzzing of untrusted inputs: corrupted TFRecords (real WOMD samples when present,
 synthetic scenarios always) and corrupted frame files.
 
 Asserted for every corruption: only the declared error type (`CorruptRecordError` items from

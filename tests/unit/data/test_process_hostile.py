@@ -1,4 +1,4 @@
-"""`process` against hostile inputs (issue 14): unsafe ids, absurd sizes, planted links, full disks,
+"""`process` against hostile inputs: unsafe ids, absurd sizes, planted links, full disks,
 settings changed under --resume, killed parents. Uses the real extractor only for the size case."""
 
 from __future__ import annotations

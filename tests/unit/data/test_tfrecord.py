@@ -121,7 +121,7 @@ def test_failed_write_leaves_nothing(tmp_path: Path) -> None:
 
 # --- schema ------------------------------------------------------------------------------------
 
-FIELD_NUMBERS = {  # SPEC §3.1
+FIELD_NUMBERS = {  # docs/ARCHITECTURE.md
     "Scenario": dict(timestamps_seconds=1, tracks=2, objects_of_interest=4, scenario_id=5, sdc_track_index=6,
                      dynamic_map_states=7, map_features=8, current_time_index=10, tracks_to_predict=11),
     "RequiredPrediction": dict(track_index=1, difficulty=2),

@@ -1,4 +1,4 @@
-"""Hostile TFRecord framing: crafted lengths with valid CRCs, vectorised resynchronisation (issue 14)."""
+"""Hostile TFRecord framing: crafted lengths with valid CRCs, vectorised resynchronisation."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""k-means users (SPEC §9.3): exact nearest frames, determinism, planted clusters, CLI outputs."""
+"""k-means users (README "Users"): exact nearest frames, determinism, planted clusters, CLI outputs."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`data users` against bad inputs (issue 14): bad frames are named skips, a one-class split is an error,
+"""`data users` against bad inputs: bad frames are named skips, a one-class split is an error,
 a rerun replaces the whole set (never a mixture), a failed run leaves the old set intact."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Known-answer tests for the open-loop metrics (SPEC §10)."""
+"""Known-answer tests for the open-loop metrics (README "Open-loop evaluation")."""
 
 from __future__ import annotations
 

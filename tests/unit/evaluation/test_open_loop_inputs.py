@@ -1,4 +1,4 @@
-"""Open-loop inputs (issue 14): a bad test frame is a named skip; a class without frames is reported."""
+"""Open-loop inputs: a bad test frame is a named skip; a class without frames is reported."""
 
 from __future__ import annotations
 

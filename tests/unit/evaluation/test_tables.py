@@ -1,4 +1,4 @@
-"""Paper table layout and reference numbers (SPEC §10)."""
+"""Paper table layout and reference numbers (README "Open-loop evaluation")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Runner cell records (issue 14): settings-hashed keys, torn last lines, settings checked before any cell."""
+"""Runner cell records: settings-hashed keys, torn last lines, settings checked before any cell."""
 
 from __future__ import annotations
 

@@ -10,8 +10,17 @@ import torch
 
 from dipp_til.learning import checkpoint as ckpt
 
-TERMS = ["speed", "acceleration", "jerk", "steering", "steering_change", "lane_xy", "lane_theta",
-         "red_light", "safety"]
+TERMS = [
+    "speed",
+    "acceleration",
+    "jerk",
+    "steering",
+    "steering_change",
+    "lane_xy",
+    "lane_theta",
+    "red_light",
+    "safety",
+]
 
 
 def _trained():
@@ -29,8 +38,16 @@ def _trained():
 
 def test_round_trip_restores_model_optimizer_scheduler(tmp_path):
     model, opt, sched = _trained()
-    state = ckpt.build_state(model, opt, sched, config={"name": "x", "model": {"width": 8}}, epoch=3, step=3,
-                             metrics={"val-planningADE": 0.5}, cost_terms=TERMS)
+    state = ckpt.build_state(
+        model,
+        opt,
+        sched,
+        config={"name": "x", "model": {"width": 8}},
+        epoch=3,
+        step=3,
+        metrics={"val-planningADE": 0.5},
+        cost_terms=TERMS,
+    )
     path = ckpt.save_checkpoint(tmp_path / "sub" / "model_3_0.5000.pth", state)
     loaded = ckpt.load_checkpoint(path, cost_terms=TERMS)
     assert loaded["epoch"] == 3 and loaded["metrics"] == {"val-planningADE": 0.5}

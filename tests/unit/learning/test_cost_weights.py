@@ -1,4 +1,4 @@
-"""Per-class cost weights (SPEC §9.4): positive, constraint terms fixed, initialisations by term name."""
+"""Per-class cost weights: positive, constraint terms fixed, initialisations by term name."""
 
 from __future__ import annotations
 

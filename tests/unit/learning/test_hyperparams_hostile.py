@@ -1,4 +1,4 @@
-"""Non-finite and nonsensical hyper-parameters are refused before any work (issue 14): one-line error
+"""Non-finite and nonsensical hyper-parameters are refused before any work: one-line error
 naming the option, exit code 2, nothing written."""
 
 from __future__ import annotations
@@ -60,8 +60,14 @@ def test_defaults_still_valid() -> None:
 
 @pytest.mark.parametrize(
     "option, value",
-    [("learning_rate", "inf"), ("learning_rate", "nan"), ("scheduler_gamma", "-1"),
-     ("scheduler_step", "0"), ("grad_clip", "nan"), ("batch_size", "0")],
+    [
+        ("learning_rate", "inf"),
+        ("learning_rate", "nan"),
+        ("scheduler_gamma", "-1"),
+        ("scheduler_step", "0"),
+        ("grad_clip", "nan"),
+        ("batch_size", "0"),
+    ],
 )
 def test_train_pretrain_cli_exit_2(tmp_path: Path, capsys, option: str, value: str) -> None:
     frames = tmp_path / "frames"
@@ -77,8 +83,10 @@ def test_train_pretrain_cli_exit_2(tmp_path: Path, capsys, option: str, value: s
     assert not log_dir.exists()
 
 
-@pytest.mark.parametrize("option, value", [("alpha", "nan"), ("alpha", "inf"), ("lr", "inf"),
-                                           ("cf_lr", "nan"), ("proportion", "nan")])
+@pytest.mark.parametrize(
+    "option, value",
+    [("alpha", "nan"), ("alpha", "inf"), ("lr", "inf"), ("cf_lr", "nan"), ("proportion", "nan")],
+)
 def test_finetune_cli_exit_2(tmp_path: Path, capsys, option: str, value: str) -> None:
     out = tmp_path / "run"
     argv = ["--pretrained", str(tmp_path / "p.pth"), "--train_set", str(tmp_path), "--users", str(tmp_path),

@@ -18,8 +18,9 @@ def _batch(gt: torch.Tensor, speed: float = 5.0) -> ScenarioBatch:
     current = torch.zeros(gt.shape[0], 11, 8)
     current[:, 0, 3] = speed
     z = torch.zeros(gt.shape[0], 1)
-    return ScenarioBatch(ego=z, neighbors=z, map_lanes=z, map_crosswalks=z, ref_line=z,
-                         current_state=current, ground_truth=gt)
+    return ScenarioBatch(
+        ego=z, neighbors=z, map_lanes=z, map_crosswalks=z, ref_line=z, current_state=current, ground_truth=gt
+    )
 
 
 def _nonzero_gt(seed: int = 0) -> torch.Tensor:
@@ -28,9 +29,12 @@ def _nonzero_gt(seed: int = 0) -> torch.Tensor:
 
 
 def _output(predictions: torch.Tensor, scores: torch.Tensor | None = None) -> PredictorOutput:
-    return PredictorOutput(plans=torch.zeros(predictions.shape[0], M, T, 2), predictions=predictions,
-                           scores=torch.zeros(predictions.shape[0], M) if scores is None else scores,
-                           cost_weights=torch.ones(1, 9))
+    return PredictorOutput(
+        plans=torch.zeros(predictions.shape[0], M, T, 2),
+        predictions=predictions,
+        scores=torch.zeros(predictions.shape[0], M) if scores is None else scores,
+        cost_weights=torch.ones(1, 9),
+    )
 
 
 def test_rollout_plans_zero_controls_constant_speed():
@@ -105,9 +109,12 @@ def test_mfma_loss_ignores_absent_neighbours():
 
 def test_mfma_loss_gradients_reach_plans_predictions_and_scores():
     gt = _nonzero_gt()
-    out = PredictorOutput(plans=torch.zeros(B, M, T, 2, requires_grad=True),
-                          predictions=torch.zeros(B, M, N, T, 3, requires_grad=True),
-                          scores=torch.zeros(B, M, requires_grad=True), cost_weights=torch.ones(1, 9))
+    out = PredictorOutput(
+        plans=torch.zeros(B, M, T, 2, requires_grad=True),
+        predictions=torch.zeros(B, M, N, T, 3, requires_grad=True),
+        scores=torch.zeros(B, M, requires_grad=True),
+        cost_weights=torch.ones(1, 9),
+    )
     loss, _ = losses.mfma_loss(out, _batch(gt))
     loss.backward()
     for t in (out.plans, out.predictions, out.scores):

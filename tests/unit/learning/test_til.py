@@ -1,4 +1,4 @@
-"""PP-TIL losses (SPEC §9.4): L_IRL (l1 | smooth_l1), L_IL, L_TIL."""
+"""PP-TIL losses (README "Fine-tuning"): L_IRL (l1 | smooth_l1), L_IL, L_TIL."""
 
 from __future__ import annotations
 

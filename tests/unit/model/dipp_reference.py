@@ -1,4 +1,4 @@
-"""A literal, deliberately slow restatement of DIPP's predictor (upstream_reference §2.3) for tests.
+"""A literal, deliberately slow restatement of DIPP's predictor (upstream DIPP model/predictor.py) for tests.
 
 Written from the architecture table, not from upstream code: `nn.MultiheadAttention`, Python loops
 over agents / lanes / modes, every neighbour through all three LSTMs then selected by type, the lane

@@ -13,7 +13,7 @@ LANE_CODES = tuple((col, size) for _, col, size, _ in LANE_EMBEDDINGS)
 
 
 def expected_parameters(c: ModelConfig, k: int = 9) -> int:
-    """Parameter count of DIPP's architecture (upstream_reference §2.3) as a function of the sizes."""
+    """Parameter count of DIPP's architecture (DIPP model/predictor.py) as a function of the sizes."""
     w, f = c.width, c.ffn
     lstm = 4 * w * (8 + w) + 8 * w + (c.lstm_layers - 1) * (4 * w * 2 * w + 8 * w)
     embeddings = sum(size for _, size in LANE_CODES) * (w // 4)

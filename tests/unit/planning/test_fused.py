@@ -1,4 +1,4 @@
-"""Fused path (issue 16): one cost function from the term list equals the per-term reference."""
+"""Fused path: one cost function from the term list equals the per-term reference."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Fast path (issue 7): analytic Jacobians equal autograd; the fast planner equals the reference planner."""
+"""Fast path: analytic Jacobians equal autograd; the fast planner equals the reference planner."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The one bicycle model (SPEC §6): known motions, clipping, heading wrap, differentiability."""
+"""The one bicycle model (README deviation 1): known motions, clipping, heading wrap, differentiability."""
 
 from __future__ import annotations
 

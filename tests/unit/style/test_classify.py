@@ -1,4 +1,4 @@
-"""Rule-based classifier (SPEC §9.2): every branch, heading wrap-around, U-turns, padding."""
+"""Rule-based classifier (README "Users"): every branch, heading wrap-around, U-turns, padding."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Style error (SPEC §10): (1/7) Σ |mean features − expectation|."""
+"""Style error (README "Open-loop evaluation"): (1/7) Σ |mean features − expectation|."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Known-answer tests of the seven style features (SPEC §9.1)."""
+"""Known-answer tests of the seven style features (README "Users")."""
 
 from __future__ import annotations
 

@@ -156,4 +156,3 @@ def test_points_near_equals_brute_force_at_the_radius(grid_map):
         idx, dist = grid_map.points_near(centre, radius)
         np.testing.assert_array_equal(idx, np.flatnonzero(d <= radius))
         np.testing.assert_array_equal(dist, d[idx])
-

@@ -1,4 +1,4 @@
-"""Frames unchanged by the processing speed-ups (issue 16): fingerprints recorded before them.
+"""Frames unchanged by the processing speed-ups: fingerprints recorded before them.
 
 `golden_fingerprints.json` holds `frame_fingerprint.scenario_fingerprint` of every frame of the grid
 scenario and of the real WOMD samples (`--ego auto` / `sdc`), written by the code before the speed-ups.

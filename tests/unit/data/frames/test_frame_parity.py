@@ -11,7 +11,7 @@ difference. Ours must equal the reference everywhere except exactly where a docu
 - repeated route waypoints merged (10) → the `ref_line` rows the merge changes, only in frames whose
   route has repeated waypoints;
 - invalid log states are zero → `gt_future_states` steps flagged invalid in the log.
-Tolerances (issue 10): ego, neighbors, map_lanes, map_crosswalks 1e-3; gt 1e-3 where the log state is
+Tolerances: ego, neighbors, map_lanes, map_crosswalks 1e-3; gt 1e-3 where the log state is
 valid; ref_line x, y 0.05 m and info identical.
 
 Other scenarios: set DIPP_PARITY_WOMD (TFRecord folder) and DIPP_PARITY_REF (upstream frames) to run the
@@ -173,11 +173,17 @@ def test_known_deviation_rows_of_the_two_samples(data):
     """Known answer on ../shared's two samples (which slots / rows each deviation changes)."""
     if not DEFAULT_DATA:
         pytest.skip("known answer of the two repository samples only")
-    lanes = {fid: slot_mismatch(data["ours"][fid]["map_lanes"], r["map_lanes"]).tolist()
-             for fid, r in data["ref"].items()}
+    lanes = {
+        fid: slot_mismatch(data["ours"][fid]["map_lanes"], r["map_lanes"]).tolist()
+        for fid, r in data["ref"].items()
+    }
     assert lanes == {
-        "637f20cafde22ff8_20": [], "637f20cafde22ff8_30": [], "637f20cafde22ff8_40": [],
-        "ee519cf571686d19_20": [7], "ee519cf571686d19_30": [3], "ee519cf571686d19_40": [2, 10],
+        "637f20cafde22ff8_20": [],
+        "637f20cafde22ff8_30": [],
+        "637f20cafde22ff8_40": [],
+        "ee519cf571686d19_20": [7],
+        "ee519cf571686d19_30": [3],
+        "ee519cf571686d19_40": [2, 10],
     }
     for fid, r in data["ref"].items():
         rows = ref_rows_mismatch(data["ours"][fid]["ref_line"], r["ref_line"])
