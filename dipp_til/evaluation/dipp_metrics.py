@@ -42,9 +42,7 @@ from dipp_til.evaluation.metrics import (
     plan_error,
 )
 from dipp_til.planning.reference import RED_LIGHT, pairwise_sq_dist
-from dipp_til.types import RefCol
-
-DT = 0.1  # s between plan points (DIPP's 10 Hz)
+from dipp_til.types import DT, RefCol
 
 # The DIPP set's per-frame keys, in DIPP's table order (`tables.DIPP_COLUMNS`).
 DIPP_METRIC_KEYS = (

@@ -14,7 +14,8 @@ import math
 
 import torch
 
-DT = 0.1  # s
+from dipp_til.types import DT
+
 WHEELBASE = 3.089  # m
 MAX_ACCELERATION = 5.0  # m/s²
 MAX_STEERING = 0.6  # rad

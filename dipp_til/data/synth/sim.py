@@ -18,8 +18,8 @@ import numpy as np
 from dipp_til.data.synth.routes import DS, Route
 from dipp_til.data.synth.signals import CAUTION_STATES, STOP_STATES
 from dipp_til.data.synth.styles import EMERGENCY_DECEL, EMERGENCY_JERK, DriverStyle, style_arrays
+from dipp_til.types import DT
 
-DT = 0.1  # s
 LOOK_POINTS = 120  # route points searched for obstacles (60 m)
 WINDOW = np.arange(0, LOOK_POINTS, 2)  # every second route point (1 m)
 COARSE = np.arange(0, LOOK_POINTS + 1, 8)  # 4-m pre-filter: a path point within 5 m of the obstacle
