@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from dipp_til.data.process_io import resolve_inputs
+from dipp_til.evaluation.models import resolve_checkpoints
 from dipp_til.evaluation.open_loop import check_cost_terms
 from dipp_til.planning.costs import add_cost_term_args
 from dipp_til.planning.plan_head import STRUCTURES
@@ -62,16 +63,10 @@ def parse_config(argv: list[str] | None = None) -> ClosedLoopConfig:
     """CLI → ClosedLoopConfig; bad values exit 2 before anything is written."""
     p = build_parser()
     a = p.parse_args(argv)
-    if a.checkpoint:
-        files = list(a.checkpoint)
-    else:
-        pattern = f"user{a.user}_*.pth" if a.user else "*.pth"
-        files = sorted(a.run_dir.glob(pattern)) if a.run_dir.is_dir() else []
-    if not files:
-        p.error(f"no checkpoints found ({a.run_dir or a.checkpoint})")
-    missing = [str(f) for f in files if not Path(f).is_file()]
-    if missing:
-        p.error(f"missing checkpoint(s): {missing}")
+    try:
+        files = resolve_checkpoints(a.checkpoint, a.run_dir, f"user{a.user}_*.pth" if a.user else "*.pth")
+    except ValueError as exc:
+        p.error(str(exc))
     if not resolve_inputs(a.test_set):
         p.error(f"--test_set {a.test_set}: no TFRecord files")
     if a.users is not None and not a.users.is_dir():

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from dipp_til.evaluation.inference import CLASSIFY_BY
+from dipp_til.evaluation.models import resolve_checkpoints
 from dipp_til.evaluation.open_loop import OpenLoopConfig, check_cost_terms, run_open_loop
 from dipp_til.planning.costs import add_cost_term_args
 from dipp_til.planning.plan_head import STRUCTURES
@@ -69,15 +70,10 @@ def parse_config(argv: list[str] | None = None) -> OpenLoopConfig:
     """CLI → OpenLoopConfig; bad values exit 2 before anything is written."""
     p = build_parser()
     a = p.parse_args(argv)
-    if a.checkpoint:
-        files = list(a.checkpoint)
-    else:
-        files = sorted(a.run_dir.glob("*.pth")) if a.run_dir.is_dir() else []
-    if not files:
-        p.error(f"no checkpoints found ({a.run_dir or a.checkpoint})")
-    missing = [str(f) for f in files if not Path(f).is_file()]
-    if missing:
-        p.error(f"missing checkpoint(s): {missing}")
+    try:
+        files = resolve_checkpoints(a.checkpoint, a.run_dir, "*.pth")
+    except ValueError as exc:
+        p.error(str(exc))
     if not a.test_set.is_dir():
         p.error(f"--test_set {a.test_set} is not a folder")
     if a.users is not None and not a.users.is_dir():

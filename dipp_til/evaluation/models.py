@@ -28,6 +28,23 @@ from dipp_til.style import STYLE_CLASSES
 log = logging.getLogger(__name__)
 
 
+def resolve_checkpoints(
+    checkpoints: Sequence[str | Path] | None, run_dir: Path | None, pattern: str = "*.pth"
+) -> list[Path]:
+    """The checkpoint files a command line names: `checkpoints` as given, else `run_dir`'s files matching
+    `pattern` (sorted). ValueError (the CLI's message) when none are found or a named one is missing."""
+    if checkpoints:
+        files = [Path(f) for f in checkpoints]
+    else:
+        files = sorted(run_dir.glob(pattern)) if run_dir is not None and run_dir.is_dir() else []
+    if not files:
+        raise ValueError(f"no checkpoints found ({run_dir or checkpoints})")
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        raise ValueError(f"missing checkpoint(s): {missing}")
+    return files
+
+
 def model_config(state: Mapping[str, Any]) -> ModelConfig:
     """The predictor's ModelConfig saved in a checkpoint (`model_config`, else `config.model`); DIPP's
     default size when neither is present."""
