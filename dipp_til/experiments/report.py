@@ -122,32 +122,13 @@ def _num(v: float) -> str:
 
 def write_step_bands(rows: Sequence[ResultRow], stem: Path) -> list[Path]:
     """steps.png: out-of-domain style error and collision rate vs steps, 95 % bands; steps.csv."""
-    import matplotlib
+    from dipp_til.experiments.figures import CURVE_METRICS, draw_step_curves
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    curves: dict[str, list[ResultRow]] = {}
+    series: dict[str, list[tuple[float, dict]]] = {}
     for r in rows:
-        curves.setdefault(r.label, []).append(r)
-    keys = (("style_error_out", "style error (out of domain)"), ("collision", "collision rate (%)"))
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=120)
-    for ax, (key, title) in zip(axes, keys):
-        for name, pts in curves.items():
-            pts = sorted(pts, key=lambda r: r.x)
-            x = [p.x for p in pts]
-            ax.plot(x, [p.estimates[key].value for p in pts], marker="o", label=name)
-            ax.fill_between(
-                x, [p.estimates[key].low for p in pts], [p.estimates[key].high for p in pts], alpha=0.2
-            )
-        ax.set_xlabel("fine-tuning steps")
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    png = stem.with_suffix(".png")
-    fig.savefig(png)
-    plt.close(fig)
+        est = {k: (r.estimates[k].value, r.estimates[k].low, r.estimates[k].high) for k, _ in CURVE_METRICS}
+        series.setdefault(r.label, []).append((r.x, est))
+    png = draw_step_curves(series, stem.with_suffix(".png"))
     return [png, write_ci_table(rows, stem, "Step curves")[1]]
 
 
