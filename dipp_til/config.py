@@ -302,9 +302,16 @@ class FinetuneConfig(ConfigBase):
     plan_cost_weight: float = 1e-3
     max_bad_steps: int = 10
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    # also save user{u}_rep{r}.pth as after these steps, in step{n}/ (= a run with steps n; 0 < n < steps)
+    snapshot_steps: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         _check_finite(self)
+        object.__setattr__(self, "snapshot_steps", tuple(sorted({int(n) for n in self.snapshot_steps})))
+        if any(not 0 < n < self.steps for n in self.snapshot_steps):
+            raise ValueError(
+                f"snapshot_steps must lie in (0, steps = {self.steps}), got {self.snapshot_steps}"
+            )
         checks = (
             ("user", FINETUNE_USERS),
             ("structure", FINETUNE_STRUCTURES),

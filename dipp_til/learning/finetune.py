@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -178,11 +179,16 @@ class FineTuner:
         }
 
     def run(
-        self, log_path: Path | None = None, progress: bool = True, progress_path: Path | None = None
+        self,
+        log_path: Path | None = None,
+        progress: bool = True,
+        progress_path: Path | None = None,
+        on_step: Callable[[int, list[dict[str, float]]], None] | None = None,
     ) -> list[dict[str, float]]:
         """All S steps; returns the log rows (one per step and class), also written to `log_path`.
 
-        progress_path: resume from / save progress to this file (`finetune_resume`).
+        progress_path: resume from / save progress to this file (`finetune_resume`); on_step(step, rows):
+        called at the end of every outer step (after the scheduler step), e.g. to save a snapshot.
         """
         rows: list[dict[str, float]] = []
         first = 1
@@ -207,6 +213,8 @@ class FineTuner:
                     self.train.scheduler.step()
                 if fh:
                     fh.flush()
+                if on_step is not None:
+                    on_step(step, rows)
                 if progress_path and step % resume.RESUME_EVERY == 0 and step < self.cfg.steps:
                     resume.save_progress(progress_path, self, step, rows)
         finally:
@@ -240,46 +248,87 @@ def load_inputs(cfg: FinetuneConfig) -> FinetuneInputs:
     return FinetuneInputs(pretrained, users)
 
 
+def snapshot_path(out: Path, name: str, step: int) -> Path:
+    """Where `cfg.snapshot_steps` puts (user, repeat) `name`'s checkpoint after `step` steps."""
+    return Path(out) / f"step{step}" / f"{name}.pth"
+
+
+def snapshot_config(cfg: FinetuneConfig, step: int) -> FinetuneConfig:
+    """The config a snapshot after `step` steps is saved with: that of a run with `steps = step`."""
+    return cfg.replace(steps=step, snapshot_steps=())
+
+
+def _run_finished(cfg: FinetuneConfig, out: Path, name: str, u: int, r: int) -> bool:
+    """The final checkpoint and every snapshot of (u, r) are there, from these settings and inputs."""
+    snaps = [(snapshot_path(out, name, n), snapshot_config(cfg, n)) for n in cfg.snapshot_steps]
+    return all(resume.finished(p, c, u, r) for p, c in [(out / f"{name}.pth", cfg), *snaps])
+
+
+def _drop_progress_past_missing_snapshot(cfg: FinetuneConfig, out: Path, name: str, u: int, r: int) -> None:
+    """A progress checkpoint beyond a snapshot that is not on disk cannot give that snapshot: start over."""
+    path = resume.progress_path(out, name)
+    if not path.is_file() or not cfg.snapshot_steps:
+        return
+    from dipp_til.learning.checkpoint import CheckpointError, load_checkpoint
+
+    try:
+        step = int(load_checkpoint(path).get("step", 0))
+    except CheckpointError:
+        return
+    missing = [n for n in cfg.snapshot_steps if n <= step and not resume.finished(
+        snapshot_path(out, name, n), snapshot_config(cfg, n), u, r)]  # fmt: skip
+    if missing:
+        log.info("%s: snapshots %s missing before the saved step %d; starting over", name, missing, step)
+        path.unlink()
+
+
+def _fine_tune_one(
+    cfg: FinetuneConfig, inputs: FinetuneInputs, u: int, r: int, experts: tuple, progress: bool
+) -> Path:
+    """Algorithm 1 for user u, repeat r; writes the final checkpoint (and `cfg.snapshot_steps`' ones)."""
+    out, name, user = Path(cfg.out), f"user{u}_rep{r}", inputs.users[u]
+    _drop_progress_past_missing_snapshot(cfg, out, name, u, r)
+    seed = derive_seed(cfg.seed, u, r)
+    seed_everything(seed)
+    model = inputs.pretrained.build_model().to(cfg.device)
+    head = make_plan_head(cfg.structure, cfg.planner, "train", cfg.device)
+    cf = make_cost_weights(cfg, model, head).to(cfg.device)
+    tuner = FineTuner(cfg, model, cf, head, user, *experts, seed)
+
+    def save(path: Path, c: FinetuneConfig, rows: list[dict[str, float]]) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        saved = save_finetuned(path, c, inputs.pretrained, model, cf, user, u, r, seed, rows, tuner.train)
+        resume.mark_finished(saved, c, u)
+        return saved
+
+    def snapshot(step: int, rows: list[dict[str, float]]) -> None:
+        if step in cfg.snapshot_steps:
+            save(snapshot_path(out, name, step), snapshot_config(cfg, step), rows)
+
+    log.info("fine-tuning %s (%s / %s / %s)", name, cfg.structure, cfg.update, cfg.method)
+    rows = tuner.run(out / f"{name}_log.csv", progress, resume.progress_path(out, name), snapshot)
+    final = save(out / f"{name}.pth", cfg, rows)
+    resume.progress_path(out, name).unlink(missing_ok=True)
+    return final
+
+
 def run_finetuning(
     cfg: FinetuneConfig, progress: bool = True, inputs: FinetuneInputs | None = None
 ) -> list[Path]:
-    """Fine-tune every requested user × repeat; returns the checkpoint paths written under `cfg.out`."""
+    """Fine-tune every requested user × repeat; returns the final checkpoint paths written under `cfg.out`
+    (snapshots, `cfg.snapshot_steps`, at `snapshot_path`)."""
     inputs = inputs if inputs is not None else load_inputs(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg.to_json(out / "config.json")
-    files, classes = expert_classes(cfg.train_set, cache_dir=out)
+    experts = expert_classes(cfg.train_set, cache_dir=out)
     written = []
-    for u, user in inputs.users.items():
+    for u in inputs.users:
         for r in range(cfg.repeats):
             name = f"user{u}_rep{r}"
-            if resume.finished(out / f"{name}.pth", cfg, u, r):
+            if _run_finished(cfg, out, name, u, r):
                 log.info("%s: reusing %s (same settings)", name, out / f"{name}.pth")
                 written.append(out / f"{name}.pth")
-                continue
-            seed = derive_seed(cfg.seed, u, r)
-            seed_everything(seed)
-            model = inputs.pretrained.build_model().to(cfg.device)
-            head = make_plan_head(cfg.structure, cfg.planner, "train", cfg.device)
-            cf = make_cost_weights(cfg, model, head).to(cfg.device)
-            tuner = FineTuner(cfg, model, cf, head, user, files, classes, seed)
-            log.info("fine-tuning %s (%s / %s / %s)", name, cfg.structure, cfg.update, cfg.method)
-            rows = tuner.run(out / f"{name}_log.csv", progress, resume.progress_path(out, name))
-            written.append(
-                save_finetuned(
-                    out / f"{name}.pth",
-                    cfg,
-                    inputs.pretrained,
-                    model,
-                    cf,
-                    user,
-                    u,
-                    r,
-                    seed,
-                    rows,
-                    tuner.train,
-                )
-            )
-            resume.mark_finished(written[-1], cfg, u)
-            resume.progress_path(out, name).unlink(missing_ok=True)
+            else:
+                written.append(_fine_tune_one(cfg, inputs, u, r, experts, progress))
     return written
