@@ -47,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("seed", int),
         ("lr", float),
         ("cf_lr", float),
+        ("jobs", int),
     ):
         p.add_argument(
             f"--{name}", type=kind, default=None, help=f"default {getattr(d, name)} (smaller with --quick)"
@@ -102,6 +103,7 @@ def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, E
             "seed",
             "lr",
             "cf_lr",
+            "jobs",
         )
         if getattr(a, k) is not None
     }

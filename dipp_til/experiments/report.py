@@ -141,7 +141,9 @@ def cell_times(records: dict[str, dict]) -> dict:
     for r in {r["key"]: r for r in records.values() if "frames_evaluated" in r}.values():
         acc = sums.setdefault(r["options"]["structure"], dict.fromkeys(names, 0.0))
         ft = r["settings"].get("finetune")
-        if ft:
+        if (
+            ft and r.get("finetune_run", r["key"]) == r["key"]
+        ):  # a cell served by another's run trained nothing
             acc["steps"] += ft["steps"] * ft["repeats"]
             acc["ft"] += r["seconds"]["finetune"]
             acc["ft_cpu"] += r["cpu_seconds"]["finetune"]

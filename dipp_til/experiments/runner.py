@@ -54,17 +54,18 @@ class ExperimentSettings(ConfigBase):
     cf_lr: float = 1e-3  # fine-tuning cost-weight learning rate (paper)
     max_frames: int = 0  # test frames per evaluation (0 = all)
     eval_batch_size: int = 32
-    planner_iterations: int = 0  # test-mode GN iterations (0 = 50)
+    planner_iterations: int = 50  # test-mode GN iterations (the paper's 50)
     device: str = "cpu"
     seed: int = 25
     progress: bool = True
     expert_cache: str = ""  # an expert_classes.json of train_set, copied into each run (saves a pass)
+    jobs: int = 1  # worker processes for the cells (1 = in this process); no effect on results
 
     def __post_init__(self) -> None:
-        if min(self.num_users, self.repeats, self.batch_size, self.eval_batch_size) < 1:
-            raise ValueError("num_users, repeats, batch_size and eval_batch_size must be >= 1")
-        if min(self.steps, self.max_frames, self.planner_iterations) < 0:
-            raise ValueError("steps, max_frames and planner_iterations must be >= 0")
+        if min(self.num_users, self.repeats, self.batch_size, self.eval_batch_size, self.jobs) < 1:
+            raise ValueError("num_users, repeats, batch_size, eval_batch_size and jobs must be >= 1")
+        if min(self.steps, self.max_frames) < 0 or self.planner_iterations < 1:
+            raise ValueError("steps and max_frames must be >= 0, planner_iterations >= 1")
         if not (self.lr > 0 and self.cf_lr > 0):
             raise ValueError(f"lr and cf_lr must be > 0, got {self.lr}, {self.cf_lr}")
 
@@ -146,7 +147,8 @@ def cell_settings(cell: Cell, s: ExperimentSettings) -> dict:
     }
     if cell.trains:
         cfg = finetune_config(cell, s, Path("")).to_dict()
-        out["finetune"] = {k: v for k, v in sorted(cfg.items()) if k not in ("out", "pretrained", "users")}
+        skip = ("out", "pretrained", "users", "snapshot_steps")  # snapshots do not change the result
+        out["finetune"] = {k: v for k, v in sorted(cfg.items()) if k not in skip}
     else:
         out["cost_weights"] = cell.options.get("cost_weights", "equal")
     return out
@@ -204,22 +206,45 @@ class _Clock:
         self._t, self._c = t, c
 
 
-def run_cell(cell: Cell, s: ExperimentSettings, key: str | None = None) -> dict:
-    """Fine-tune (when the cell trains) and evaluate; returns the cell record."""
+@dataclass(frozen=True)
+class Share:
+    """The fine-tuning run a cell takes its models from: `owner`'s (the group's most steps, recorded under
+    `owner_key`) with snapshots at `snapshot_steps` (the other members' steps)."""
+
+    owner: Cell
+    owner_key: str
+    snapshot_steps: tuple[int, ...] = ()
+
+
+def cell_dir(s: ExperimentSettings, key: str) -> Path:
+    return Path(s.out) / "cells" / key.replace("/", "__")
+
+
+def _finetune(cell: Cell, s: ExperimentSettings, share: Share) -> tuple[list[str], str]:
+    """Run (or reuse) the share's fine-tuning; (this cell's checkpoints, its own finetune_til.py command)."""
+    from dipp_til.learning.finetune import run_finetuning, snapshot_path
+
+    cfg = finetune_config(share.owner, s, cell_dir(s, share.owner_key) / "finetune")
+    cfg = cfg.replace(snapshot_steps=share.snapshot_steps)
+    if s.expert_cache and Path(s.expert_cache).is_file():
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
+        shutil.copy(s.expert_cache, Path(cfg.out) / Path(s.expert_cache).name)
+    finals = run_finetuning(cfg, progress=s.progress)
+    own = finetune_config(cell, s, Path(cfg.out))
+    if own.steps == cfg.steps:
+        return [str(p) for p in finals], command_line(own)
+    return [str(snapshot_path(p.parent, p.stem, own.steps)) for p in finals], command_line(own)
+
+
+def run_cell(cell: Cell, s: ExperimentSettings, key: str | None = None, share: Share | None = None) -> dict:
+    """Fine-tune (when the cell trains; from `share`'s run when given) and evaluate; returns the record."""
     key = key or cell_key(cell, s)
-    cell_dir = Path(s.out) / "cells" / key.replace("/", "__")
+    share = share or Share(cell, key)
     eval_kwargs = {"structure": cell.options["structure"]}
     command = ""
     clock = _Clock()
     if cell.trains:
-        from dipp_til.learning.finetune import run_finetuning
-
-        cfg = finetune_config(cell, s, cell_dir / "finetune")
-        command = command_line(cfg)
-        if s.expert_cache and Path(s.expert_cache).is_file():
-            Path(cfg.out).mkdir(parents=True, exist_ok=True)
-            shutil.copy(s.expert_cache, Path(cfg.out) / Path(s.expert_cache).name)
-        checkpoints = [str(p) for p in run_finetuning(cfg, progress=s.progress)]
+        checkpoints, command = _finetune(cell, s, share)
     else:
         checkpoints = [s.pretrained]
         eval_kwargs["cost_weights"] = cell.options.get("cost_weights", "equal")
@@ -229,7 +254,7 @@ def run_cell(cell: Cell, s: ExperimentSettings, key: str | None = None) -> dict:
             checkpoints=tuple(checkpoints),
             test_set=s.test_set,
             users=s.users,
-            out=str(cell_dir / "eval"),
+            out=str(cell_dir(s, key) / "eval"),
             batch_size=s.eval_batch_size,
             device=s.device,
             max_frames=s.max_frames,
@@ -256,7 +281,8 @@ def run_cell(cell: Cell, s: ExperimentSettings, key: str | None = None) -> dict:
         "options": cell.options,
         "command": command,
         "checkpoints": checkpoints,
-        "frames": str(cell_dir / "eval" / "frames.csv"),
+        "finetune_run": share.owner_key if cell.trains else "",  # the cell whose run trained the models
+        "frames": str(cell_dir(s, key) / "eval" / "frames.csv"),
     }
 
 
@@ -312,23 +338,27 @@ def _diff(old: dict, new: dict, prefix: str = "") -> list[str]:
 
 
 def run_cells(cells: Sequence[Cell], s: ExperimentSettings) -> dict[str, dict]:
-    """Run every unfinished cell (recording each as it finishes); returns all records by cell id.
-    Cells with the same settings (same key) are run once."""
+    """Run every unfinished cell (the parent records each as it finishes); returns all records by cell
+    id. Cells with the same settings (same key) are run once; cells that differ only in steps share one
+    fine-tuning run (`schedule`); `s.jobs` > 1 runs the jobs in that many worker processes."""
+    from dipp_til.experiments.schedule import plan_jobs, run_jobs
+
     check_cells(cells, s)
     out = Path(s.out)
     out.mkdir(parents=True, exist_ok=True)
     done = load_done(out)
     keys = {c.id: cell_key(c, s) for c in cells}
     _log_changed(cells, keys, done, s)
-    todo: dict[str, Cell] = {}  # key → the first cell (grid order) with it
-    for c in cells:
-        if keys[c.id] not in done:
-            todo.setdefault(keys[c.id], c)
-    log.info("%d cells, %d to run (others done or shared)", len(cells), len(todo))
-    for key, cell in tqdm(todo.items(), desc="cells", disable=not s.progress):
-        record = run_cell(cell, s, key)
-        _append_record(out / CELLS_FILE, record)
-        done[key] = record
+    jobs = plan_jobs(cells, s, keys, done)
+    todo = sum(len(j.cells) for j in jobs)
+    runs = sum(j.share is not None for j in jobs)
+    log.info("%d cells, %d to run in %d jobs (%d fine-tuning runs; others done or shared)",
+             len(cells), todo, len(jobs), runs)  # fmt: skip
+    with tqdm(total=todo, desc="cells", disable=not s.progress) as bar:
+        for record in run_jobs(jobs, s):
+            _append_record(out / CELLS_FILE, record)
+            done[record["key"]] = record
+            bar.update()
     return {c.id: done[keys[c.id]] for c in cells}
 
 

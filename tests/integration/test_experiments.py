@@ -16,7 +16,7 @@ from _frames import write_frames  # noqa: E402
 
 from dipp_til.config import ModelConfig  # noqa: E402
 from dipp_til.data.users import build_users  # noqa: E402
-from dipp_til.experiments import runner  # noqa: E402
+from dipp_til.experiments import grid, runner  # noqa: E402
 from dipp_til.experiments.__main__ import main  # noqa: E402
 from dipp_til.learning.checkpoint import build_state, save_checkpoint  # noqa: E402
 from dipp_til.model import DIPPPredictor  # noqa: E402
@@ -156,3 +156,39 @@ def test_reproduce_rejects_bad_settings_before_running(tmp_path):
         with pytest.raises(SystemExit) as exc:
             main(["reproduce", "--quick", "--out", str(tmp_path / "r"), *bad])
         assert exc.value.code == 2 and not (tmp_path / "r").exists(), bad
+
+
+def _settings(root: Path, out: str, **changes) -> runner.ExperimentSettings:
+    s = runner.ExperimentSettings(pretrained=str(root / "pre.pth"), train_set=str(root / "train"),
+                                  test_set=str(root / "test"), users=str(root / "users"), out=str(root / out),
+                                  num_users=1, progress=False)  # fmt: skip
+    return s.quick().replace(steps=2, batch_size=2, max_frames=4, planner_iterations=1, **changes)
+
+
+def _rows(records: dict[str, dict]) -> dict[str, str]:
+    return {cid: json.dumps(r["row"], sort_keys=True) for cid, r in records.items()}  # NaN-safe equality
+
+
+def test_cells_differing_in_steps_share_one_run_and_match_separate_runs(data):
+    """A 2-step table cell and a 4-step curve cell: one fine-tuning run (4 steps, snapshot at 2), each
+    cell recorded under its own key with the numbers of its own run; jobs = 2 gives the same records."""
+    table = grid.build_cells("table", 1, 2, ("NN: NN / IL",))
+    curve = grid.build_cells("steps", 1, 2, step_grid=(0, 2, 4), curves=("NN / IL",))
+    four = [c for c in curve if c.x == 4.0]
+    alone = {
+        **runner.run_cells(table, _settings(data, "alone2")),
+        **runner.run_cells(four, _settings(data, "alone4")),
+    }
+    s = _settings(data, "shared")
+    shared = runner.run_cells(table + curve, s)
+    assert _rows({c.id: shared[c.id] for c in table + four}) == _rows(alone)
+    assert shared[curve[1].id]["key"] == shared[table[0].id]["key"]  # the 2-step curve point is the table's
+    assert shared[table[0].id]["finetune_run"] == shared[four[0].id]["key"] == runner.cell_key(four[0], s)
+    assert all("/step2/" in p and Path(p).is_file() for p in shared[table[0].id]["checkpoints"])
+    assert len(list((data / "shared" / "cells").glob("*/finetune"))) == 1  # one fine-tuning run
+    assert len((data / "shared" / runner.CELLS_FILE).read_text().splitlines()) == 3  # None, 2 and 4 steps
+    parallel = runner.run_cells(table + curve, _settings(data, "jobs2", jobs=2))
+    assert _rows(parallel) == _rows(shared)
+    assert {r["key"] for r in runner.load_done(data / "jobs2").values()} == {
+        r["key"] for r in shared.values()
+    }

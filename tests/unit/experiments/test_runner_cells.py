@@ -64,7 +64,7 @@ def test_same_settings_share_a_key_across_grids(inputs):
 
 
 def _fake_run_cell(calls):
-    def run(cell, s, key=None):
+    def run(cell, s, key=None, share=None):
         calls.append(cell.id)
         settings = json.loads(json.dumps(runner.cell_settings(cell, s)))
         row = {"label": cell.label, "collision": 1.0}
