@@ -50,14 +50,17 @@ class Preset(ConfigBase):
     lr: float = 1e-5
     cf_lr: float = 1e-3
     test_frames: int = 4000  # first test frames evaluated out of domain (0 = all)
-    planner_iterations: int = 0  # test-mode GN iterations (0 = 50)
+    planner_iterations: int = 50  # test-mode GN iterations (the paper's)
     eval_batch_size: int = 32
     rows: tuple[str, ...] = FINDING_ROWS
     ablation_structures: tuple[str, ...] = ("NN",)
     alphas: tuple[float, ...] = (1.0, 100.0)
     proportions: tuple[float, ...] = (0.0, 0.5, 1.0)
     curves: tuple[str, ...] = ("NN / IL", "(NN)/NN")
-    step_grid: tuple[int, ...] = (0, 100, 200)
+    # 0 / 100 are the table's None / S rows; 50, 150 and the 200-step runs (which also give the table's
+    # 100-step models as snapshots) come from one run per user
+    step_grid: tuple[int, ...] = (0, 50, 100, 150, 200)
+    jobs: int = 2  # cells in parallel worker processes, one torch thread each (benchmarks/bench_jobs.py)
     replicates: int = 1000  # bootstrap replicates
     min_test_frames: int = 3000  # the study stops when the test split is smaller
     min_class_frames: int = 2000  # … or when k-means sees fewer frames of a class
@@ -71,6 +74,8 @@ class Preset(ConfigBase):
             raise ValueError("test_fraction must be in (0, 1)")
         if self.max_epochs < 1 or self.patience < 1:
             raise ValueError("max_epochs and patience must be >= 1")
+        if self.planner_iterations < 1 or self.jobs < 1:
+            raise ValueError("planner_iterations and jobs must be >= 1")
         if not set(self.ablation_structures) <= set(STRUCTURES):
             raise ValueError(f"ablation_structures must be in {STRUCTURES}")
 
@@ -106,7 +111,8 @@ QUICK = DEFAULT.replace(
     planner_iterations=2,
     eval_batch_size=16,
     curves=("NN / IL", "(NN)/NN"),
-    step_grid=(0, 2),  # both points shared with the table (None, S = 2): no extra cells
+    step_grid=(0, 2, 4),  # 0, 2: the table's cells; the 4-step runs also give the table's 2-step models
+    jobs=1,
     replicates=100,
     min_test_frames=1,
     min_class_frames=1,

@@ -195,6 +195,7 @@ def settings(p: Preset, out: Path, pretrained: Path, device: str, progress: bool
         seed=p.seed,
         progress=progress,
         expert_cache=str(out / "cells" / "expert_classes.json"),
+        jobs=p.jobs,
     )
 
 

@@ -20,7 +20,7 @@ log = logging.getLogger("dipp_til.experiments.reproduce")
 OVERRIDES = (
     "scenarios", "valid_scenarios", "workers", "seed", "max_epochs", "patience", "steps_per_epoch",
     "num_users", "repeats", "steps", "batch_size", "lr", "cf_lr", "test_frames", "planner_iterations",
-    "replicates", "model_config", "frames_per_user", "min_test_frames", "min_class_frames",
+    "replicates", "model_config", "frames_per_user", "min_test_frames", "min_class_frames", "jobs",
 )  # fmt: skip
 
 
@@ -80,7 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     if a.estimate:
         from dipp_til.experiments.estimate import estimate_presets
 
-        print(json.dumps(estimate_presets(a.out), indent=2))  # CLI edge: the estimate on stdout
+        try:
+            print(json.dumps(estimate_presets(a.out), indent=2))  # CLI edge: the estimate on stdout
+        except FileNotFoundError as exc:
+            log.error("%s", exc)
+            return 2
         return 0
     summary = reproduce.run(preset, a.out, a.device, a.progress)
     for f in summary.get("findings", []):

@@ -55,3 +55,21 @@ def test_preset_validation():
         Preset(test_fraction=1.0)
     with pytest.raises(ValueError):
         Preset(ablation_structures=("CF",))
+
+
+def test_estimate_counts_one_run_per_group_of_cells_differing_in_steps():
+    from dipp_til.experiments.estimate import cell_plan
+    from dipp_til.experiments.presets import DEFAULT
+
+    plan = cell_plan(DEFAULT)
+    runs = [r for r in plan if r["model_steps"]]
+    # 3 users × 2 repeats × (NN IL and TIL to 200 steps + NN&CF IL, TIL, α = 1, P = 0, P = 1 at 100)
+    assert len(runs) == 21 and sum(r["model_steps"] for r in runs) == 6 * (2 * 200 + 5 * 100)
+    # evaluated: 3 untrained + 2 × 3 users × 2 repeats × 5 for the NN curves' 50..200 points and the rest
+    assert sum(r["models_evaluated"] for r in plan) == 3 + 2 * 6 * 4 + 5 * 6
+
+
+def test_estimate_without_a_study_is_an_error(tmp_path):
+    from dipp_til.experiments.reproduce_cli import main
+
+    assert main(["--out", str(tmp_path / "none"), "--estimate"]) == 2
