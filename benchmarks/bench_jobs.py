@@ -7,6 +7,7 @@ CPU seconds per model-step (process + workers). quick = N 16, fewer steps.
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import tempfile
 import time
@@ -15,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
+LOG = logging.getLogger(__name__)
 
 
 def _steps(ws: dict[str, Path], batch: int, steps: int, out: Path, threads: int) -> float:
@@ -30,7 +33,7 @@ def _steps(ws: dict[str, Path], batch: int, steps: int, out: Path, threads: int)
 def run(quick: bool = False, rounds: int = 2) -> dict[str, Any]:
     from benchmarks.bench_finetune import _workspace
 
-    batch, steps = (16, 2) if quick else (64, 4)
+    batch, steps = (16, 1) if quick else (64, 2)
     ctx = multiprocessing.get_context("spawn")
     seqs, pars = [], []
     with tempfile.TemporaryDirectory() as tmp, ProcessPoolExecutor(2, mp_context=ctx) as pool:
@@ -44,6 +47,7 @@ def run(quick: bool = False, rounds: int = 2) -> dict[str, Any]:
             futures = [pool.submit(_steps, ws, batch, steps, Path(tmp) / f"p{i}", 1) for i in range(2)]
             cpu = sum(f.result() for f in futures)
             pars.append((time.perf_counter() - t, cpu))
+            LOG.info("round: jobs 1 × 2 threads %s, jobs 2 × 1 thread %s (wall, cpu s)", seqs[-1], pars[-1])
     model_steps = 2 * (steps + 1)
 
     def per_step(runs: list[tuple[float, float]]) -> dict[str, float]:
@@ -64,4 +68,5 @@ def run(quick: bool = False, rounds: int = 2) -> dict[str, Any]:
 if __name__ == "__main__":
     import json
 
+    logging.basicConfig(level=logging.INFO)
     print(json.dumps(run(quick=False), indent=2))

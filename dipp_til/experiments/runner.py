@@ -220,8 +220,9 @@ def cell_dir(s: ExperimentSettings, key: str) -> Path:
     return Path(s.out) / "cells" / key.replace("/", "__")
 
 
-def _finetune(cell: Cell, s: ExperimentSettings, share: Share) -> tuple[list[str], str]:
-    """Run (or reuse) the share's fine-tuning; (this cell's checkpoints, its own finetune_til.py command)."""
+def _finetune(cell: Cell, s: ExperimentSettings, key: str, share: Share) -> tuple[list[str], str]:
+    """Run (or reuse) the share's fine-tuning; (this cell's checkpoints, the finetune_til.py command of a
+    separate run that gives them, into the cell's own folder)."""
     from dipp_til.learning.finetune import run_finetuning, snapshot_path
 
     cfg = finetune_config(share.owner, s, cell_dir(s, share.owner_key) / "finetune")
@@ -230,7 +231,7 @@ def _finetune(cell: Cell, s: ExperimentSettings, share: Share) -> tuple[list[str
         Path(cfg.out).mkdir(parents=True, exist_ok=True)
         shutil.copy(s.expert_cache, Path(cfg.out) / Path(s.expert_cache).name)
     finals = run_finetuning(cfg, progress=s.progress)
-    own = finetune_config(cell, s, Path(cfg.out))
+    own = finetune_config(cell, s, cell_dir(s, key) / "finetune")
     if own.steps == cfg.steps:
         return [str(p) for p in finals], command_line(own)
     return [str(snapshot_path(p.parent, p.stem, own.steps)) for p in finals], command_line(own)
@@ -244,7 +245,7 @@ def run_cell(cell: Cell, s: ExperimentSettings, key: str | None = None, share: S
     command = ""
     clock = _Clock()
     if cell.trains:
-        checkpoints, command = _finetune(cell, s, share)
+        checkpoints, command = _finetune(cell, s, key, share)
     else:
         checkpoints = [s.pretrained]
         eval_kwargs["cost_weights"] = cell.options.get("cost_weights", "equal")
