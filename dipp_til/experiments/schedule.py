@@ -9,7 +9,8 @@ folder and reuses its checkpoints.
 
 A job is one group's unfinished cells (the run's owner first) or one untrained cell. With `jobs` > 1 the
 jobs go to that many spawned worker processes, one torch thread each (the longest jobs first); only the
-parent writes `cells.jsonl`. Results equal a one-process run at one thread.
+parent writes `cells.jsonl`. Keys and records are those of a one-process run; the numbers agree with it to
+float32 rounding (not bit for bit: ≈ 3e-7 relative on the test's cells).
 """
 
 from __future__ import annotations

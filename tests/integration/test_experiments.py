@@ -165,6 +165,12 @@ def _settings(root: Path, out: str, **changes) -> runner.ExperimentSettings:
     return s.quick().replace(steps=2, batch_size=2, max_frames=4, planner_iterations=1, **changes)
 
 
+def _close(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return (a != a and b != b) or abs(a - b) <= 1e-5 * max(1.0, abs(b))
+    return a == b
+
+
 def _rows(records: dict[str, dict]) -> dict[str, str]:
     return {cid: json.dumps(r["row"], sort_keys=True) for cid, r in records.items()}  # NaN-safe equality
 
@@ -188,7 +194,10 @@ def test_cells_differing_in_steps_share_one_run_and_match_separate_runs(data):
     assert len(list((data / "shared" / "cells").glob("*/finetune"))) == 1  # one fine-tuning run
     assert len((data / "shared" / runner.CELLS_FILE).read_text().splitlines()) == 3  # None, 2 and 4 steps
     parallel = runner.run_cells(table + curve, _settings(data, "jobs2", jobs=2))
-    assert _rows(parallel) == _rows(shared)
+    assert parallel.keys() == shared.keys()
+    for cid, r in parallel.items():  # equal up to float32 rounding (worker processes: not bit-identical)
+        a, b = r["row"], shared[cid]["row"]
+        assert a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a), cid
     assert {r["key"] for r in runner.load_done(data / "jobs2").values()} == {
         r["key"] for r in shared.values()
     }
