@@ -22,7 +22,6 @@ import torch
 
 from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.fast_costs import PreparedCache
-from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
 from dipp_til.planning.nearest import BlockedSearch
 from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
@@ -88,7 +87,7 @@ class _Point:
 
     controls: torch.Tensor
     grad: bool  # evaluated with autograd recording (the rows are built in the same mode)
-    ego: torch.Tensor | None
+    rollout: RolloutRows | None  # the rollout and (on first use) its Jacobian factors
     residual: torch.Tensor  # (B, D) in term order
     nonlinear_residual: torch.Tensor | None  # (B, E_nl) residuals of the row terms, in row order
     steps: torch.Tensor | None = None  # (E_r,) rollout step of each analytic rollout row
@@ -197,8 +196,10 @@ class FusedTermsCost(th.CostFunction):
         controls = u.view(batch, -1, 2)
         ego = aux[CURRENT_STATE][..., 0, :] if CURRENT_STATE in aux else None
         steps, grads = [], []
+        rollout = None
         if self._rollout:
-            traj = bicycle_rollout(controls, ego)
+            rollout = RolloutRows(controls, ego)  # type: ignore[arg-type]
+            traj = rollout.trajectory
             index = None
             if self._union_steps.numel():
                 points = traj[:, _on(self._union_steps, u), :2].detach()
@@ -222,7 +223,7 @@ class FusedTermsCost(th.CostFunction):
         return _Point(
             controls=u,
             grad=torch.is_grad_enabled(),
-            ego=ego,
+            rollout=rollout,
             residual=torch.cat(parts, dim=1),  # type: ignore[arg-type]
             nonlinear_residual=torch.cat(nonlinear, dim=1) if nonlinear else None,  # type: ignore[arg-type]
             steps=torch.cat(steps) if steps else None,
@@ -241,7 +242,7 @@ class FusedTermsCost(th.CostFunction):
         u = point.controls
         blocks = []
         if point.steps is not None:
-            blocks.append(RolloutRows(u.view(u.shape[0], -1, 2), point.ego).rows(point.steps, point.grads))
+            blocks.append(point.rollout.rows(point.steps, point.grads))  # type: ignore[union-attr]
         for k, term_aux in zip(self._autodiff, point.autodiff_aux):
             blocks.append(_autodiff_rows(self.terms[k], u, term_aux))
         return blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)
@@ -277,13 +278,36 @@ class FusedTermsCost(th.CostFunction):
             atb = -(ata @ u[..., None])
         if self._nl_row_term is not None:
             w = self.weight.rows(weights, self._nl_row_term)  # type: ignore[attr-defined]
-            rows_w = self._rows(point) * w[..., None]
-            rows_t = rows_w.transpose(1, 2)
-            gram = rows_t @ rows_w
-            ata = gram if ata is None else ata + gram
-            rhs = -(rows_t @ (w * point.nonlinear_residual)[..., None])
-            atb = rhs if atb is None else atb + rhs
+            split = 0 if point.steps is None else point.steps.numel()
+            residual = point.nonlinear_residual
+            parts = []
+            if point.steps is not None:  # rollout terms: from the factors, without the rows
+                with torch.set_grad_enabled(point.grad):
+                    parts.append(
+                        point.rollout.normal_equations(  # type: ignore[union-attr]
+                            point.steps,
+                            point.grads,
+                            w[:, :split],
+                            residual[:, :split],  # type: ignore[index]
+                        )
+                    )
+            if self._autodiff:
+                parts.append(self._autodiff_normal_equations(point, w[:, split:], residual[:, split:]))  # type: ignore[index]
+            for gram, rhs in parts:
+                ata = gram if ata is None else ata + gram
+                atb = rhs if atb is None else atb + rhs
         return ata.expand(u.shape[0], -1, -1), atb.expand(u.shape[0], -1, -1)  # type: ignore[union-attr]
+
+    def _autodiff_normal_equations(
+        self, point: _Point, w: torch.Tensor, residual: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gram and right-hand side of the autodiff terms' weighted rows (`torch.func.jacrev`)."""
+        with torch.set_grad_enabled(point.grad):
+            u = point.controls
+            rows = [_autodiff_rows(self.terms[k], u, a) for k, a in zip(self._autodiff, point.autodiff_aux)]
+        rows_w = (rows[0] if len(rows) == 1 else torch.cat(rows, dim=1)) * w[..., None]
+        rows_t = rows_w.transpose(1, 2)
+        return rows_t @ rows_w, -(rows_t @ (w * residual)[..., None])
 
     def clear_cache(self) -> None:
         self._point, self._key, self._blocked = None, None, None

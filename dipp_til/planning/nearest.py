@@ -40,7 +40,8 @@ class BlockedSearch:
             if not self.usable:
                 return
             self.block, self.candidates = block, candidates
-            self.x, self.y = self.ref[..., RefCol.X], self.ref[..., RefCol.Y]  # (B, R)
+            self.x = self.ref[..., RefCol.X].contiguous()  # (B, R)
+            self.y = self.ref[..., RefCol.Y].contiguous()
             bx, by = self.x.view(batch, -1, block), self.y.view(batch, -1, block)
             self.cx, self.cy = bx[..., block // 2], by[..., block // 2]  # (B, nb)
             spread = (bx - self.cx[..., None]).square() + (by - self.cy[..., None]).square()
@@ -68,6 +69,12 @@ class BlockedSearch:
             best = rows.gather(-1, dx.mul_(dx).add_(dy.mul_(dy)).argmin(dim=-1, keepdim=True))[..., 0]
             if not bool(safe.all()):
                 b, s = (~safe).nonzero(as_tuple=True)
-                best[b, s] = nearest_index(points[b, s][:, None, :], self.ref[b])[:, 0]
+                best[b, s] = self._dense(points[b, s], b)
                 self.fallbacks += int(b.numel())
             return best
+
+    def _dense(self, points: torch.Tensor, batch: torch.Tensor) -> torch.Tensor:
+        """Dense search of points (n, 2) on the ref lines `batch` (n,): only their x, y columns are copied."""
+        dx = points[:, 0:1] - self.x[batch]
+        dy = points[:, 1:2] - self.y[batch]
+        return dx.mul_(dx).add_(dy.mul_(dy)).argmin(dim=-1)

@@ -18,7 +18,10 @@ C = Σ v cos θ, Q = Σ v sin θ·D, Q' = Σ v cos θ·D, M = Σ m^v and r = dt/
 
 (each follows from the formulas in `jacobians.py` by splitting Σ_{j=k}^{t} into prefix-sum differences).
 So the rows a set of residuals needs, g_e·∂[x, y, θ, v, s]_{t_e}/∂u, cost O(E·T) instead of the O(T²)
-full Jacobian. Pure tensor code, differentiable (unrolled backward).
+full Jacobian, and `normal_equations` gives JᵀJ and Jᵀr of weighted rows without forming them. The
+object also holds the rollout itself (`trajectory`, the same operations as `kinematics.bicycle_rollout`,
+so the same values), so the fused planner evaluates the rollout once per point; the factors are
+computed on first use. Pure tensor code, differentiable (unrolled backward).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import functools
 
 import torch
 
-from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE
+from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE, wrap_angle
 
 _R = DT / WHEELBASE
 
@@ -36,62 +39,82 @@ def _in_range(u: torch.Tensor, bound: float) -> torch.Tensor:
     return ((u >= -bound) & (u <= bound)).to(u.dtype)
 
 
-def _shifted(z: torch.Tensor) -> torch.Tensor:
-    """Z_{k-1} along the last axis (Z_{-1} = 0)."""
-    return torch.nn.functional.pad(z[..., :-1], (1, 0))
-
-
 @functools.lru_cache(maxsize=8)
 def _causal_mask(horizon: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """(T, 2T) constant: [k ≤ t] for the interleaved columns [a_k, δ_k]."""
     return torch.ones(horizon, horizon, dtype=dtype, device=device).tril().repeat_interleave(2, dim=1)
 
 
-class RolloutRows:
-    """The factors above for one control tensor; `rows(steps, grads)` gives Jacobian rows (B, E, 2T).
+@functools.lru_cache(maxsize=8)
+def _upper_mask(horizon: int, device: torch.device) -> torch.Tensor:
+    """(2T, 2T) bool constant: [t(k) ≤ t(l)] for the interleaved columns k (rows) and l."""
+    return _causal_mask(horizon, torch.float32, device).repeat_interleave(2, dim=0).T.contiguous().bool()
 
-    controls (B, T, 2) [a, δ], ego state (B, ≥5) [x, y, θ, vx, vy]. Columns of the rows are the
-    interleaved controls [a_0, δ_0, a_1, …] (the planner's `control_variables` layout).
+
+class RolloutRows:
+    """The rollout and the factors above for one control tensor.
+
+    controls (B, T, 2) [a, δ], ego state (B, ≥5) [x, y, θ, vx, vy]. `trajectory` (B, T, 4) [x, y, θ, v]
+    is `bicycle_rollout(controls, ego_state)`; `rows(steps, grads)` gives Jacobian rows (B, E, 2T) whose
+    columns are the interleaved controls [a_0, δ_0, a_1, …] (the planner's `control_variables` layout).
     """
 
     def __init__(self, controls: torch.Tensor, ego_state: torch.Tensor):
-        a_raw, d_raw = controls[..., 0], controls[..., 1]
-        a = a_raw.clamp(-MAX_ACCELERATION, MAX_ACCELERATION)
-        delta = d_raw.clamp(-MAX_STEERING, MAX_STEERING)
+        # The rollout, operation for operation as `bicycle_rollout` (identical values).
+        self._a_raw, self._d_raw = controls[..., 0], controls[..., 1]
+        a = self._a_raw.clamp(-MAX_ACCELERATION, MAX_ACCELERATION)
+        delta = self._d_raw.clamp(-MAX_STEERING, MAX_STEERING)
         v0 = torch.hypot(ego_state[..., 3:4], ego_state[..., 4:5])
         pre = v0 + torch.cumsum(a * DT, dim=-1)
-        v = pre.clamp(min=0.0)
-        mv = (pre >= 0).to(v.dtype)
-        tan = torch.tan(delta)
+        self._pre = pre
+        self._v = v = pre.clamp(min=0.0)
+        self._tan = tan = torch.tan(delta)
         theta = ego_state[..., 2:3] + torch.cumsum(v * tan / WHEELBASE * DT, dim=-1)
-        cos, sin = torch.cos(theta), torch.sin(theta)
+        self._cos_sin = cos, sin = torch.cos(theta), torch.sin(theta)
+        self._vc, self._vs = v * cos, v * sin
+        x = ego_state[..., 0:1] + torch.cumsum(self._vc * DT, dim=-1)
+        y = ego_state[..., 1:2] + torch.cumsum(self._vs * DT, dim=-1)
+        self.trajectory = torch.stack([x, y, wrap_angle(theta), v], dim=-1)
+        self._factors: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def factors(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(factors of t (B, T, 7), basis (B, 8, 2T)), computed once."""
+        if self._factors is None:
+            self._factors = self._compute_factors()
+        return self._factors
+
+    def _compute_factors(self) -> tuple[torch.Tensor, torch.Tensor]:
+        v, tan, (cos, sin), vs, vc = self._v, self._tan, self._cos_sin, self._vs, self._vc
+        mv = (self._pre >= 0).to(v.dtype)
         # Prefix sums over t, one stacked cumsum: D, P, P', S, C, M (Q, Q' need D first).
         d_sum = torch.cumsum(tan * mv, dim=-1)
-        vs, vc = v * sin, v * cos
         sums = torch.cumsum(torch.stack([cos * mv, sin * mv, vs, vc, mv, vs * d_sum, vc * d_sum], 1), dim=-1)
         p, p2, s, c, m, q, q2 = sums.unbind(1)
-        # Factors of t (gathered at the residuals' steps by `rows`): (B, T, 8).
-        self._t = torch.stack([p - _R * q, p2 + _R * q2, d_sum, mv, m, s, c], dim=-1)
-        # Factors of k, scaled by dt·m^a_k (a columns) and dt·dw_k (δ columns): (B, 8, 2T) interleaved.
-        d1, s1, c1 = _shifted(d_sum), _shifted(s), _shifted(c)
-        kx = -_shifted(p) + _R * (_shifted(q) - d1 * s1)
-        ky = -_shifted(p2) - _R * (_shifted(q2) - d1 * c1)
-        scale_a = DT * _in_range(a_raw, MAX_ACCELERATION)
-        scale_d = DT * v * (1.0 + tan * tan) * _in_range(d_raw, MAX_STEERING) / WHEELBASE
-        basis_a = torch.stack([scale_a, d1 * scale_a, kx * scale_a, ky * scale_a, _shifted(m) * scale_a], 1)
-        basis_d = torch.stack([scale_d, s1 * scale_d, c1 * scale_d], 1)
-        zeros_a, zeros_d = torch.zeros_like(basis_a), torch.zeros_like(basis_d)
-        self._basis = torch.cat(
-            [torch.stack([basis_a, zeros_a], -1), torch.stack([zeros_d, basis_d], -1)], 1
-        ).flatten(-2)
-        self._causal = _causal_mask(controls.shape[-2], v.dtype, v.device)
+        # Factors of t (gathered at the residuals' steps): (B, T, 7).
+        factors_t = torch.stack([p - _R * q, p2 + _R * q2, d_sum, mv, m, s, c], dim=-1)
+        # Factors of k: Z_{k-1} (Z_{-1} = 0) of [D, P, P', S, C, M, Q, Q'] by one pad.
+        shifted = torch.nn.functional.pad(torch.cat([d_sum[:, None], sums], 1)[..., :-1], (1, 0))
+        d1, p1, p21, s1, c1, m1, q1, q21 = shifted.unbind(1)
+        kx = -p1 + _R * (q1 - d1 * s1)
+        ky = -p21 - _R * (q21 - d1 * c1)
+        scale_a = DT * _in_range(self._a_raw, MAX_ACCELERATION)
+        scale_d = DT * v * (1.0 + tan * tan) * _in_range(self._d_raw, MAX_STEERING) / WHEELBASE
+        ones = torch.ones_like(d1)
+        basis_a = torch.stack([ones, d1, kx, ky, m1], 1) * scale_a[:, None]  # (B, 5, T)
+        basis_d = torch.stack([ones, s1, c1], 1) * scale_d[:, None]  # (B, 3, T)
+        # Interleaved columns: a_k in column 2k (rows 0-4), δ_k in column 2k+1 (rows 5-7), zeros elsewhere.
+        basis = torch.stack(
+            [torch.nn.functional.pad(basis_a, (0, 0, 0, 3)), torch.nn.functional.pad(basis_d, (0, 0, 5, 0))],
+            -1,
+        )
+        return factors_t, basis.flatten(-2)
 
-    def rows(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
-        """steps (E,) long, grads (B, E, 5) d residual / d [x, y, θ, v, s] at that step → rows (B, E, 2T)."""
-        pt = self._t[:, steps]  # (B, E, 7)
+    def _coef(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
+        """(B, E, 8): row e = coef_e · basis (before the causal mask), from the factors of t at its step."""
+        pt = self.factors()[0][:, steps]  # (B, E, 7)
         x_t, y_t, d_t, mv_t, m_t, s_t, c_t = pt.unbind(-1)
         gx, gy, gth, gv, gs = grads.unbind(-1)
-        coef = torch.stack(
+        return torch.stack(
             [
                 DT * (gx * x_t + gy * y_t + gs * m_t) + _R * gth * d_t + gv * mv_t,
                 _R * (DT * (gx * s_t - gy * c_t) - gth),
@@ -103,5 +126,39 @@ class RolloutRows:
                 -DT * gy,
             ],
             dim=-1,
-        )  # (B, E, 8)
-        return torch.bmm(coef, self._basis.expand(coef.shape[0], -1, -1)) * self._causal[steps]
+        )
+
+    def rows(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
+        """steps (E,) long, grads (B, E, 5) d residual / d [x, y, θ, v, s] at that step → rows (B, E, 2T)."""
+        coef = self._coef(steps, grads)
+        basis = self.factors()[1]
+        return (
+            torch.bmm(coef, basis.expand(coef.shape[0], -1, -1))
+            * _causal_mask(basis.shape[-1] // 2, basis.dtype, basis.device)[steps]
+        )
+
+    def normal_equations(
+        self, steps: torch.Tensor, grads: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """JᵀJ (B, 2T, 2T) and −Jᵀr (B, 2T, 1) of the weighted rows w_e·row_e and residuals w_e·r_e.
+
+        Without the rows: row e is coef_e·basis on the columns of steps ≤ t_e, so with the suffix sums
+        M_t = Σ_{e: t_e ≥ t} c_e c_eᵀ and q_t = Σ_{e: t_e ≥ t} c_e ρ_e (c_e = w_e coef_e, ρ_e = w_e r_e, one
+        constant (T, E) matrix product) JᵀJ[k, l] = basis_kᵀ M_{t(l)} basis_l for t(k) ≤ t(l) (the rest
+        by symmetry) and Jᵀr[k] = basis_k · q_{t(k)}: O(E·64 + T·E·64 + (2T)²·8) instead of O(E·(2T)²).
+        weights (1|B, E), residual (B, E)."""
+        coef = self._coef(steps, grads) * weights[..., None]  # (B, E, 8)
+        basis = self.factors()[1]
+        batch, horizon = coef.shape[0], basis.shape[-1] // 2
+        suffix = (steps >= torch.arange(horizon, device=steps.device)[:, None]).to(coef.dtype)  # (T, E)
+        # One product for both suffix sums: [c_e c_eᵀ (64), c_e ρ_e (8)] per row e.
+        per_row = torch.cat(
+            [(coef[..., :, None] * coef[..., None, :]).flatten(2), coef * (weights * residual)[..., None]], -1
+        )
+        sums = (suffix @ per_row).repeat_interleave(2, dim=1)  # (B, 2T, 72): at t(l) for each column l
+        basis_t = basis.expand(batch, -1, -1).transpose(1, 2)  # (B, 2T, 8)
+        z = (sums[..., :64].view(batch, 2 * horizon, 8, 8) @ basis_t[..., None])[..., 0]  # M_{t(l)} basis_l
+        y = basis_t @ z.transpose(1, 2)  # (B, 2T, 2T): basis_kᵀ M_{t(l)} basis_l
+        ata = torch.where(_upper_mask(horizon, y.device), y, y.transpose(1, 2))
+        atb = -(basis_t * sums[..., 64:]).sum(dim=-1, keepdim=True)
+        return ata, atb

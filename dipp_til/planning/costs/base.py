@@ -11,6 +11,7 @@ no `.item()`, no data-dependent Python branching (they run under `torch.func.vma
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import ClassVar, Literal
 
@@ -151,7 +152,14 @@ def _defined_with(cls: type, jac_attr: str, fn_attr: str) -> bool:
 
 
 def channel_grad(batch: int, dim: int, channel: int, like: torch.Tensor) -> torch.Tensor:
-    """(B, E, 5) derivative that is 1 on one extended-rollout channel and 0 elsewhere."""
-    g = torch.zeros(batch, dim, EXT_CHANNELS, dtype=like.dtype, device=like.device)
+    """(B, E, 5) derivative that is 1 on one extended-rollout channel and 0 elsewhere.
+
+    A read-only expanded view of one cached constant (no allocation per call; do not write into it)."""
+    return _one_hot(channel, like.dtype, like.device).expand(batch, dim, EXT_CHANNELS)
+
+
+@functools.lru_cache(maxsize=64)
+def _one_hot(channel: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    g = torch.zeros(1, 1, EXT_CHANNELS, dtype=dtype, device=device)
     g[..., channel] = 1.0
     return g

@@ -12,6 +12,7 @@ import torch
 
 from dipp_til.planning.costs.base import EXT_CHANNELS, NEAREST_INDEX, Aux, RolloutTerm
 from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
+from dipp_til.planning.nearest import BlockedSearch
 from dipp_til.planning.reference import ego_index, frenet
 from dipp_til.types import AgentCol
 
@@ -22,14 +23,22 @@ FAR = 100.0  # m, distance used for non-interactive neighbours
 _EGO_ROW, _NBR_S, _NBR_L = "safety.ego_row", "safety.neighbor_s", "safety.neighbor_l"  # prepared keys
 
 
-def neighbor_frenet(neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: tuple[int, ...], ego_row=None):
-    """Detached Frenet (s, l) of the neighbours at `steps`: each (B, N, S). Independent of the ego."""
+def neighbor_frenet(
+    neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: tuple[int, ...], ego_row=None, pruned=False
+):
+    """Detached Frenet (s, l) of the neighbours at `steps`: each (B, N, S). Independent of the ego.
+
+    pruned: find the nearest rows by the exact pruned `nearest.BlockedSearch` (same index as the dense
+    search; the fast paths' `prepare`), where neighbours and ref lines have the same batch size."""
     idx = torch.as_tensor(steps, device=neighbors_xy.device)
     nbr = neighbors_xy[..., idx, :2].detach()
     ref = ref_line.detach()
     ego_row = ego_index(ref) if ego_row is None else ego_row
     expanded = ref[..., None, :, :].expand(*nbr.shape[:-2], *ref.shape[-2:])
-    return frenet(nbr, expanded, ego_row[..., None].expand(nbr.shape[:-2]))
+    index = None
+    if pruned and nbr.ndim == 4 and ref.ndim == 3 and nbr.shape[0] == ref.shape[0]:
+        index = BlockedSearch(ref).index(nbr.flatten(1, 2)).view(nbr.shape[:-1])
+    return frenet(nbr, expanded, ego_row[..., None].expand(nbr.shape[:-2]), index)
 
 
 def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=None, ego_nearest=None):
@@ -95,7 +104,7 @@ class SafetyTerm(RolloutTerm):
 
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
         ego_row = ego_index(aux[REF_LINE])
-        s_nbr, l_nbr = neighbor_frenet(aux[PREDICTIONS], aux[REF_LINE], self.steps, ego_row)
+        s_nbr, l_nbr = neighbor_frenet(aux[PREDICTIONS], aux[REF_LINE], self.steps, ego_row, pruned=True)
         return {_EGO_ROW: ego_row, _NBR_S: s_nbr, _NBR_L: l_nbr}
 
     def _parts(self, traj: torch.Tensor, aux: Aux):

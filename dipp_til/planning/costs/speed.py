@@ -8,6 +8,8 @@ from dipp_til.planning.costs.base import EXT_V, Aux, RolloutTerm, channel_grad
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import speed_limit
 
+_LIMIT = "speed.limit"  # prepared (aux-only) key
+
 
 class SpeedTerm(RolloutTerm):
     name = "speed"
@@ -18,8 +20,12 @@ class SpeedTerm(RolloutTerm):
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
 
+    def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
+        return {_LIMIT: speed_limit(aux[REF_LINE])}
+
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
-        return traj[..., 3] - speed_limit(aux[REF_LINE])[..., None]
+        limit = aux[_LIMIT] if _LIMIT in aux else speed_limit(aux[REF_LINE])
+        return traj[..., 3] - limit[..., None]
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)

@@ -8,8 +8,10 @@ import torch
 from dipp_til.config import PlannerConfig
 from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import SpeedTerm, default_terms
+from dipp_til.planning.costs.safety import KEY_STEPS, neighbor_frenet
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
 from dipp_til.planning.jacobians import rollout_jacobian
+from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.nearest import BlockedSearch
 from dipp_til.planning.objective import CONTROLS, build_objective, weight_name
 from dipp_til.planning.reference import nearest_index, pairwise_sq_dist
@@ -168,3 +170,39 @@ def test_blocked_search_equals_the_dense_search():
     assert 0 < search.fallbacks < 3 * 4 * 30
     odd = ref[:, :1195]  # not a whole number of blocks: dense search
     torch.testing.assert_close(BlockedSearch(odd).index(near), pairwise_sq_dist(near, odd).argmin(dim=-1))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_rollout_rows_trajectory_is_the_rollout(dtype):
+    """The fused path's shared rollout: the same operations as `bicycle_rollout`, bit for bit."""
+    scene = random_scene(3, 4)
+    controls = (scene["controls"] * 3.0).to(dtype)  # clipped steering / acceleration
+    controls[0, :, 0] -= 3.0  # the speed reaches 0 and stays clamped
+    ego = scene["current_state"][:, 0].to(dtype)
+    assert torch.equal(RolloutRows(controls, ego).trajectory, bicycle_rollout(controls, ego))
+
+
+def test_rollout_rows_normal_equations_equal_the_rows():
+    """JᵀJ and −Jᵀr from the suffix sums equal the weighted rows' products (unsorted, repeated steps)."""
+    scene = random_scene(3, 5)
+    gen = torch.Generator().manual_seed(5)
+    controls = scene["controls"] * 2.0
+    steps = torch.randint(0, 50, (70,), generator=gen)
+    grads = torch.randn(3, 70, 5, generator=gen, dtype=F64)
+    weights = torch.rand(1, 70, generator=gen, dtype=F64) * 10
+    residual = torch.randn(3, 70, generator=gen, dtype=F64)
+    rollout = RolloutRows(controls, scene["current_state"][:, 0])
+    rows = rollout.rows(steps, grads) * weights[..., None]
+    ata, atb = rollout.normal_equations(steps, grads, weights, residual)
+    torch.testing.assert_close(ata, rows.transpose(1, 2) @ rows, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(
+        atb, -(rows.transpose(1, 2) @ (weights * residual)[..., None]), rtol=1e-10, atol=1e-10
+    )
+
+
+def test_pruned_neighbor_frenet_equals_the_dense_search():
+    scene = random_scene(6, 3)
+    scene["predictions"][1, 2] += 60.0  # far from the line: the dense fallback
+    args = (scene["predictions"], scene["ref_line"], KEY_STEPS)
+    for dense, pruned in zip(neighbor_frenet(*args), neighbor_frenet(*args, pruned=True)):
+        assert torch.equal(dense, pruned)
