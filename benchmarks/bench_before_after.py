@@ -5,7 +5,7 @@ planner, and one PP-TIL fine-tuning step per structure (nn, nn_cf) at N = 64, ea
   (`tests/unit/model/dipp_reference.py`, nn.MultiheadAttention and Python loops over agents and lanes)
   with the same weights (`dipp_til.model.to_dipp_state_dict`), and the all-AutoDiff Theseus planner
   (`PlannerConfig(jacobians="autodiff")`);
-- "after": `DIPPPredictor` and the analytic-Jacobian planner (the defaults).
+- "after": `DIPPPredictor` and the default planner (`PlannerConfig()`: the fused path).
 
 The steps are the library's own: `learning.pretrain.forward_losses` + `learning.loop.OptimStep`
 (forward, MFMA loss, planner, backward, clip, Adam) and `learning.finetune.FineTuner.class_step`
@@ -57,7 +57,7 @@ class _LiteralDIPP(torch.nn.Module):
 def _planner_config(variant: str):
     from dipp_til.config import PlannerConfig
 
-    return PlannerConfig(jacobians="autodiff" if variant == "before" else "analytic")
+    return PlannerConfig(jacobians="autodiff") if variant == "before" else PlannerConfig()
 
 
 def _measure(step, repeats: int) -> dict[str, Any]:
@@ -192,6 +192,28 @@ def _ratios(cases: list[dict[str, Any]]) -> dict[str, float]:
     return out
 
 
+def table(cases: list[dict[str, Any]]) -> str:
+    """Markdown before/after table of one run: median wall (CPU) s per step and after / before."""
+
+    def label(c):
+        if c["kind"] == "pretrain":
+            return f"pretrain {c['config']} B={c['batch']} " + ("planner" if c["planner"] else "no planner")
+        return f"finetune {c['structure']} N={c['batch']}"
+
+    before = {label(c): c for c in cases if c["variant"] == "before"}
+    lines = ["| step | before s (CPU s) | after s (CPU s) | after / before (CPU) |", "|---|---|---|---|"]
+    for c in cases:
+        b = before.get(label(c))
+        if c["variant"] != "after" or b is None:
+            continue
+        ratio, cpu_ratio = c["step_s"] / b["step_s"], c["step_cpu_s"] / b["step_cpu_s"]
+        lines.append(
+            f"| {label(c)} | {b['step_s']:.3f} ({b['step_cpu_s']:.3f}) | {c['step_s']:.3f} "
+            f"({c['step_cpu_s']:.3f}) | {ratio:.2f} ({cpu_ratio:.2f}) |"
+        )
+    return "\n".join(lines)
+
+
 def run(quick: bool = False) -> dict[str, Any]:
     """Every case before and after (interleaved), with after/before ratios."""
     from benchmarks.bench_finetune import _workspace
@@ -216,6 +238,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         "threads": threads,
         "cases": cases,
         "ratios": _ratios(cases),
+        "table": table(cases),
         "note": "median wall s per step; peak RSS per case process (spawned)",
     }
 
@@ -226,4 +249,6 @@ if __name__ == "__main__":
 
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action=argparse.BooleanOptionalAction, default=False)
-    print(json.dumps(run(quick=parser.parse_args().quick), indent=2))
+    result = run(quick=parser.parse_args().quick)
+    print(json.dumps({k: v for k, v in result.items() if k != "table"}, indent=2))
+    print(result["table"])

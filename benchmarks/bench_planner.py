@@ -1,20 +1,22 @@
 """Planner benchmark (README "Benchmarks"): planner variants against the all-AutoDiff reference.
 
 Variants (`PlannerConfig.jacobians`), all measured in one run on the same inputs, interleaved:
-- "autodiff": the reference, one `th.AutoDiffCostFunction` per term;
-- "analytic": the issue-7 path ("before"), one hand-written cost function per term;
+- "autodiff": the reference ("before"), one `th.AutoDiffCostFunction` per term;
+- "analytic": the issue-7 path (the previous default), one hand-written cost function per term;
 - "fused": the issue-16 path ("after", the default), one cost function built from the term list with
-  the normal equations assembled from shared rollout rows and batched weights.
+  the normal equations assembled from the shared rollout's Jacobian factors and batched weights.
 
 For each batch size (1, 32, 128) and mode: train = forward + backward (2 GN iterations, unrolled),
 test = solve (50 iterations, no grad). Reports min wall / CPU seconds over interleaved repeats, each
-variant's ratio to the reference (goals: train ≤ 0.15, test ≤ 0.08) and the maximum absolute
-difference of its solution from the reference's.
+variant's ratio to the reference (goals: train ≤ 0.15, test ≤ 0.08), the maximum absolute
+difference of its solution from the reference's and the 1-minute load average around each case (the
+machine may be shared: CPU-time ratios are the robust figure there).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable, Sequence
 
@@ -85,8 +87,9 @@ def _case(mode: str, batch: int, variants: Sequence[str], repeats: int, warmup: 
     fns = {
         v: make(MotionPlanner(config=PlannerConfig(jacobians=v), mode=mode), scene, weights) for v in variants
     }
+    load_before = os.getloadavg()[0]
     wall, cpu, solutions = _timed(fns, repeats, warmup)
-    case: dict = {"mode": mode, "batch": batch}
+    case: dict = {"mode": mode, "batch": batch, "load_avg_1min": [load_before, os.getloadavg()[0]]}
     for v in variants:
         case[f"{v}_s"], case[f"{v}_cpu_s"] = wall[v], cpu[v]
         if v != REFERENCE and REFERENCE in variants:
@@ -97,17 +100,27 @@ def _case(mode: str, batch: int, variants: Sequence[str], repeats: int, warmup: 
     return case
 
 
+LABELS = {
+    "autodiff": "before: autodiff (reference)",
+    "analytic": "analytic (previous)",
+    "fused": "after: fused",
+}
+
+
 def table(cases: Sequence[dict], variants: Sequence[str]) -> str:
-    """Markdown before/after table: wall seconds per call and wall (CPU) ratio to the reference."""
-    head = "| mode | B | " + " | ".join(variants) + " | goal |"
-    lines = [head, "|" + "---|" * (len(variants) + 3)]
+    """Markdown before/after table of one run: CPU (wall) s per call, CPU (wall) ratio to the reference."""
+    head = "| mode | B | " + " | ".join(LABELS.get(v, v) for v in variants) + " | goal | load 1 min |"
+    lines = [head, "|" + "---|" * (len(variants) + 4)]
     for c in cases:
         cells = []
         for v in variants:
-            ratio = c.get(f"{v}_ratio")
-            extra = "" if ratio is None else f" ({ratio:.3f}×, CPU {c[f'{v}_cpu_ratio']:.3f}×)"
-            cells.append(f"{c[f'{v}_s']:.4f} s" + extra)
-        lines.append(f"| {c['mode']} | {c['batch']} | " + " | ".join(cells) + f" | ≤ {GOALS[c['mode']]}× |")
+            ratio = c.get(f"{v}_cpu_ratio")
+            extra = "" if ratio is None else f": {ratio:.3f}× ({c[f'{v}_ratio']:.3f}×)"
+            cells.append(f"{c[f'{v}_cpu_s']:.4f} ({c[f'{v}_s']:.4f}) s" + extra)
+        load = "–".join(f"{x:.1f}" for x in c["load_avg_1min"])
+        lines.append(
+            f"| {c['mode']} | {c['batch']} | " + " | ".join(cells) + f" | ≤ {GOALS[c['mode']]}× | {load} |"
+        )
     return "\n".join(lines)
 
 
@@ -140,6 +153,7 @@ def run(
         "cases": cases,
         "table": table(cases, variants),
         "goal_met": bool(fused) and all(c["fused_ratio"] <= GOALS[c["mode"]] for c in fused),
+        "goal_met_cpu": bool(fused) and all(c["fused_cpu_ratio"] <= GOALS[c["mode"]] for c in fused),
     }
 
 
