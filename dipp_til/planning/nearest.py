@@ -6,10 +6,12 @@ distances: the rows are split into blocks of `block` consecutive rows, each with
 radius (max distance of its rows from the centre, per ref line, computed once per solve). For a
 point at distance d_c from a centre, every row of that block is at least d_c − radius away, and the
 nearest centre row is an actual row. Exact squared distances (the same formula and operand order as
-`nearest_index`) are then computed only for the `candidates` blocks with the smallest lower bounds;
-when some block outside them could still hold a row as near as the nearest centre (plus a margin
-for rounding), that point is searched densely. Candidate rows are visited in ascending row order,
-so ties resolve to the first row, as `argmin` does in the dense search.
+`nearest_index`) are then computed only for a window of `candidates` consecutive blocks around the
+nearest centre; when some block outside the window could still hold a row as near as the nearest
+centre (plus a margin for rounding), that point is searched in a 5× wider window, and densely (only
+the x, y columns of its ref line) if that is still not enough. Candidate rows are visited in
+ascending row order, so ties resolve to the first row, as `argmin` does in the dense search. The
+safety term's `prepare` uses the same search for the neighbours' Frenet coordinates.
 """
 
 from __future__ import annotations
@@ -46,7 +48,10 @@ class BlockedSearch:
             self.cx, self.cy = bx[..., block // 2], by[..., block // 2]  # (B, nb)
             spread = (bx - self.cx[..., None]).square() + (by - self.cy[..., None]).square()
             self.radius = spread.amax(dim=-1).sqrt()  # (B, nb)
-            self.offsets = torch.arange(block, device=self.ref.device)
+            self.rows, self.blocks = rows, rows // block
+            self.wide = min(self.blocks, 5 * candidates)  # second window, for points far from the line
+            self.block_ids = torch.arange(self.blocks, device=self.ref.device)
+            self.offsets = torch.arange(rows, device=self.ref.device)
             self.fallbacks = 0  # points searched densely since construction
 
     def index(self, points: torch.Tensor) -> torch.Tensor:
@@ -54,27 +59,42 @@ class BlockedSearch:
             points = points.detach()
             if not self.usable or points.shape[0] != self.ref.shape[0]:
                 return nearest_index(points, self.ref)
+            batch, count = points.shape[:2]
             centre_d = _sq_dist(points, self.cx[:, None], self.cy[:, None]).sqrt_()  # (B, S, nb)
-            lower = centre_d - self.radius[:, None]
-            bound = centre_d.amin(dim=-1)  # distance to the nearest centre row: ≥ the true minimum
-            low, blocks = lower.topk(self.candidates + 1, dim=-1, largest=False)  # ascending bounds
-            safe = low[..., -1] > bound + MARGIN  # no other block can hold a nearer (or equal) row
-            blocks = blocks[..., :-1].sort(dim=-1).values  # ascending rows: first-row tie-break
-            rows = (blocks[..., None] * self.block + self.offsets).flatten(-2)  # (B, S, C·block)
-            flat = rows.flatten(1)
-            gx = self.x.gather(1, flat).view_as(rows)
-            gy = self.y.gather(1, flat).view_as(rows)
-            dx = points[..., 0:1] - gx
-            dy = points[..., 1:2] - gy
-            best = rows.gather(-1, dx.mul_(dx).add_(dy.mul_(dy)).argmin(dim=-1, keepdim=True))[..., 0]
-            if not bool(safe.all()):
-                b, s = (~safe).nonzero(as_tuple=True)
-                best[b, s] = self._dense(points[b, s], b)
-                self.fallbacks += int(b.numel())
-            return best
+            lower = (centre_d - self.radius[:, None]).view(-1, self.blocks)  # (N, nb) row-distance bounds
+            # bound: distance to the nearest centre row (an actual row: ≥ the true minimum).
+            bound, nearest = centre_d.view(-1, self.blocks).min(dim=-1)
+            flat = points.reshape(-1, 2)
+            owner = torch.arange(batch, device=points.device).repeat_interleave(count)
+            best, safe = self._window(flat, owner, lower, bound, nearest, self.candidates)
+            todo = (~safe).nonzero()[:, 0]
+            if todo.numel():  # a wider window for the rest (points far from the line)
+                wide, safe = self._window(
+                    flat[todo], owner[todo], lower[todo], bound[todo], nearest[todo], self.wide
+                )
+                best[todo] = wide
+                todo = todo[~safe]
+            if todo.numel():
+                best[todo] = self._dense(flat[todo], owner[todo])
+                self.fallbacks += int(todo.numel())
+            return best.view(batch, count)
 
-    def _dense(self, points: torch.Tensor, batch: torch.Tensor) -> torch.Tensor:
-        """Dense search of points (n, 2) on the ref lines `batch` (n,): only their x, y columns are copied."""
-        dx = points[:, 0:1] - self.x[batch]
-        dy = points[:, 1:2] - self.y[batch]
+    def _window(self, points, owner, lower, bound, nearest, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Exact search of points (n, 2) of ref lines `owner` (n,) in `width` consecutive blocks around
+        the nearest centre → (row (n,), safe (n,): no block outside the window can hold a nearer or
+        equally near row)."""
+        first = (nearest - (width - 1) // 2).clamp_(0, self.blocks - width)[:, None]
+        inside = (self.block_ids >= first) & (self.block_ids < first + width)
+        safe = lower.masked_fill(inside, float("inf")).amin(dim=-1) > bound + MARGIN
+        rows = first * self.block + self.offsets[: width * self.block]  # ascending: first-row ties
+        flat = rows + owner[:, None] * self.rows
+        dx = points[:, 0:1] - torch.take(self.x, flat)
+        dy = points[:, 1:2] - torch.take(self.y, flat)
+        best = rows.gather(-1, dx.mul_(dx).add_(dy.mul_(dy)).argmin(dim=-1, keepdim=True))[:, 0]
+        return best, safe
+
+    def _dense(self, points: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
+        """Dense search of points (n, 2) on the ref lines `owner` (n,): only their x, y columns are copied."""
+        dx = points[:, 0:1] - self.x[owner]
+        dy = points[:, 1:2] - self.y[owner]
         return dx.mul_(dx).add_(dy.mul_(dy)).argmin(dim=-1)

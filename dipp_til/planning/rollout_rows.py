@@ -51,6 +51,28 @@ def _upper_mask(horizon: int, device: torch.device) -> torch.Tensor:
     return _causal_mask(horizon, torch.float32, device).repeat_interleave(2, dim=0).T.contiguous().bool()
 
 
+@functools.lru_cache(maxsize=8)
+def _coef_map(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(40, 8) constant W with coef_e[j] = Σ_{c,i} g_e[c]·f_t[i]·W[8c + i, j].
+
+    g = [gx, gy, gθ, gv, gs]; f_t = [1, x_t, y_t, d_t, m^v_t, M_t, S_t, C_t] (the factors of t); coef =
+    [dt(gx x + gy y + gs M) + r gθ d + gv m^v, r(dt(gx S − gy C) − gθ), dt gx, dt gy, −dt gs,
+     dt(gy C − gx S) + gθ, dt gx, −dt gy]."""
+    w = torch.zeros(5, 8, 8, dtype=torch.float64)
+    gx, gy, gth, gv, gs = range(5)
+    one, x_t, y_t, d_t, mv_t, m_t, s_t, c_t = range(8)
+    entries = [
+        (gx, x_t, 0, DT), (gy, y_t, 0, DT), (gs, m_t, 0, DT), (gth, d_t, 0, _R), (gv, mv_t, 0, 1.0),
+        (gx, s_t, 1, _R * DT), (gy, c_t, 1, -_R * DT), (gth, one, 1, -_R),
+        (gx, one, 2, DT), (gy, one, 3, DT), (gs, one, 4, -DT),
+        (gy, c_t, 5, DT), (gx, s_t, 5, -DT), (gth, one, 5, 1.0),
+        (gx, one, 6, DT), (gy, one, 7, -DT),
+    ]  # fmt: skip
+    for c, i, j, value in entries:
+        w[c, i, j] = value
+    return w.view(40, 8).to(dtype=dtype, device=device)
+
+
 class RolloutRows:
     """The rollout and the factors above for one control tensor.
 
@@ -90,8 +112,8 @@ class RolloutRows:
         d_sum = torch.cumsum(tan * mv, dim=-1)
         sums = torch.cumsum(torch.stack([cos * mv, sin * mv, vs, vc, mv, vs * d_sum, vc * d_sum], 1), dim=-1)
         p, p2, s, c, m, q, q2 = sums.unbind(1)
-        # Factors of t (gathered at the residuals' steps): (B, T, 7).
-        factors_t = torch.stack([p - _R * q, p2 + _R * q2, d_sum, mv, m, s, c], dim=-1)
+        # Factors of t (gathered at the residuals' steps), with a leading 1: (B, T, 8).
+        factors_t = torch.stack([torch.ones_like(p), p - _R * q, p2 + _R * q2, d_sum, mv, m, s, c], dim=-1)
         # Factors of k: Z_{k-1} (Z_{-1} = 0) of [D, P, P', S, C, M, Q, Q'] by one pad.
         shifted = torch.nn.functional.pad(torch.cat([d_sum[:, None], sums], 1)[..., :-1], (1, 0))
         d1, p1, p21, s1, c1, m1, q1, q21 = shifted.unbind(1)
@@ -110,23 +132,11 @@ class RolloutRows:
         return factors_t, basis.flatten(-2)
 
     def _coef(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
-        """(B, E, 8): row e = coef_e · basis (before the causal mask), from the factors of t at its step."""
-        pt = self.factors()[0][:, steps]  # (B, E, 7)
-        x_t, y_t, d_t, mv_t, m_t, s_t, c_t = pt.unbind(-1)
-        gx, gy, gth, gv, gs = grads.unbind(-1)
-        return torch.stack(
-            [
-                DT * (gx * x_t + gy * y_t + gs * m_t) + _R * gth * d_t + gv * mv_t,
-                _R * (DT * (gx * s_t - gy * c_t) - gth),
-                DT * gx,
-                DT * gy,
-                -DT * gs,
-                DT * (gy * c_t - gx * s_t) + gth,
-                DT * gx,
-                -DT * gy,
-            ],
-            dim=-1,
-        )
+        """(B, E, 8): row e = coef_e · basis (before the causal mask), bilinear in the residual's gradient
+        g_e (5) and the factors of t at its step (8): one product with the constant `_coef_map`."""
+        pt = self.factors()[0][:, steps]  # (B, E, 8)
+        outer = (grads[..., :, None] * pt[..., None, :]).flatten(-2)  # (B, E, 40)
+        return outer @ _coef_map(pt.dtype, pt.device)
 
     def rows(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
         """steps (E,) long, grads (B, E, 5) d residual / d [x, y, θ, v, s] at that step → rows (B, E, 2T)."""
@@ -157,7 +167,8 @@ class RolloutRows:
         )
         sums = (suffix @ per_row).repeat_interleave(2, dim=1)  # (B, 2T, 72): at t(l) for each column l
         basis_t = basis.expand(batch, -1, -1).transpose(1, 2)  # (B, 2T, 8)
-        z = (sums[..., :64].view(batch, 2 * horizon, 8, 8) @ basis_t[..., None])[..., 0]  # M_{t(l)} basis_l
+        m = sums[..., :64].view(batch, 2 * horizon, 8, 8)
+        z = (m * basis_t[..., None, :]).sum(dim=-1)  # (B, 2T, 8): M_{t(l)} basis_l (no tiny matmuls)
         y = basis_t @ z.transpose(1, 2)  # (B, 2T, 2T): basis_kᵀ M_{t(l)} basis_l
         ata = torch.where(_upper_mask(horizon, y.device), y, y.transpose(1, 2))
         atb = -(basis_t * sums[..., 64:]).sum(dim=-1, keepdim=True)

@@ -162,12 +162,20 @@ def test_blocked_search_equals_the_dense_search():
     ref = random_scene(4, 2)["ref_line"].float()
     gen = torch.Generator().manual_seed(1)
     near = ref[:, 5::40, :2] + 0.3 * torch.randn(4, 30, 2, generator=gen)  # pruned path
-    far = torch.randn(4, 30, 2, generator=gen) * 40  # mostly the dense fallback
+    far = torch.randn(4, 30, 2, generator=gen) * 40  # mostly the wider window
     on_rows = ref[:, 7::40, :2]  # exact hits, ties between duplicate rows resolve to the first
     search = BlockedSearch(ref)
     for points in (near, far, on_rows):
         torch.testing.assert_close(search.index(points), pairwise_sq_dist(points, ref).argmin(dim=-1))
-    assert 0 < search.fallbacks < 3 * 4 * 30
+    assert search.fallbacks < 4 * 30
+    # Centres of circular arcs: every row about equally near, no window is enough (dense search).
+    angle = torch.linspace(0.0, 3.0, 1200)
+    arc = torch.zeros(2, 1200, 5)
+    arc[..., 0], arc[..., 1] = 50.0 * angle.cos(), 50.0 * angle.sin()
+    centres = 0.01 * torch.randn(2, 5, 2, generator=gen)
+    search = BlockedSearch(arc)
+    torch.testing.assert_close(search.index(centres), pairwise_sq_dist(centres, arc).argmin(dim=-1))
+    assert search.fallbacks == 2 * 5
     odd = ref[:, :1195]  # not a whole number of blocks: dense search
     torch.testing.assert_close(BlockedSearch(odd).index(near), pairwise_sq_dist(near, odd).argmin(dim=-1))
 
