@@ -26,6 +26,7 @@ from dipp_til.evaluation.open_loop import check_cost_terms
 from dipp_til.planning.costs import add_cost_term_args
 from dipp_til.planning.plan_head import STRUCTURES
 from dipp_til.simulation.runner import ClosedLoopConfig, run_closed_loop
+from dipp_til.warning_filters import install_warning_filters
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -107,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = parse_config(argv)
     check_checkpoints(cfg)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    install_warning_filters()
     summary = run_closed_loop(cfg)
     return 0 if any(s["scenarios"] for s in summary.values()) else 1
 

@@ -25,6 +25,7 @@ from dipp_til.config import (
     FINETUNE_USERS,
     FinetuneConfig,
 )
+from dipp_til.warning_filters import install_warning_filters
 
 D = FinetuneConfig()
 
@@ -101,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, KeyError, CheckpointError) as exc:
         parser.error(str(exc))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    install_warning_filters()
     for path in run_finetuning(cfg, progress=progress, inputs=inputs):
         logging.getLogger("finetune_til").info("wrote %s", path)
     return 0

@@ -24,6 +24,7 @@ from dipp_til.evaluation.models import resolve_checkpoints
 from dipp_til.evaluation.open_loop import OpenLoopConfig, check_cost_terms, run_open_loop
 from dipp_til.planning.costs import add_cost_term_args
 from dipp_til.planning.plan_head import STRUCTURES
+from dipp_til.warning_filters import install_warning_filters
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -107,6 +108,7 @@ def parse_config(argv: list[str] | None = None) -> OpenLoopConfig:
 def main(argv: list[str] | None = None) -> int:
     cfg = parse_config(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    install_warning_filters()
     report = run_open_loop(cfg)
     if report["nonfinite_plans"]:
         print(f"error: {report['nonfinite_plans']} plan(s) are non-finite (NaN / inf)", file=sys.stderr)

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from dipp_til.config import DEFAULT_COST_TERMS, ModelConfig, PlannerConfig, TrainConfig, add_dataclass_args
+from dipp_til.warning_filters import install_warning_filters
 
 MODEL_CONFIGS = {"default": ModelConfig, "small": ModelConfig.small}
 
@@ -80,6 +81,7 @@ def parse_config(argv: list[str] | None = None) -> tuple[TrainConfig, Path | Non
 def main(argv: list[str] | None = None) -> int:
     config, resume = parse_config(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    install_warning_filters()
     from dipp_til.learning.checkpoint import CheckpointError
     from dipp_til.learning.pretrain import NoUsableFramesError, pretrain
 

@@ -1,12 +1,6 @@
-"""dipp-til: PP-TIL personalised motion planning on DIPP with a Theseus planner."""
+"""dipp-til: PP-TIL personalised motion planning on DIPP with a Theseus planner.
 
-import warnings
-
-warnings.filterwarnings("ignore", message="Couldn't import skparse", category=UserWarning)
-warnings.filterwarnings(
-    "ignore",
-    message=".*__array__ implementation doesn't accept a copy keyword.*",
-    category=DeprecationWarning,
-)
+Importing the package installs no warning filter; see `dipp_til.warning_filters` (entry points only).
+"""
 
 __version__ = "0.1.0"

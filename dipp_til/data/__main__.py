@@ -10,6 +10,8 @@ import importlib
 import logging
 import sys
 
+from dipp_til.warning_filters import install_warning_filters
+
 SUBCOMMANDS = {
     "process": ("dipp_til.data.process", "scenario TFRecords -> DIPP frame .npz files"),
     "synth": ("dipp_til.data.synth", "write synthetic WOMD-format scenario TFRecords"),
@@ -44,4 +46,5 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    install_warning_filters()
     sys.exit(main())

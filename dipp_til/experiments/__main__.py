@@ -21,6 +21,7 @@ from dipp_til.evaluation.tables import write_table
 from dipp_til.experiments.figures import write_step_curves
 from dipp_til.experiments.grid import EXPERIMENTS, QUICK_STEP_GRID, STEP_CURVES, STEP_GRID, build_cells
 from dipp_til.experiments.runner import ExperimentSettings, averaged_rows, check_cells, run_cells
+from dipp_til.warning_filters import install_warning_filters
 
 log = logging.getLogger("dipp_til.experiments")
 
@@ -147,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         return reproduce_main(argv[1:])
     a, s = parse_settings(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    install_warning_filters()
     paths = run_experiment(a.experiment, s, tuple(a.rows), a.step_grid, tuple(a.curves))
     log.info("wrote %s", ", ".join(map(str, paths)))
     return 0

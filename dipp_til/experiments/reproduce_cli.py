@@ -15,6 +15,7 @@ from pathlib import Path
 
 from dipp_til.experiments import reproduce
 from dipp_til.experiments.presets import PRESETS, Preset
+from dipp_til.warning_filters import install_warning_filters
 
 log = logging.getLogger("dipp_til.experiments.reproduce")
 OVERRIDES = (
@@ -77,6 +78,7 @@ def check_preset(p: Preset, out: Path, device: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     a, preset = parse(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    install_warning_filters()
     if a.estimate:
         from dipp_til.experiments.estimate import estimate_presets
 

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import theseus as th
 import torch
 
 from dipp_til.planning.costs.base import NEAREST_INDEX, LinearControlTerm, RolloutTerm
 from dipp_til.planning.jacobians import RolloutLinearization
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
+from dipp_til.warning_filters import theseus_import_quiet
+
+with theseus_import_quiet():
+    import theseus as th
 
 
 class PreparedCache:

@@ -17,7 +17,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-import theseus as th
 import torch
 
 from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlTerm, RolloutTerm
@@ -27,6 +26,10 @@ from dipp_til.planning.nearest import BlockedSearch
 from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
 from dipp_til.planning.rollout_rows import RolloutRows
 from dipp_til.types import FUTURE_LEN
+from dipp_til.warning_filters import theseus_import_quiet
+
+with theseus_import_quiet():
+    import theseus as th
 
 
 class TermWeights(th.CostWeight):

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import theseus as th
 import torch
-from theseus.optimizer import DenseLinearization
 
 from dipp_til.planning.fused import FusedTermsCost
+from dipp_til.warning_filters import theseus_import_quiet
+
+with theseus_import_quiet():
+    import theseus as th
+    from theseus.optimizer import DenseLinearization
 
 
 class FusedLinearization(DenseLinearization):

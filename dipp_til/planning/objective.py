@@ -9,7 +9,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import theseus as th
 import torch
 
 from dipp_til.planning.costs.base import Aux, CostTerm, LinearControlTerm, RolloutTerm
@@ -17,6 +16,10 @@ from dipp_til.planning.fast_costs import LinearControlCost, RolloutCost
 from dipp_til.planning.jacobians import RolloutLinearization
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, PREDICTIONS, REF_LINE
 from dipp_til.types import FUTURE_LEN, NUM_AGENTS, NUM_NEIGHBORS, REF_LINE_LEN
+from dipp_til.warning_filters import theseus_import_quiet
+
+with theseus_import_quiet():
+    import theseus as th
 
 # Per-sample shapes of the auxiliaries (batch dimension excluded).
 AUX_SHAPES = {

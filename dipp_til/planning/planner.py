@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping, Sequence
 
-import theseus as th
 import torch
 from torch import nn
 
@@ -31,6 +30,10 @@ from dipp_til.planning.objective import (
     weight_name,
 )
 from dipp_til.types import FUTURE_LEN, PlannerOutput
+from dipp_til.warning_filters import theseus_import_quiet
+
+with theseus_import_quiet():
+    import theseus as th
 
 log = logging.getLogger(__name__)
 
