@@ -26,8 +26,6 @@ from dipp_til.style import FEATURE_NAMES
 
 FEATURE_KEYS = tuple(f"f_{n}" for n in FEATURE_NAMES)
 DOMAINS = ("in", "out")
-IN_DOMAIN_KEYS = ("plan_error_1s", "plan_error_3s", "plan_error_5s")
-OUT_DOMAIN_KEYS = ("red_light", "off_route", "collision", "prediction_ade", "prediction_fde")
 UPSTREAM_BATCH = 64  # PP-TIL's open-loop test batch (3_open_loop_batch_Test.py --batch_size)
 POOLED_BY = {"prediction_ade": "prediction_agents", "prediction_fde": "prediction_agents"}
 

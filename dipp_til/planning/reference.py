@@ -17,7 +17,6 @@ import torch
 from dipp_til.types import REF_LINE_SPACING, RefCol
 
 RED_LIGHT = 0.0
-CROSSWALK = 1.0
 
 
 def speed_limit(ref_line: torch.Tensor) -> torch.Tensor:

@@ -79,7 +79,6 @@ class Episode:
     end_reason: str | None = None
     collision: bool = False
     off_route: bool = False
-    reset_ms: float = 0.0
 
     @property
     def done(self) -> bool:

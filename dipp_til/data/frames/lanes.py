@@ -146,20 +146,17 @@ def depth_first_search(
     return [[lane_id, *seq] for seq in below]
 
 
-def is_overlapping(seq_i: list[int], seq_j: list[int]) -> bool:
-    """seq_j duplicates seq_i: same lanes after the first, or seq_j's lanes are a subset of seq_i's."""
-    return seq_j[1:] == seq_i[1:] or set(seq_j) <= set(seq_i)
-
-
 def remove_overlapping(seqs: list[list[int]]) -> list[list[int]]:
-    """Drop every j overlapping a not-yet-dropped i (i, j in list order); keeps order."""
+    """Drop every j overlapping a not-yet-dropped i (i, j in list order); keeps order.
+
+    j overlaps i when it has the same lanes after the first, or its lanes are a subset of i's."""
     redundant: set[int] = set()
     sets = [set(s) for s in seqs]
     for i in range(len(seqs)):
         for j in range(len(seqs)):
             if i in redundant or i == j:
                 continue
-            if seqs[j][1:] == seqs[i][1:] or sets[j] <= sets[i]:  # = is_overlapping(seqs[i], seqs[j])
+            if seqs[j][1:] == seqs[i][1:] or sets[j] <= sets[i]:
                 redundant.add(j)
     return [s for k, s in enumerate(seqs) if k not in redundant]
 
