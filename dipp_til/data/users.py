@@ -8,6 +8,10 @@ take a frame of a neighbouring cluster when its own cluster is smaller); 6. writ
 (class, user) `{class}_user{u}.npz` (frame arrays stacked, `frame_ids`, `features`, `center`, `distance`),
 `user_expectations.json`, and the expectation table (`user_expectations.md` / `.csv`, paper layout).
 Deviation from upstream (README deviations): k-means++ with restarts and the exact nearest frames.
+Upstream's choices are options: `--sample first` (the first `dataset_size` frames in file order instead of
+a seeded random sample), `--user_order cluster` (users in k-means label order instead of by efficiency),
+`--nearest_from cluster` (up to `frames_per_user` frames of the centre's own cluster, so a set can be
+smaller, instead of the class's nearest frames).
 Bad frames (unreadable, NaN / inf) are skipped, named and counted; a style class with fewer frames than
 users is an error. The whole output folder is built beside `save_path` and swapped in as a whole, so a
 rerun or an interrupted run never leaves old user sets beside new ones.
@@ -39,6 +43,9 @@ from dipp_til.warning_filters import install_warning_filters
 log = logging.getLogger(__name__)
 EFFICIENCY = FEATURE_NAMES.index("speed_gap")
 EXPECTATIONS_JSON = "user_expectations.json"
+SAMPLES = ("random", "first")  # which `dataset_size` frames: a seeded random sample | the first in file order
+USER_ORDERS = ("efficiency", "cluster")  # user ids: centres by ascending efficiency | k-means label order
+NEAREST_FROM = ("class", "cluster")  # a user's frames: nearest of the whole class | of the centre's cluster
 # Paper Table "style feature expectations" (README "Open-loop evaluation"), PAPER_LABELS order.
 PAPER_EXPECTATIONS: dict[str, dict[int, tuple[float, ...]]] = {
     "straight": {
@@ -93,13 +100,30 @@ def frame_features(
     return torch.cat(feats).double().numpy(), torch.cat(classes).numpy()
 
 
-def kmeans_centers(features: np.ndarray, k: int, seed: int, n_init: int = 10) -> np.ndarray:
-    """k-means++ centres (k, 7) with `n_init` restarts, sorted by ascending efficiency feature."""
+def sample_files(files: list[Path], dataset_size: int, seed: int, sample: str = "random") -> list[Path]:
+    """At most `dataset_size` of `files` (kept in order): a seeded random sample, or the first ones."""
+    if sample not in SAMPLES:
+        raise ValueError(f"sample must be one of {SAMPLES}, got {sample!r}")
+    if len(files) <= dataset_size or sample == "first":
+        return files[:dataset_size]
+    rng = np.random.default_rng(seed)
+    return [files[i] for i in np.sort(rng.choice(len(files), dataset_size, replace=False))]
+
+
+def kmeans_centers(
+    features: np.ndarray, k: int, seed: int, n_init: int = 10, user_order: str = "efficiency"
+) -> np.ndarray:
+    """k-means++ centres (k, 7) with `n_init` restarts, sorted by ascending efficiency feature
+    (`user_order="cluster"`: in k-means label order, as upstream numbers its users)."""
     if len(features) < k:
         raise ValueError(f"k-means needs at least k = {k} frames, got {len(features)}")
     km = KMeans(n_clusters=k, init="k-means++", n_init=n_init, tol=1e-4, max_iter=300, random_state=seed)
     km.fit(features)
     centers = km.cluster_centers_
+    if user_order not in USER_ORDERS:
+        raise ValueError(f"user_order must be one of {USER_ORDERS}, got {user_order!r}")
+    if user_order == "cluster":
+        return centers
     order = np.lexsort((np.arange(k), centers[:, EFFICIENCY]))
     return centers[order]
 
@@ -112,9 +136,18 @@ def nearest_frames(features: np.ndarray, center: np.ndarray, n: int) -> tuple[np
 
 
 def select_users(
-    features: np.ndarray, classes: np.ndarray, num_users: int, frames_per_user: int, seed: int
+    features: np.ndarray,
+    classes: np.ndarray,
+    num_users: int,
+    frames_per_user: int,
+    seed: int,
+    user_order: str = "efficiency",
+    nearest_from: str = "class",
 ) -> dict[int, list[dict[str, np.ndarray]]]:
-    """{class: [user 1..k: {"index", "distance", "center"}]} for the style classes; indices into features."""
+    """{class: [user 1..k: {"index", "distance", "center"}]} for the style classes; indices into features.
+
+    nearest_from "class": the `frames_per_user` frames of the class nearest each centre; "cluster": only
+    frames whose nearest centre it is (first centre on ties), up to `frames_per_user`."""
     out: dict[int, list[dict[str, np.ndarray]]] = {}
     for c in STYLE_CLASSES:
         rows = np.flatnonzero(classes == int(c))
@@ -125,11 +158,19 @@ def select_users(
             log.warning(
                 "class %s has only %d frames (< %d per user)", class_name(c), len(rows), frames_per_user
             )
-        centers = kmeans_centers(features[rows], num_users, seed)
+        centers = kmeans_centers(features[rows], num_users, seed, user_order=user_order)
+        if nearest_from not in NEAREST_FROM:
+            raise ValueError(f"nearest_from must be one of {NEAREST_FROM}, got {nearest_from!r}")
+        members = [rows] * num_users
+        if nearest_from == "cluster":
+            to_centers = np.linalg.norm(features[rows][:, None] - centers[None], axis=2)
+            members = [rows[np.argmin(to_centers, axis=1) == u] for u in range(num_users)]
+        if not all(len(m) for m in members):
+            raise UserSetError(f"class {class_name(c)}: a k-means centre is nearest to no frame")
         users = []
-        for center in centers:
-            idx, dist = nearest_frames(features[rows], center, frames_per_user)
-            users.append({"index": rows[idx], "distance": dist, "center": center})
+        for center, pool in zip(centers, members):
+            idx, dist = nearest_frames(features[pool], center, frames_per_user)
+            users.append({"index": pool[idx], "distance": dist, "center": center})
         out[int(c)] = users
     return out
 
@@ -199,8 +240,13 @@ def build_users(
     frames_per_user: int = 64,
     seed: int = 25,
     num_workers: int = 0,
+    sample: str = "random",
+    user_order: str = "efficiency",
+    nearest_from: str = "class",
 ) -> dict:
     """Run steps 1–6 of the module docstring; returns the JSON summary that is written.
+
+    sample / user_order / nearest_from: see `SAMPLES`, `USER_ORDERS`, `NEAREST_FROM` (defaults: ours).
 
     Raises `UserSetError` (nothing written) when no frame is usable or a style class has fewer usable
     frames than users, or when `save_path` holds files `users` did not write.
@@ -212,20 +258,20 @@ def build_users(
     files = list_frames(test_set)
     if not files:
         raise UserSetError(f"no frames in {test_set}")
-    rng = np.random.default_rng(seed)
-    if len(files) > dataset_size:
-        files = [files[i] for i in np.sort(rng.choice(len(files), dataset_size, replace=False))]
+    files = sample_files(files, dataset_size, seed, sample)
     skipped: dict[str, str] = {}
     features, classes = frame_features(files, num_workers=num_workers, skipped=skipped)
     files = [f for f in files if str(f) not in skipped]
     if skipped:
         log.warning("%d of %d frames skipped as unusable", len(skipped), len(skipped) + len(files))
     log.info("%d frames: %s", len(files), _counts(classes))
-    users = select_users(features, classes, num_users, frames_per_user, seed)
+    users = select_users(features, classes, num_users, frames_per_user, seed, user_order, nearest_from)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
     try:
-        summary = _write_all(tmp, users, files, features, classes, skipped, num_users, frames_per_user, seed)
+        choices = {"sample": sample, "user_order": user_order, "nearest_from": nearest_from}
+        summary = _write_all(tmp, users, files, features, classes, skipped, num_users, frames_per_user, seed,
+                             choices)  # fmt: skip
         replace_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -233,7 +279,9 @@ def build_users(
     return summary
 
 
-def _write_all(out: Path, users, files, features, classes, skipped, num_users, frames_per_user, seed) -> dict:
+def _write_all(
+    out: Path, users, files, features, classes, skipped, num_users, frames_per_user, seed, choices
+) -> dict:
     expect: dict[str, dict[int, list[float]]] = {}
     for c, per_user in users.items():
         for u, user in enumerate(per_user, start=1):
@@ -248,6 +296,7 @@ def _write_all(out: Path, users, files, features, classes, skipped, num_users, f
         "num_frames": len(files),
         "class_counts": _counts(classes),
         "frames_skipped": dict(sorted(skipped.items())),
+        **choices,
         "expectations": {c: {str(u): v for u, v in per.items()} for c, per in expect.items()},
     }
     with atomic_file(out / EXPECTATIONS_JSON, "w") as fh:
@@ -284,6 +333,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--frames_per_user", type=int, default=64)
     p.add_argument("--seed", type=int, default=25)
     p.add_argument("--num_workers", type=int, default=0, help="data-loader workers for the feature pass")
+    upstream_choices = (
+        ("--sample", SAMPLES, "which --dataset_size frames: a seeded random sample | the first"),
+        ("--user_order", USER_ORDERS, "user ids by ascending efficiency | k-means label order"),
+        ("--nearest_from", NEAREST_FROM, "a user's frames: nearest of the class | of the centre's cluster"),
+    )
+    for flag, choices, text in upstream_choices:  # the first choice is ours, the second upstream's
+        p.add_argument(flag, choices=choices, default=choices[0], help=f"{text} (upstream)")
     args = p.parse_args(argv)
     if not Path(args.test_set).is_dir():
         p.error(f"--test_set {args.test_set} is not a folder")
@@ -311,6 +367,9 @@ def main(argv: list[str] | None = None) -> int:
             args.frames_per_user,
             args.seed,
             args.num_workers,
+            args.sample,
+            args.user_order,
+            args.nearest_from,
         )
     except UserSetError as exc:
         log.error("%s", exc)
