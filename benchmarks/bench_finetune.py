@@ -2,13 +2,12 @@
 step) at N = 64 frames per class step, P = 0.5, TIL, the small network (`ModelConfig.small()`), for each
 structure: `nn` (network plan) and `nn_cf` (network + Theseus planner in the loop, training settings,
 network and cost weights updated). Median over a few steps after one warm-up step; includes loading the
-expert frames from disk. Data: `tests/conftest.py::write_style_frames` (straight and turn frames).
+expert frames from disk. Data: `dipp_til.data.frame_factory.write_style_frames` (straight and turn frames).
 quick = N 16 and fewer steps.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import statistics
 import tempfile
 import time
@@ -17,23 +16,14 @@ from typing import Any
 
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _write_style_frames():
-    spec = importlib.util.spec_from_file_location("_dipp_tests_conftest", REPO / "tests" / "conftest.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module.write_style_frames
-
 
 def _workspace(root: Path) -> dict[str, Path]:
     from dipp_til.config import ModelConfig
     from dipp_til.data import users
+    from dipp_til.data.frame_factory import write_style_frames as write
     from dipp_til.learning.checkpoint import build_state, save_checkpoint
     from dipp_til.model import DIPPPredictor
 
-    write = _write_style_frames()
     expert = [dict(v0=6.0 + 0.3 * i, accel=0.2) for i in range(16)]
     expert += [dict(v0=6.0 + 0.3 * i, curvature=1 / 20, turn_length=31.4) for i in range(16)]
     write(root / "train", expert, prefix="train")

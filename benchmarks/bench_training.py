@@ -6,13 +6,12 @@ train settings, plan imitation and plan cost), NaN guard, backward, clip, Adam. 
 fresh spawned process so that its peak RSS (resource.ru_maxrss) is its own; times are medians after
 one warm-up step, with the thread count reported; `step_cpu_s` (process CPU seconds per step) is
 less sensitive to other load on a shared machine. Data: the test suite's tiny synthetic frames
-(`tests/conftest.py::write_tiny_frames`), repeated to fill the batch. Upstream DIPP on the project's
+(`dipp_til.data.frame_factory.write_tiny_frames`), repeated to fill the batch. Upstream DIPP on the project's
 2-core machine: ≈ 10 s per step at the default without planner (README "Pretraining").
 """
 
 from __future__ import annotations
 
-import importlib.util
 import multiprocessing as mp
 import resource
 import statistics
@@ -23,14 +22,11 @@ from typing import Any
 
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 def _tiny_frames(folder: Path, count: int) -> list[Path]:
-    spec = importlib.util.spec_from_file_location("_dipp_tests_conftest", REPO / "tests" / "conftest.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module.write_tiny_frames(folder, num_frames=count, seed=0)
+    from dipp_til.data.frame_factory import write_tiny_frames
+
+    return write_tiny_frames(folder, num_frames=count, seed=0)
 
 
 def _batch(batch_size: int):

@@ -462,8 +462,7 @@ def save_non_finite_weights(tmp: Path, code: Path) -> tuple[str, str]:
 
 @case("training")
 def pretrain_one_nan_validation_frame(tmp: Path, code: Path) -> tuple[str, str]:
-    sys.path.insert(0, str(code / "tests"))
-    from conftest import write_tiny_frames
+    from dipp_til.data.frame_factory import write_tiny_frames
 
     write_tiny_frames(tmp / "train", 3, seed=0)
     files = write_tiny_frames(tmp / "valid", 3, seed=1)
@@ -503,8 +502,7 @@ def pretrain_one_nan_validation_frame(tmp: Path, code: Path) -> tuple[str, str]:
 
 
 def _style_frames(tmp: Path, code: Path, turns: bool) -> Path:
-    sys.path.insert(0, str(code / "tests"))
-    from conftest import write_style_frames
+    from dipp_til.data.frame_factory import write_style_frames
 
     straight = [dict(v0=5.0), dict(v0=8.0, accel=1.0), dict(v0=3.0, accel=2.0)]
     turn = [dict(v0=v, curvature=1 / 15, turn_length=23.6) for v in (6.0, 9.0, 4.0)]

@@ -4,22 +4,17 @@ from __future__ import annotations
 
 import csv
 import json
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit" / "simulation"))
-
-from sim_scenes import road_scenario, synthetic  # noqa: E402
-
-import closed_loop_test  # noqa: E402
-from dipp_til.config import ModelConfig  # noqa: E402
-from dipp_til.data.womd import write_scenarios  # noqa: E402
-from dipp_til.learning.checkpoint import build_state, save_checkpoint  # noqa: E402
-from dipp_til.model import DIPPPredictor  # noqa: E402
+import closed_loop_test
+from dipp_til.config import ModelConfig
+from dipp_til.data.womd import write_scenarios
+from dipp_til.learning.checkpoint import build_state, save_checkpoint
+from dipp_til.model import DIPPPredictor
+from tests.unit.simulation.sim_scenes import road_scenario, synthetic
 
 
 @pytest.fixture(autouse=True)

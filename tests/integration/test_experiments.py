@@ -4,29 +4,25 @@ from __future__ import annotations
 
 import csv
 import json
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _frames import write_frames  # noqa: E402
-
-from dipp_til.config import ModelConfig  # noqa: E402
-from dipp_til.data.users import build_users  # noqa: E402
-from dipp_til.experiments import grid, runner  # noqa: E402
-from dipp_til.experiments.__main__ import main  # noqa: E402
-from dipp_til.learning.checkpoint import build_state, save_checkpoint  # noqa: E402
-from dipp_til.model import DIPPPredictor  # noqa: E402
+from dipp_til.config import ModelConfig
+from dipp_til.data.frame_factory import write_turning_frames
+from dipp_til.data.users import build_users
+from dipp_til.experiments import grid, runner
+from dipp_til.experiments.__main__ import main
+from dipp_til.learning.checkpoint import build_state, save_checkpoint
+from dipp_til.model import DIPPPredictor
 
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("exp")
-    write_frames(root / "test", 8, seed=1)
-    write_frames(root / "train", 8, seed=2)
+    write_turning_frames(root / "test", 8, seed=1)
+    write_turning_frames(root / "train", 8, seed=2)
     build_users(str(root / "test"), str(root / "users"), num_users=3, frames_per_user=2, seed=3)
     torch.manual_seed(0)
     cfg = ModelConfig.small()

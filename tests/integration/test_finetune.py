@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import write_style_frames
 
 from dipp_til.config import FinetuneConfig, ModelConfig
 from dipp_til.data import users
+from dipp_til.data.frame_factory import write_style_frames
 from dipp_til.learning.checkpoint import build_state, load_checkpoint, save_checkpoint
 from dipp_til.learning.finetune import FineTuner, load_inputs, run_finetuning
 from dipp_til.learning.finetune_data import expert_classes

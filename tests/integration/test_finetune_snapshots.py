@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import write_style_frames
 
 from dipp_til.config import FinetuneConfig, ModelConfig
 from dipp_til.data import users
+from dipp_til.data.frame_factory import write_style_frames
 from dipp_til.learning.checkpoint import build_state, load_checkpoint, save_checkpoint
 from dipp_til.learning.finetune import run_finetuning, snapshot_path
 from dipp_til.model.predictor import DIPPPredictor

@@ -5,12 +5,12 @@ from __future__ import annotations
 import csv
 import math
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
+import train_pretrain
 from dipp_til.config import ModelConfig, TrainConfig
 from dipp_til.learning import checkpoint, pretrain
 from dipp_til.learning.distributed import DistInfo
@@ -18,8 +18,6 @@ from dipp_til.learning.loop import TrainingDivergedError
 from dipp_til.planning import MotionPlanner
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO))
-import train_pretrain  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -5,22 +5,18 @@ from __future__ import annotations
 import csv
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _frames import write_frames  # noqa: E402
-
-from dipp_til.data.dataset import load_frame  # noqa: E402
-from dipp_til.evaluation import dipp_metrics  # noqa: E402
-from dipp_til.evaluation.__main__ import main  # noqa: E402
-from dipp_til.evaluation.score import SCORE_KEYS  # noqa: E402
-from dipp_til.types import ScenarioBatch  # noqa: E402
+from dipp_til.data.dataset import load_frame
+from dipp_til.data.frame_factory import write_turning_frames
+from dipp_til.evaluation import dipp_metrics
+from dipp_til.evaluation.__main__ import main
+from dipp_til.evaluation.score import SCORE_KEYS
+from dipp_til.types import ScenarioBatch
 
 DIPP_COLUMNS = [
     "collision",
@@ -53,7 +49,7 @@ REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dipp_re
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory):
     root = tmp_path_factory.mktemp("score") / "test"
-    write_frames(root, 4, seed=5)  # scn000 (red light 15 m ahead) … scn003
+    write_turning_frames(root, 4, seed=5)  # scn000 (red light 15 m ahead) … scn003
     return root
 
 

@@ -7,24 +7,20 @@ import glob
 import json
 import re
 import shlex
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
+import finetune_til
+import open_loop_test
+import train_pretrain
+from dipp_til.data.frame_factory import write_turning_frames
+from dipp_til.data.users import build_users
+from dipp_til.learning.checkpoint import load_checkpoint
+from examples.cautious_speed import SWAP_TERMS
+
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(REPO))
-
-from _frames import write_frames  # noqa: E402
-
-import finetune_til  # noqa: E402
-import open_loop_test  # noqa: E402
-import train_pretrain  # noqa: E402
-from dipp_til.data.users import build_users  # noqa: E402
-from dipp_til.learning.checkpoint import load_checkpoint  # noqa: E402
-from examples.cautious_speed import SWAP_TERMS  # noqa: E402
 
 SCRIPTS = {
     "train_pretrain.py": train_pretrain,
@@ -55,8 +51,8 @@ def run(command: str, env: dict[str, str]) -> int:
 @pytest.fixture(scope="module")
 def swapped(tmp_path_factory):
     root = tmp_path_factory.mktemp("swap")
-    write_frames(root / "frames" / "train", 8, seed=2)
-    write_frames(root / "frames" / "test", 8, seed=1)
+    write_turning_frames(root / "frames" / "train", 8, seed=2)
+    write_turning_frames(root / "frames" / "test", 8, seed=1)
     build_users(str(root / "frames" / "test"), str(root / "users"), num_users=1, frames_per_user=2, seed=3)
     env = {"FRAMES": str(root / "frames"), "USERS": str(root / "users"), "RUN": str(root / "run")}
     commands = readme_commands()
@@ -108,7 +104,7 @@ def test_pretrain_cli_checks_the_term_list(tmp_path, capsys):
     from dipp_til.model import DIPPPredictor
 
     frames = tmp_path / "frames"
-    write_frames(frames, 2, seed=0)
+    write_turning_frames(frames, 2, seed=0)
     base = ["--train_set", str(frames), "--valid_set", str(frames), "--model_config", "small"]
     with pytest.raises(SystemExit) as exc:
         train_pretrain.parse_config([*base, "--cost_terms", "speed,no_such_term"])

@@ -5,21 +5,19 @@ from __future__ import annotations
 
 import logging
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+import train_pretrain
 from dipp_til.config import ModelConfig, TrainConfig
 from dipp_til.learning import checkpoint, pretrain
 from dipp_til.learning.checkpoint import CheckpointError, NonFiniteWeightsError
 from dipp_til.model import DIPPPredictor
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO))
-import train_pretrain  # noqa: E402
 
 
 @pytest.fixture

@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import re
-import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 README = REPO / "README.md"
-if str(REPO) not in sys.path:  # the example imports `examples.cautious_speed` from the repository root
-    sys.path.insert(0, str(REPO))
 
 
 def _python_block(after_heading: str) -> str:

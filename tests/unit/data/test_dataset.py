@@ -10,19 +10,14 @@ import torch
 from torch.utils.data import DataLoader
 
 from dipp_til.data.dataset import FrameDataset, FrameLoadError, collate_frames, load_frame
-from dipp_til.types import FRAME_SHAPES
-
-
-def make_frame(seed: int) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    return {k: rng.standard_normal(shape).astype(np.float32) for k, shape in FRAME_SHAPES.items()}
+from dipp_til.data.frame_factory import random_frame
 
 
 @pytest.fixture
 def frame_dir(tmp_path: Path) -> Path:
     for i, name in enumerate(["sc_b_30", "sc_a_20", "sc_a_30"]):
         save = np.savez_compressed if i % 2 else np.savez  # both formats must load
-        save(tmp_path / f"{name}.npz", **make_frame(i))
+        save(tmp_path / f"{name}.npz", **random_frame(i))
     (tmp_path / ".sc_c_20.npz.tmp").write_bytes(b"partial")  # a writer's temp file is not a frame
     (tmp_path / "notes.txt").write_text("not a frame")
     return tmp_path
@@ -33,9 +28,9 @@ def test_dataset_sorted_and_items_exact(frame_dir: Path) -> None:
     assert ds.frame_ids == ["sc_a_20", "sc_a_30", "sc_b_30"]
     item = ds[2]  # sc_b_30 was written first, with seed 0, uncompressed
     assert item["frame_id"] == "sc_b_30"
-    for k, v in make_frame(0).items():
+    for k, v in random_frame(0).items():
         np.testing.assert_array_equal(item[k], v)
-    np.testing.assert_array_equal(ds[0]["ego"], make_frame(1)["ego"])  # compressed file
+    np.testing.assert_array_equal(ds[0]["ego"], random_frame(1)["ego"])  # compressed file
 
 
 def test_file_list_keeps_given_order(frame_dir: Path) -> None:
@@ -54,7 +49,7 @@ def test_collate_builds_batch(frame_dir: Path) -> None:
     assert batch.frame_ids == ["sc_a_20", "sc_b_30"] and len(batch) == 2
     assert batch.map_lanes.shape == (2, 11, 6, 100, 17) and batch.map_lanes.dtype == torch.float32
     assert batch.ground_truth.shape == (2, 11, 50, 5)
-    f = make_frame(0)
+    f = random_frame(0)
     torch.testing.assert_close(batch.current_state[1, 0], torch.from_numpy(f["ego"][-1]))
     torch.testing.assert_close(batch.current_state[1, 1:], torch.from_numpy(f["neighbors"][:, -1, :8]))
     torch.testing.assert_close(batch.ref_line[1], torch.from_numpy(f["ref_line"]))
@@ -68,7 +63,7 @@ def test_dataloader_with_collate(frame_dir: Path) -> None:
 
 def _bad(tmp_path: Path, kind: str) -> Path:
     path = tmp_path / f"bad_{kind}.npz"
-    frame = make_frame(5)
+    frame = random_frame(5)
     if kind == "truncated":
         np.savez_compressed(path, **frame)
         path.write_bytes(path.read_bytes()[:5000])

@@ -12,13 +12,9 @@ import numpy as np
 import pytest
 
 from dipp_til.data.dataset import FrameDataset, FrameLoader, FrameLoadError, load_frame
+from dipp_til.data.frame_factory import random_frame
 from dipp_til.data.process_io import write_frame
 from dipp_til.types import FRAME_SHAPES
-
-
-def make_frame(seed: int) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    return {k: rng.standard_normal(shape).astype(np.float32) for k, shape in FRAME_SHAPES.items()}
 
 
 def _npy(arr: np.ndarray) -> bytes:
@@ -40,7 +36,7 @@ def _frame_members(frame: dict[str, np.ndarray]) -> dict[str, bytes]:
 
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 def test_non_finite_frame_rejected_naming_key(tmp_path: Path, value: float) -> None:
-    frame = make_frame(0)
+    frame = random_frame(0)
     frame["gt_future_states"][3, 7, 1] = value
     path = tmp_path / "nan_20.npz"
     np.savez_compressed(path, **frame)
@@ -50,7 +46,7 @@ def test_non_finite_frame_rejected_naming_key(tmp_path: Path, value: float) -> N
 
 
 def test_bomb_rejected_from_declared_size_before_decompression(tmp_path: Path) -> None:
-    members = _frame_members(make_frame(1))
+    members = _frame_members(random_frame(1))
     header = _npy(np.zeros(FRAME_SHAPES["map_lanes"], np.float32))[:128]
     members["map_lanes.npy"] = header + bytes(64 << 20)  # 64 MB of zeros: a ~64 KB member
     path = _zip(tmp_path / "bomb_20.npz", members)
@@ -64,7 +60,7 @@ def test_bomb_rejected_from_declared_size_before_decompression(tmp_path: Path) -
 
 
 def test_lying_npy_header_rejected_before_reading(tmp_path: Path) -> None:
-    members = _frame_members(make_frame(2))
+    members = _frame_members(random_frame(2))
     members["ego.npy"] = _npy(np.zeros((20000, 20000), np.float32)[:0].reshape(0, 20000))
     path = _zip(tmp_path / "lie_20.npz", members)
     with pytest.raises(FrameLoadError, match="ego has shape"):
@@ -72,7 +68,7 @@ def test_lying_npy_header_rejected_before_reading(tmp_path: Path) -> None:
 
 
 def test_member_longer_than_its_header_says(tmp_path: Path) -> None:
-    members = _frame_members(make_frame(3))
+    members = _frame_members(random_frame(3))
     members["ego.npy"] += b"\0" * 64
     with pytest.raises(FrameLoadError, match="ego has trailing data"):
         load_frame(_zip(tmp_path / "long_20.npz", members))
@@ -80,7 +76,7 @@ def test_member_longer_than_its_header_says(tmp_path: Path) -> None:
 
 def test_corrupt_deflate_stream_is_frame_error(tmp_path: Path) -> None:
     path = tmp_path / "z_20.npz"
-    write_frame(path, make_frame(4))
+    write_frame(path, random_frame(4))
     data = bytearray(path.read_bytes())
     for i in range(200, 260):
         data[i] ^= 0xA5  # inside the first member's compressed stream
@@ -91,8 +87,8 @@ def test_corrupt_deflate_stream_is_frame_error(tmp_path: Path) -> None:
 
 def test_loader_skips_bad_frames_counts_and_names_them(tmp_path: Path) -> None:
     for i in range(6):
-        write_frame(tmp_path / f"s_{i}.npz", make_frame(i))
-    bad = make_frame(9)
+        write_frame(tmp_path / f"s_{i}.npz", random_frame(i))
+    bad = random_frame(9)
     bad["ego"][0, 0] = np.nan
     write_frame(tmp_path / "s_nan.npz", bad)
     (tmp_path / "s_junk.npz").write_bytes(b"PK\x03\x04 not really")

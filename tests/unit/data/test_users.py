@@ -7,9 +7,9 @@ import json
 
 import numpy as np
 import pytest
-from conftest import write_style_frames
 
 from dipp_til.data import users
+from dipp_til.data.frame_factory import write_style_frames
 from dipp_til.types import FrameClass
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import write_style_frames
 
 from dipp_til.data import users
+from dipp_til.data.frame_factory import write_style_frames
 
 
 def specs(turns: bool = True) -> list[dict]:

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
 from dipp_til.experiments import grid
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "integration"))
 
 
 def test_table_cells_cover_every_paper_row():
@@ -44,11 +39,11 @@ def test_unknown_rows_and_experiments_raise():
 
 def test_render_scene_writes_png(tmp_path):
     import numpy as np
-    from _frames import make_frame
 
+    from dipp_til.data.frame_factory import turning_frame
     from dipp_til.viz import render_scene
 
-    frame = make_frame(8.0, 0.3, red_at=15.0)
+    frame = turning_frame(8.0, 0.3, red_at=15.0)
     plan = frame["gt_future_states"][0, :, :2] + 0.5
     preds = frame["gt_future_states"][1:, :, :3]
     bump = np.array([[20.0, -2.0], [21.0, -2.0], [21.0, 2.0], [20.0, 2.0]])

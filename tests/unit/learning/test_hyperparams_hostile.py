@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import importlib
 import math
-import sys
 from pathlib import Path
 
 import pytest
@@ -16,11 +15,8 @@ REPO = Path(__file__).resolve().parents[3]
 
 
 def _script(name: str):
-    sys.path.insert(0, str(REPO))
-    try:
-        return importlib.import_module(name)
-    finally:
-        sys.path.remove(str(REPO))
+    """A top-level script module (the repository root is on sys.path: `tests` is a package)."""
+    return importlib.import_module(name)
 
 
 @pytest.mark.parametrize(

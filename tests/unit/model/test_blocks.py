@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from model_fixtures import make_inputs
 from torch import nn
 
 from dipp_til.model.encoders import AgentEncoder, LaneEncoder, encode_actors, safe_index
 from dipp_til.model.interaction import Agent2Map, SingleQueryAttention
 from dipp_til.types import AgentCol
+from tests.unit.model.model_fixtures import make_inputs
 
 
 def _paired_attention(e: int = 32, heads: int = 4, dropout: float = 0.0):

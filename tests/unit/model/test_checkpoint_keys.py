@@ -7,8 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from dipp_reference import ReferenceDIPP
-from model_fixtures import make_inputs
 
 from dipp_til.config import ModelConfig
 from dipp_til.model import (
@@ -19,6 +17,8 @@ from dipp_til.model import (
     to_dipp_state_dict,
 )
 from dipp_til.model.checkpoint_keys import dipp_key_to_ours, our_key_to_dipp
+from tests.unit.model.dipp_reference import ReferenceDIPP
+from tests.unit.model.model_fixtures import make_inputs
 
 SPEC_FILE = Path(__file__).resolve().parents[3] / ".." / "shared" / "spec" / "dipp_state_dict.txt"
 SMALL = ModelConfig.small()

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import torch
-from model_fixtures import make_inputs
 
 from dipp_til.config import ModelConfig
 from dipp_til.model import DIPPPredictor
 from dipp_til.model.encoders import LANE_EMBEDDINGS
 from dipp_til.types import AgentCol
+from tests.unit.model.model_fixtures import make_inputs
 
 SMALL = ModelConfig.small()
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from model_fixtures import expected_parameters, make_inputs
 
 from dipp_til.config import ModelConfig
 from dipp_til.model import DIPPPredictor, actor_mask, map_mask, num_parameters
 from dipp_til.planning.costs import SpeedTerm, get_term
 from dipp_til.types import AgentCol, LaneCol, PredictorOutput, ScenarioBatch
+from tests.unit.model.model_fixtures import expected_parameters, make_inputs
 
 SMALL = ModelConfig.small()
 

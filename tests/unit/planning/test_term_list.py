@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -83,7 +82,6 @@ def test_configs_hold_the_term_list():
 
 
 def test_make_planner_imports_the_cost_module_and_builds_the_list():
-    sys.path.insert(0, str(REPO))
     config = PlannerConfig(
         cost_terms=("cautious_speed", "jerk", "safety"), cost_module="examples.cautious_speed"
     )

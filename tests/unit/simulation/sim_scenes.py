@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data" / "frames"))
-
-from frame_scenes import add_track, straight_scenario  # noqa: E402
-
-from dipp_til.data.synth.convert import to_proto  # noqa: E402
-from dipp_til.data.synth.scenario import generate  # noqa: E402
-from dipp_til.simulation.policies import PolicyPlan, controls_from_path  # noqa: E402
-from dipp_til.types import DT, ScenarioBatch  # noqa: E402
+from dipp_til.data.synth.convert import to_proto
+from dipp_til.data.synth.scenario import generate
+from dipp_til.simulation.policies import PolicyPlan, controls_from_path
+from dipp_til.types import DT, ScenarioBatch
+from tests.unit.data.frames.frame_scenes import add_track, straight_scenario
 
 EGO_SPEED = 10.0  # m/s of the logged ego in `road_scenario` (x = 10 + 10·t along y = 0)
 EGO_X0 = 10.0

@@ -3,29 +3,31 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from sim_scenes import EGO_SPEED, EGO_X0, ConstantControls, Drift, road_scenario, synthetic  # noqa: E402
-
-from dipp_til.config import DataConfig, ModelConfig  # noqa: E402
-from dipp_til.data.frames.agents import history  # noqa: E402
-from dipp_til.data.frames.extract import frame_at, scenario_context, scenario_frames, with_ego_history  # noqa: E402
-from dipp_til.evaluation.inference import EvalModel  # noqa: E402
-from dipp_til.evaluation.metrics import COLLISION_DIVISOR  # noqa: E402
-from dipp_til.model import DIPPPredictor  # noqa: E402
-from dipp_til.planning.plan_head import make_plan_head  # noqa: E402
-from dipp_til.simulation.driver import simulate  # noqa: E402
-from dipp_til.simulation.episode import Episode, SimConfig  # noqa: E402
-from dipp_til.simulation.policies import LogReplayPolicy, NetworkPolicy  # noqa: E402
-from dipp_til.simulation.scores import scenario_metrics  # noqa: E402
-from dipp_til.types import DT  # noqa: E402
+from dipp_til.config import DataConfig, ModelConfig
+from dipp_til.data.frames.agents import history
+from dipp_til.data.frames.extract import frame_at, scenario_context, scenario_frames, with_ego_history
+from dipp_til.evaluation.inference import EvalModel
+from dipp_til.evaluation.metrics import COLLISION_DIVISOR
+from dipp_til.model import DIPPPredictor
+from dipp_til.planning.plan_head import make_plan_head
+from dipp_til.simulation.driver import simulate
+from dipp_til.simulation.episode import Episode, SimConfig
+from dipp_til.simulation.policies import LogReplayPolicy, NetworkPolicy
+from dipp_til.simulation.scores import scenario_metrics
+from dipp_til.types import DT
+from tests.unit.simulation.sim_scenes import (
+    EGO_SPEED,
+    EGO_X0,
+    ConstantControls,
+    Drift,
+    road_scenario,
+    synthetic,
+)
 
 SHORT = SimConfig(horizon=30)
 

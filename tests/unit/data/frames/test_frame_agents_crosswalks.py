@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
-from frame_scenes import add_crosswalk, add_track, straight_scenario
 
 from dipp_til.config import DataConfig
 from dipp_til.data.frames.agents import Tracks, choose_ego, impute, neighbor_history, select_neighbors
 from dipp_til.data.frames.crosswalks import agent_crosswalks, crosswalks_in_fan
 from dipp_til.data.frames.map_data import MapData
+from tests.unit.data.frames.frame_scenes import add_crosswalk, add_track, straight_scenario
 
 CFG = DataConfig()
 

@@ -8,8 +8,6 @@ shows upstream's result (its rule restated here) next to ours.
 
 import numpy as np
 import pytest
-from frame_scenes import add_lane, line, straight_scenario
-from upstream_rules import upstream_heading_difference, upstream_rules
 
 from dipp_til.config import DataConfig
 from dipp_til.data import schema
@@ -21,6 +19,8 @@ from dipp_til.data.frames.lanes import find_current_lanes
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.data.frames.route import map_waypoint, merge_repeated
 from dipp_til.data.frames.spline import chord_length, spline_course
+from tests.unit.data.frames.frame_scenes import add_lane, line, straight_scenario
+from tests.unit.data.frames.upstream_rules import upstream_heading_difference, upstream_rules
 
 CFG = DataConfig()
 

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from frame_scenes import add_crosswalk, straight_scenario
 
 from dipp_til.config import DataConfig
 from dipp_til.data import schema
@@ -12,6 +11,7 @@ from dipp_til.data.frames.agents import Tracks
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.data.frames.route import Route, RouteError
 from dipp_til.types import FRAME_SHAPES, RefCol
+from tests.unit.data.frames.frame_scenes import add_crosswalk, straight_scenario
 
 CFG = DataConfig()
 

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from frame_scenes import grid_scenario
 
 from dipp_til.config import DataConfig
 from dipp_til.data import schema
@@ -11,6 +10,7 @@ from dipp_til.data.frames.agents import Tracks, impute
 from dipp_til.data.frames.geometry import heading_difference, point_segment_distance, resample_indices
 from dipp_til.data.frames.lanes import find_current_lanes
 from dipp_til.data.frames.route import WAYPOINT_NEAR, map_waypoint
+from tests.unit.data.frames.frame_scenes import grid_scenario
 
 CFG = DataConfig()
 

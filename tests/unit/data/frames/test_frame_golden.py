@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from frame_fingerprint import scenario_fingerprint
-from frame_scenes import WOMD_DIR, grid_scenario, load_real
+
+from tests.unit.data.frames.frame_fingerprint import scenario_fingerprint
+from tests.unit.data.frames.frame_scenes import WOMD_DIR, grid_scenario, load_real
 
 GOLDEN = json.loads((Path(__file__).with_name("golden_fingerprints.json")).read_text())
 RTOL, ATOL = 1e-7, 1e-3  # far above cross-CPU rounding noise, far below any real change

@@ -1,7 +1,6 @@
 """Lane search, DFS, overlap removal and lane features on tiny synthetic maps."""
 
 import numpy as np
-from frame_scenes import add_lane, line, straight_scenario
 
 from dipp_til.config import DataConfig
 from dipp_til.data import schema
@@ -15,6 +14,7 @@ from dipp_til.data.frames.lanes import (
 )
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.types import LaneCol
+from tests.unit.data.frames.frame_scenes import add_lane, line, straight_scenario
 
 CFG = DataConfig()
 

@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from upstream_rules import upstream_rules
 
 from dipp_til.config import DataConfig
 from dipp_til.data import process
@@ -34,6 +33,7 @@ from dipp_til.data.frames import scenario_frames
 from dipp_til.data.frames.agents import Tracks, select_neighbors
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.data.womd import read_scenarios
+from tests.unit.data.frames.upstream_rules import upstream_rules
 
 pytestmark = pytest.mark.womd
 SHARED = Path(__file__).resolve().parents[4] / ".." / "shared" / "data"

@@ -9,7 +9,6 @@ route of the first file exactly where a red signal's stop point lies within 0.2 
 
 import numpy as np
 import pytest
-from frame_scenes import load_real
 
 from dipp_til.config import DataConfig
 from dipp_til.data.frames import scenario_frames
@@ -18,6 +17,7 @@ from dipp_til.data.frames.geometry import heading_difference, to_ego_xy, wrap_an
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.data.frames.route import red_stop_points
 from dipp_til.types import FRAME_SHAPES, ObjectType, RefCol
+from tests.unit.data.frames.frame_scenes import load_real
 
 pytestmark = pytest.mark.womd
 CFG = DataConfig()
