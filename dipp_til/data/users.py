@@ -299,7 +299,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ("--nearest_from", NEAREST_FROM, "a user's frames: nearest of the class | of the centre's cluster"),
     )
     for flag, choices, text in upstream_choices:  # the first choice is ours, the second upstream's
-        p.add_argument(flag, choices=choices, default=choices[0], help=f"{text} (upstream)")
+        p.add_argument(
+            flag, choices=choices, default=choices[0], help=f"{text} ({choices[1]!r}: upstream PP-TIL's)"
+        )
     args = p.parse_args(argv)
     if not Path(args.test_set).is_dir():
         p.error(f"--test_set {args.test_set} is not a folder")
