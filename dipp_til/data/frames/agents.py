@@ -14,6 +14,7 @@ from operator import attrgetter
 import numpy as np
 
 from dipp_til.config import DataConfig
+from dipp_til.data.frames.wire import track_states
 from dipp_til.types import DT, ObjectType
 
 logger = logging.getLogger(__name__)
@@ -33,17 +34,8 @@ class Tracks:
 
     @classmethod
     def from_scenario(cls, scenario) -> Tracks:
-        n = len(scenario.tracks)
         t_max = max((len(tr.states) for tr in scenario.tracks), default=0)
-        states = np.zeros((n, t_max, 8))
-        valid = np.zeros((n, t_max), dtype=bool)
-        for i, tr in enumerate(scenario.tracks):
-            # read `valid` first: invalid states (most steps of many WOMD tracks) stay zero unread
-            ok = np.fromiter(map(_VALID, tr.states), dtype=bool, count=len(tr.states))
-            valid[i, : len(ok)] = ok
-            if ok.any():
-                rows = list(map(_STATE_FIELDS, compress(tr.states, ok)))
-                states[i, np.flatnonzero(ok)] = np.array(rows, dtype=np.float64)
+        states, valid = track_states(scenario.tracks, t_max, _fill_from_api)
         types = np.array([tr.object_type for tr in scenario.tracks], dtype=np.int64)
         return cls(states, valid, types)
 
@@ -56,6 +48,17 @@ class Tracks:
         both = self.valid[:, 1:] & self.valid[:, :-1]
         step = np.linalg.norm(np.diff(self.states[:, :, :2], axis=1), axis=-1)
         return np.where(both, step, 0.0).sum(axis=1)
+
+
+def _fill_from_api(i: int, tr, states: np.ndarray, valid: np.ndarray) -> None:
+    """Row i of states / valid from one Track through the protobuf API (tracks `track_states` cannot
+    decode from the wire)."""
+    # read `valid` first: invalid states (most steps of many WOMD tracks) stay zero unread
+    ok = np.fromiter(map(_VALID, tr.states), dtype=bool, count=len(tr.states))
+    valid[i, : len(ok)] = ok
+    if ok.any():
+        rows = list(map(_STATE_FIELDS, compress(tr.states, ok)))
+        states[i, np.flatnonzero(ok)] = np.array(rows, dtype=np.float64)
 
 
 def choose_ego(tracks: Tracks, sdc_index: int, mode: str, cfg: DataConfig) -> int | None:

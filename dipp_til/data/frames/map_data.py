@@ -15,12 +15,12 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from operator import attrgetter
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from dipp_til.data.frames.geometry import densify_polygon, many_with_headings, resample_indices, with_headings
+from dipp_til.data.frames.wire import polylines_xy
 from dipp_til.types import NUM_MAP_POINTS, LaneCol
 
 MPH_TO_MS = 1.0 / 2.237  # upstream's conversion factor
@@ -61,16 +61,9 @@ class Lane:
         return self._features
 
 
-_XY = attrgetter("x", "y")
 BRUTE_FORCE_PAIRS = 30_000  # lane points × boundary points below which the nearest search is brute force
 TIE_MARGIN = 1e-7  # relative distance gap below which two boundary points count as tied
 NEAR_MARGIN = 1e-6  # m, slack of k-d tree candidate queries (the exact distance test follows)
-
-
-def _points(polyline) -> np.ndarray:
-    if len(polyline) == 0:
-        return np.zeros((0, 2))
-    return np.array(list(map(_XY, polyline)), dtype=np.float64)
 
 
 def _nearest_rows(points: np.ndarray, line: np.ndarray) -> np.ndarray:
@@ -123,17 +116,17 @@ class SignalStates(Sequence):
 
 
 class RoadLines(Mapping):
-    """Road lines and edges by id → (polyline (m, 3) [x, y, heading], type), converted from the proto on
-    first access of an id (only boundaries of the lanes a frame uses are read)."""
+    """Road lines and edges by id → (polyline (m, 3) [x, y, heading], type); headings are added on first
+    access of an id (only boundaries of the lanes a frame uses are read)."""
 
-    def __init__(self, raw: dict) -> None:
-        self._raw = raw  # id → road_line / road_edge message
+    def __init__(self, raw: dict[int, tuple[np.ndarray, int]]) -> None:
+        self._raw = raw  # id → (x, y (m, 2), type)
         self._done: dict[int, tuple[np.ndarray, int]] = {}
 
     def __getitem__(self, feature_id: int) -> tuple[np.ndarray, int]:
         if feature_id not in self._done:
-            data = self._raw[feature_id]
-            self._done[feature_id] = (with_headings(_points(data.polyline)), int(data.type))
+            xy, kind = self._raw[feature_id]
+            self._done[feature_id] = (with_headings(xy), kind)
         return self._done[feature_id]
 
     def __iter__(self) -> Iterator[int]:
@@ -225,7 +218,7 @@ class MapData:
     @classmethod
     def from_scenario(cls, scenario) -> MapData:
         """Build from a `dipp_til.data.schema.Scenario`."""
-        raw_lanes, roads, polygons, stop_lanes = {}, {}, [], set()
+        raw_lanes, roads, crosswalks, stop_lanes = {}, {}, [], set()
         for feature in scenario.map_features:
             kind = feature.WhichOneof("feature_data")
             if kind == "lane":
@@ -233,11 +226,13 @@ class MapData:
             elif kind in ("road_line", "road_edge"):
                 roads[feature.id] = getattr(feature, kind)
             elif kind == "crosswalk":
-                polygons.append(_points(feature.crosswalk.polygon))
+                crosswalks.append(feature.crosswalk)
             elif kind == "stop_sign":
                 stop_lanes.update(int(lane) for lane in feature.stop_sign.lane)
-        roads = RoadLines(roads)
-        points = many_with_headings([_points(raw.polyline) for raw in raw_lanes.values()])
+        polygons = polylines_xy(crosswalks, 1, "polygon")
+        road_xy = polylines_xy(list(roads.values()), 2, "polyline")
+        roads = RoadLines({k: (xy, int(r.type)) for (k, r), xy in zip(roads.items(), road_xy)})
+        points = many_with_headings(polylines_xy(list(raw_lanes.values()), 8, "polyline"))
         lanes = {
             lid: _build_lane(lid, raw, pts, roads, stop_lanes, raw_lanes)
             for (lid, raw), pts in zip(raw_lanes.items(), points)

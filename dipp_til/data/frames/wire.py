@@ -1,0 +1,262 @@
+"""Exact vectorised decoding of repeated sub-messages of fixed-size scalar fields from protobuf wire bytes.
+
+Reading a track's 91–201 `ObjectState`s or a polyline's `MapPoint`s attribute by attribute costs ~1 µs
+per field through the protobuf API and dominated a scenario's set-up. Here each message is serialised
+once (protobuf's own encoder, in C) and every entry of one repeated field is decoded with numpy.
+
+Exactness: entries are found as a protobuf parser finds them: from the field's first tag on a top-level
+field boundary of the message, each entry starts where the previous one ends (the chain of one-byte
+lengths is followed by pointer doubling). Inside an entry, fields are read tag by tag (each known tag
+has a fixed size: doubles, floats, one-byte bools); a repeated scalar keeps its last value and an absent
+one reads 0, as in protobuf. A message is decoded only if the chain holds exactly as many entries as the
+message has and every entry parses completely (no unknown tag, no multi-byte length or bool); otherwise
+it is reported as not decoded and the caller reads it through the protobuf API. Values are the wire's
+little-endian doubles and floats (protobuf hands floats out widened to double, as numpy does here).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+WIRE_VARINT, WIRE_FIXED64, WIRE_LEN, WIRE_FIXED32 = 0, 1, 2, 5
+_SIZE = {WIRE_FIXED64: 9, WIRE_FIXED32: 5, WIRE_VARINT: 2}  # tag byte + value (bool varint: one byte)
+
+
+def _varint(buf: bytes, pos: int) -> tuple[int, int]:
+    """(value, position after it) of the varint at pos; raises IndexError past the end."""
+    value, shift = 0, 0
+    while True:
+        b = buf[pos]
+        pos += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, pos
+        shift += 7
+        if shift > 63:
+            raise ValueError("varint too long")
+
+
+def field_offset(buf: bytes, field: int) -> int | None:
+    """Offset of the first top-level occurrence of length-delimited `field` in message bytes, or None
+    (absent, or malformed bytes)."""
+    pos, n = 0, len(buf)
+    try:
+        while pos < n:
+            start = pos
+            key, pos = _varint(buf, pos)
+            number, wire = key >> 3, key & 7
+            if number == field and wire == WIRE_LEN:
+                return start
+            if wire == WIRE_VARINT:
+                _, pos = _varint(buf, pos)
+            elif wire == WIRE_FIXED64:
+                pos += 8
+            elif wire == WIRE_FIXED32:
+                pos += 4
+            elif wire == WIRE_LEN:
+                size, pos = _varint(buf, pos)
+                pos += size
+            else:
+                return None
+    except (IndexError, ValueError):
+        return None
+    return None
+
+
+@dataclass
+class Entries:
+    """The entries of one repeated field of many messages, in message then wire order: `owner` (E,)
+    message index, `step` (E,) index within the message; `groups`: per byte layout, the entry indices
+    (g,), their payload bytes (g, L) uint8 and {field number: value offset in the payload}. `decoded`
+    (M,) per message (False: read it through the protobuf API; its entries are not listed)."""
+
+    owner: np.ndarray
+    step: np.ndarray
+    groups: list[tuple[np.ndarray, np.ndarray, dict[int, int]]]
+    decoded: np.ndarray
+
+    def values(self, field: int, dtype: str) -> np.ndarray:
+        """(E,) float64 value of scalar `field` ('<f8', '<f4' or '|u1') per entry, 0 where absent."""
+        size = np.dtype(dtype).itemsize
+        out = np.zeros(len(self.owner))
+        for index, rows, offsets in self.groups:
+            if field in offsets:
+                at = offsets[field]
+                out[index] = np.ascontiguousarray(rows[:, at : at + size]).view(dtype).ravel()
+        return out
+
+    def subset(self, mask: np.ndarray) -> Entries:
+        """The entries where mask (E,) is True (same `decoded`)."""
+        new = np.cumsum(mask) - 1
+        groups = [(new[i[mask[i]]], rows[mask[i]], off) for i, rows, off in self.groups]
+        return Entries(self.owner[mask], self.step[mask], groups, self.decoded)
+
+
+def _chain(
+    data: np.ndarray, tag: int, starts: np.ndarray, ends: np.ndarray, firsts: np.ndarray, longest: int
+):
+    """Entry positions reachable from each message's first entry (see module doc): (pos (E,), owner)."""
+    pos = np.flatnonzero(data == tag)
+    pos = pos[pos + 1 < len(data)]
+    length = data[pos + 1].astype(np.int64)
+    owner = np.searchsorted(ends, pos, side="right")
+    nxt = pos + 2 + length
+    keep = (length < 0x80) & (nxt <= ends[owner])  # one-byte length, entry inside its message
+    pos, owner, nxt = pos[keep], owner[keep], nxt[keep]
+    c = len(pos)
+    j = np.searchsorted(pos, nxt)
+    linked = (j < c) & (nxt < ends[owner])
+    linked[linked] &= pos[j[linked]] == nxt[linked]
+    jump = np.append(np.where(linked, j, c), c)  # c: end of the chain
+    reached = np.zeros(c + 1, dtype=bool)
+    first_at = starts + firsts
+    k = np.searchsorted(pos, first_at[firsts >= 0])
+    k = k[k < c]
+    reached[k[np.isin(pos[k], first_at[firsts >= 0])]] = True
+    span = 1
+    while span < longest:  # pointer doubling: chains of up to 2·span entries after each round
+        reached[jump[reached]] = True
+        jump = jump[jump]
+        span *= 2
+    reached[jump[reached]] = True
+    reached = reached[:c]
+    return pos[reached], owner[reached]
+
+
+def _layout(payload: bytes, scalars: dict[int, int]) -> list[tuple[int, int, int]] | None:
+    """[(offset of the tag byte, tag byte, field number)] of a payload holding only `scalars` fields
+    (one-byte tags, fixed sizes), or None when it holds anything else."""
+    tags = {(number << 3) | wire: number for number, wire in scalars.items()}
+    out, pos = [], 0
+    while pos < len(payload):
+        number = tags.get(payload[pos])
+        if number is None:
+            return None
+        out.append((pos, payload[pos], number))
+        pos += _SIZE[scalars[number]]
+    return out if pos == len(payload) else None
+
+
+def _parse_payloads(data: np.ndarray, pos: np.ndarray, scalars: dict[int, int]):
+    """Layout groups [(entry indices, payload rows (g, L), {field: offset})] of the entries at pos and
+    which entries parsed (E,) bool.
+
+    The first entry not yet matched gives a layout (parsed in Python); every entry with the same length
+    and the same tag bytes at its tag offsets shares it, since every field has a fixed size (a field
+    listed twice keeps its last value, as in protobuf). Bool values must be one byte 0 or 1."""
+    clean = np.zeros(len(pos), dtype=bool)
+    length = data[pos + 1].astype(np.int64)
+    groups, left = [], np.arange(len(pos))
+    for _ in range(64):  # distinct layouts; past that the rest goes to the protobuf API
+        if left.size == 0:
+            break
+        first = pos[left[0]] + 2
+        layout = _layout(data[first : first + length[left[0]]].tobytes(), scalars)
+        if layout is None:
+            left = left[1:]  # not decodable here: its message goes to the protobuf API
+            continue
+        cand = left[length[left] == length[left[0]]]
+        rows = (
+            sliding_window_view(data, int(length[left[0]]))[pos[cand] + 2]
+            if length[left[0]]
+            else (np.zeros((len(cand), 0), dtype=np.uint8))
+        )
+        same = np.ones(len(cand), dtype=bool)
+        for offset, byte, number in layout:
+            same &= rows[:, offset] == byte
+            if scalars[number] == WIRE_VARINT:
+                same &= rows[:, offset + 1] <= 1
+        matched = cand[same]
+        groups.append((matched, rows[same], {number: offset + 1 for offset, _, number in layout}))
+        clean[matched] = True
+        done = matched if same[0] else np.append(matched, cand[0])  # an unmatched first entry: API
+        left = np.setdiff1d(left, done, assume_unique=True)
+    return groups, clean
+
+
+def decode_entries(
+    messages: Sequence[bytes], field: int, counts: Sequence[int], scalars: dict[int, int]
+) -> Entries:
+    """Entries of repeated `field` in serialised messages (counts[i] entries in message i) whose payloads
+    hold only the scalar fields `scalars` {field number: wire type} (see module doc)."""
+    m = len(messages)
+    sizes = np.array([len(b) for b in messages], dtype=np.int64)
+    ends = np.cumsum(sizes)
+    data = np.frombuffer(b"".join(messages), dtype=np.uint8)
+    counts_arr = np.asarray(counts, dtype=np.int64).reshape(m)
+    firsts = np.array([field_offset(b, field) if c else None for b, c in zip(messages, counts)], dtype=float)
+    firsts = np.nan_to_num(firsts, nan=-1).astype(np.int64)
+    pos, owner = _chain(
+        data, (field << 3) | WIRE_LEN, ends - sizes, ends, firsts, int(counts_arr.max(initial=0))
+    )
+    groups, clean = _parse_payloads(data, pos, scalars)
+    good = np.bincount(owner[clean], minlength=m)
+    decoded = (good == counts_arr) & (np.bincount(owner, minlength=m) == counts_arr)
+    keep = decoded[owner]
+    new = np.cumsum(keep) - 1
+    groups = [(new[i[keep[i]]], rows[keep[i]], off) for i, rows, off in groups]
+    owner = owner[keep]
+    step = np.arange(len(owner)) - np.searchsorted(owner, np.arange(m))[owner]
+    return Entries(owner, step, groups, decoded)
+
+
+# --- MapPoint polylines (x, y, z doubles: fields 1–3) ----------------------------------------------
+
+_POINT = {1: WIRE_FIXED64, 2: WIRE_FIXED64, 3: WIRE_FIXED64}
+
+
+def _points_api(polyline) -> np.ndarray:
+    """(n, 2) x, y of a repeated MapPoint through the protobuf API."""
+    if len(polyline) == 0:
+        return np.zeros((0, 2))
+    return np.array([(p.x, p.y) for p in polyline], dtype=np.float64)
+
+
+def polylines_xy(messages: Sequence, field: int, name: str) -> list[np.ndarray]:
+    """(n_i, 2) float64 x, y of the repeated MapPoint field `name` (number `field`) of each message."""
+    if not messages:
+        return []
+    lines = [getattr(msg, name) for msg in messages]
+    counts = [len(line) for line in lines]
+    e = decode_entries([msg.SerializeToString() for msg in messages], field, counts, _POINT)
+    xy = np.column_stack([e.values(1, "<f8"), e.values(2, "<f8")])
+    parts = np.split(xy, np.cumsum(np.bincount(e.owner, minlength=len(messages)))[:-1])
+    return [parts[i] if e.decoded[i] else _points_api(line) for i, line in enumerate(lines)]
+
+
+# --- ObjectState tracks ---------------------------------------------------------------------------
+
+# ObjectState: center_x/y/z doubles (fields 2–4), length, width, height, heading, velocity_x/y floats
+# (5–10), valid bool (11). Columns in AgentCol order [x, y, heading, vx, vy, length, width, height].
+_STATE = {
+    2: WIRE_FIXED64,
+    3: WIRE_FIXED64,
+    4: WIRE_FIXED64,
+    **dict.fromkeys(range(5, 11), WIRE_FIXED32),
+    11: WIRE_VARINT,
+}
+_COLUMNS = ((2, "<f8"), (3, "<f8"), (8, "<f4"), (9, "<f4"), (10, "<f4"), (5, "<f4"), (6, "<f4"), (7, "<f4"))
+
+
+def track_states(tracks: Sequence, num_steps: int, api_fill) -> tuple[np.ndarray, np.ndarray]:
+    """states (N, num_steps, 8) float64 (zeros where invalid) and valid (N, num_steps) of repeated Tracks.
+
+    Tracks whose states do not decode here are filled by `api_fill(i, track, states, valid)`."""
+    n = len(tracks)
+    states = np.zeros((n, num_steps, 8))
+    valid = np.zeros((n, num_steps), dtype=bool)
+    if n == 0:
+        return states, valid
+    counts = [len(tr.states) for tr in tracks]
+    e = decode_entries([tr.SerializeToString() for tr in tracks], 3, counts, _STATE)
+    ok = e.values(11, "|u1") == 1
+    valid[e.owner[ok], e.step[ok]] = True
+    sub = e.subset(ok)
+    states[sub.owner, sub.step] = np.column_stack([sub.values(f, dtype) for f, dtype in _COLUMNS])
+    for i in np.flatnonzero(~e.decoded):
+        api_fill(int(i), tracks[int(i)], states, valid)
+    return states, valid
