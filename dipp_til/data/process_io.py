@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import glob
-import io
 import json
 import logging
 import math
@@ -17,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from dipp_til.atomic import atomic_write_bytes
+from dipp_til.data.npz import npz_bytes
 from dipp_til.types import FRAME_SHAPES
 
 logger = logging.getLogger(__name__)
@@ -57,14 +57,12 @@ def _temp_owner(name: str) -> tuple[str, str] | None:
 
 
 def write_frame(target: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write one frame `.npz` (np.savez_compressed, DIPP key order) atomically; checks the contract."""
+    """Write one frame `.npz` (compressed, DIPP key order: `npz.npz_bytes`) atomically; checks shapes."""
     for key, shape in FRAME_SHAPES.items():
         arr = arrays[key]
         if arr.shape != shape or arr.dtype != np.float32:
             raise ValueError(f"frame {target.name}: {key} is {arr.dtype}{arr.shape}, expected float32{shape}")
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: arrays[k] for k in FRAME_SHAPES})
-    _atomic_write_bytes(target, buf.getvalue())
+    _atomic_write_bytes(target, npz_bytes({k: arrays[k] for k in FRAME_SHAPES}))
 
 
 def write_json(target: Path, data: Any) -> None:
