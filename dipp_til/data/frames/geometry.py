@@ -59,7 +59,7 @@ def many_with_headings(lines: list[np.ndarray]) -> list[np.ndarray]:
     heading[last] = seg[last - 1]  # the last point repeats its polyline's last segment heading
     heading[ends[counts == 1] - 1] = 0.0  # a single point gets heading 0
     out = np.column_stack([xy, heading])
-    return np.split(out, ends[:-1])
+    return [out[a:b] for a, b in zip((ends - counts).tolist(), ends.tolist())]  # = np.split, faster
 
 
 def densify_polygon(vertices: np.ndarray) -> np.ndarray:

@@ -128,37 +128,63 @@ def depth_first_search(
 ) -> list[list[int]]:
     """Lane-id sequences from `lane_id` along exit lanes until more than `threshold` points accumulate.
 
-    Exits in map order, depth first (upstream's order). `budget` bounds the work (see `SearchBudget`):
-    once it is spent no further lane is expanded and the paths found so far are returned.
+    Exits in map order, depth first (upstream's order): a lane at `dist` points is expanded while
+    dist ≤ threshold and depth < MAX_DFS_DEPTH, a lane with no expanded exit ends a sequence. `budget`
+    bounds the work (see `SearchBudget`): once it is spent no further lane is expanded and the paths
+    found so far are returned. Iterative (an explicit stack), in the recursive definition's order.
     """
     budget = SearchBudget() if budget is None else budget
-    budget.nodes -= 1
-    below: list[list[int]] = []
-    if dist <= threshold and depth < MAX_DFS_DEPTH:
-        for child in m.lanes[lane_id].exit:
-            if budget.exhausted:
-                break
-            points = dist + len(m.lanes[child].points)
-            below.extend(depth_first_search(child, m, points, threshold, depth + 1, budget))
-    if not below:
-        budget.sequences -= 1
-        return [[lane_id]]
-    return [[lane_id, *seq] for seq in below]
+    exits, sizes = m.lane_graph
+    found: list[list[int]] = []
+    path: list[int] = []
+    stack: list[list] = []  # per lane on the path: [exits to try, next index, dist, depth, expanded]
+
+    def enter(lane: int, at: int, level: int) -> None:
+        budget.nodes -= 1
+        path.append(lane)
+        grow = at <= threshold and level < MAX_DFS_DEPTH
+        stack.append([exits[lane] if grow else (), 0, at, level, False])
+
+    enter(lane_id, dist, depth)
+    while stack:
+        top = stack[-1]
+        children, k = top[0], top[1]
+        if k < len(children) and budget.nodes > 0 and budget.sequences > 0:  # not budget.exhausted
+            top[1], top[4] = k + 1, True
+            child = children[k]
+            enter(child, top[2] + sizes[child], top[3] + 1)
+            continue
+        if not top[4]:
+            budget.sequences -= 1
+            found.append(path.copy())
+        stack.pop()
+        path.pop()
+    return found
 
 
 def remove_overlapping(seqs: list[list[int]]) -> list[list[int]]:
     """Drop every j overlapping a not-yet-dropped i (i, j in list order); keeps order.
 
-    j overlaps i when it has the same lanes after the first, or its lanes are a subset of i's."""
-    redundant: set[int] = set()
-    sets = [set(s) for s in seqs]
-    for i in range(len(seqs)):
-        for j in range(len(seqs)):
-            if i in redundant or i == j:
-                continue
-            if seqs[j][1:] == seqs[i][1:] or sets[j] <= sets[i]:
-                redundant.add(j)
-    return [s for k, s in enumerate(seqs) if k not in redundant]
+    The pairwise `is_overlapping` tests are one matrix: tails compared by id, and seq_j ⊆ seq_i when
+    none of seq_j's lanes is outside seq_i (lane-membership counts, exact small integers)."""
+    n = len(seqs)
+    if n < 2:
+        return list(seqs)
+    lane_ids: dict[int, int] = {}
+    member = np.zeros((n, sum(len(s) for s in seqs)))
+    for k, seq in enumerate(seqs):
+        member[k, [lane_ids.setdefault(lane, len(lane_ids)) for lane in seq]] = 1.0
+    member = member[:, : len(lane_ids)]
+    outside = member @ (1.0 - member).T  # outside[j, i] = |set(seq_j) − set(seq_i)|
+    tails: dict[tuple[int, ...], int] = {}
+    tail = np.array([tails.setdefault(tuple(s[1:]), len(tails)) for s in seqs])
+    overlap = (tail[:, None] == tail[None, :]) | (outside.T == 0)  # overlap[i, j] = is_overlapping(i, j)
+    np.fill_diagonal(overlap, False)
+    redundant = np.zeros(n, dtype=bool)
+    for i in range(n):
+        if not redundant[i]:
+            redundant |= overlap[i]
+    return [s for k, s in enumerate(seqs) if not redundant[k]]
 
 
 def lane_sequences(

@@ -197,6 +197,13 @@ class MapData:
         return cKDTree(self.all_points[:, :2])
 
     @functools.cached_property
+    def lane_graph(self) -> tuple[dict[int, tuple[int, ...]], dict[int, int]]:
+        """Exit lanes (map order) and point count of every lane id (for the lane-sequence search)."""
+        return {k: lane.exit for k, lane in self.lanes.items()}, {
+            k: len(lane.points) for k, lane in self.lanes.items()
+        }
+
+    @functools.cached_property
     def max_segment_length(self) -> float:
         """Longest lane segment, m (0 without segments)."""
         if self.segments.size == 0:

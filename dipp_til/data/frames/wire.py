@@ -224,8 +224,11 @@ def polylines_xy(messages: Sequence, field: int, name: str) -> list[np.ndarray]:
     counts = [len(line) for line in lines]
     e = decode_entries([msg.SerializeToString() for msg in messages], field, counts, _POINT)
     xy = np.column_stack([e.values(1, "<f8"), e.values(2, "<f8")])
-    parts = np.split(xy, np.cumsum(np.bincount(e.owner, minlength=len(messages)))[:-1])
-    return [parts[i] if e.decoded[i] else _points_api(line) for i, line in enumerate(lines)]
+    ends = np.cumsum(np.bincount(e.owner, minlength=len(messages))).tolist()
+    return [
+        xy[a:b] if ok else _points_api(line)
+        for a, b, ok, line in zip([0, *ends[:-1]], ends, e.decoded.tolist(), lines)
+    ]
 
 
 # --- ObjectState tracks ---------------------------------------------------------------------------
