@@ -165,25 +165,19 @@ def depth_first_search(
 def remove_overlapping(seqs: list[list[int]]) -> list[list[int]]:
     """Drop every j overlapping a not-yet-dropped i (i, j in list order); keeps order.
 
-    The pairwise `is_overlapping` tests are one matrix: tails compared by id, and seq_j ⊆ seq_i when
-    none of seq_j's lanes is outside seq_i (lane-membership counts, exact small integers)."""
+    = `is_overlapping(seqs[i], seqs[j])` for every pair, with tails and lane sets built once and pairs
+    whose j is already dropped skipped (dropping it again changes nothing)."""
     n = len(seqs)
-    if n < 2:
-        return list(seqs)
-    lane_ids: dict[int, int] = {}
-    member = np.zeros((n, sum(len(s) for s in seqs)))
-    for k, seq in enumerate(seqs):
-        member[k, [lane_ids.setdefault(lane, len(lane_ids)) for lane in seq]] = 1.0
-    member = member[:, : len(lane_ids)]
-    outside = member @ (1.0 - member).T  # outside[j, i] = |set(seq_j) − set(seq_i)|
-    tails: dict[tuple[int, ...], int] = {}
-    tail = np.array([tails.setdefault(tuple(s[1:]), len(tails)) for s in seqs])
-    overlap = (tail[:, None] == tail[None, :]) | (outside.T == 0)  # overlap[i, j] = is_overlapping(i, j)
-    np.fill_diagonal(overlap, False)
-    redundant = np.zeros(n, dtype=bool)
+    tails = [tuple(s[1:]) for s in seqs]
+    sets = [frozenset(s) for s in seqs]
+    redundant = [False] * n
     for i in range(n):
-        if not redundant[i]:
-            redundant |= overlap[i]
+        if redundant[i]:
+            continue
+        tail, lanes = tails[i], sets[i]
+        for j in range(n):
+            if j != i and not redundant[j] and (tails[j] == tail or sets[j] <= lanes):
+                redundant[j] = True
     return [s for k, s in enumerate(seqs) if not redundant[k]]
 
 

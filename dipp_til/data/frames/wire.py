@@ -89,17 +89,45 @@ class Entries:
                 out[index] = np.ascontiguousarray(rows[:, at : at + size]).view(dtype).ravel()
         return out
 
-    def subset(self, mask: np.ndarray) -> Entries:
-        """The entries where mask (E,) is True (same `decoded`)."""
-        new = np.cumsum(mask) - 1
-        groups = [(new[i[mask[i]]], rows[mask[i]], off) for i, rows, off in self.groups]
-        return Entries(self.owner[mask], self.step[mask], groups, self.decoded)
+
+def _uniform(data: np.ndarray, tag: int, first_at: np.ndarray, ends: np.ndarray, counts: np.ndarray):
+    """Messages whose entries all have their first entry's length: (ok (M,), pos (E,), owner (E,)).
+
+    Entry k of such a message starts at first + k·(L + 2); each start is checked to hold the tag and the
+    length byte L, so these are exactly the positions the chain of lengths visits."""
+    has = (first_at >= 0) & (counts > 0)
+    if not has.any():
+        none = np.zeros(0, dtype=np.int64)
+        return has, none, none
+    length = np.where(has, data[np.where(has, first_at + 1, 0)].astype(np.int64), 0)
+    fits = has & (length < 0x80) & (first_at + counts * (length + 2) <= ends)
+    idx = np.flatnonzero(fits)
+    owner = np.repeat(idx, counts[idx])
+    k = np.arange(len(owner)) - np.repeat(np.cumsum(counts[idx]) - counts[idx], counts[idx])
+    pos = first_at[owner] + k * (length[owner] + 2)
+    good = (data[pos] == tag) & (data[pos + 1] == length[owner])
+    ok = fits.copy()
+    ok[owner[~good]] = False
+    keep = ok[owner]
+    return ok, pos[keep], owner[keep]
 
 
 def _chain(
-    data: np.ndarray, tag: int, starts: np.ndarray, ends: np.ndarray, firsts: np.ndarray, longest: int
+    data: np.ndarray, tag: int, starts: np.ndarray, ends: np.ndarray, firsts: np.ndarray, counts: np.ndarray
 ):
     """Entry positions reachable from each message's first entry (see module doc): (pos (E,), owner)."""
+    first_at = np.where(firsts >= 0, starts + firsts, -1)
+    ok, upos, uowner = _uniform(data, tag, first_at, ends, counts)
+    rest = ~ok & (first_at >= 0)
+    if not rest.any():
+        return upos, uowner
+    pos, owner = _general_chain(data, tag, ends, first_at[rest], int(counts[rest].max(initial=0)))
+    order = np.argsort(np.concatenate([upos, pos]), kind="stable")
+    return np.concatenate([upos, pos])[order], np.concatenate([uowner, owner])[order]
+
+
+def _general_chain(data: np.ndarray, tag: int, ends: np.ndarray, first_at: np.ndarray, longest: int):
+    """Entry positions reachable from the entries at first_at by following lengths (pointer doubling)."""
     pos = np.flatnonzero(data == tag)
     pos = pos[pos + 1 < len(data)]
     length = data[pos + 1].astype(np.int64)
@@ -113,10 +141,9 @@ def _chain(
     linked[linked] &= pos[j[linked]] == nxt[linked]
     jump = np.append(np.where(linked, j, c), c)  # c: end of the chain
     reached = np.zeros(c + 1, dtype=bool)
-    first_at = starts + firsts
-    k = np.searchsorted(pos, first_at[firsts >= 0])
+    k = np.searchsorted(pos, first_at)
     k = k[k < c]
-    reached[k[np.isin(pos[k], first_at[firsts >= 0])]] = True
+    reached[k[np.isin(pos[k], first_at)]] = True
     span = 1
     while span < longest:  # pointer doubling: chains of up to 2·span entries after each round
         reached[jump[reached]] = True
@@ -190,9 +217,7 @@ def decode_entries(
     counts_arr = np.asarray(counts, dtype=np.int64).reshape(m)
     firsts = np.array([field_offset(b, field) if c else None for b, c in zip(messages, counts)], dtype=float)
     firsts = np.nan_to_num(firsts, nan=-1).astype(np.int64)
-    pos, owner = _chain(
-        data, (field << 3) | WIRE_LEN, ends - sizes, ends, firsts, int(counts_arr.max(initial=0))
-    )
+    pos, owner = _chain(data, (field << 3) | WIRE_LEN, ends - sizes, ends, firsts, counts_arr)
     groups, clean = _parse_payloads(data, pos, scalars)
     good = np.bincount(owner[clean], minlength=m)
     decoded = (good == counts_arr) & (np.bincount(owner, minlength=m) == counts_arr)
@@ -256,10 +281,19 @@ def track_states(tracks: Sequence, num_steps: int, api_fill) -> tuple[np.ndarray
         return states, valid
     counts = [len(tr.states) for tr in tracks]
     e = decode_entries([tr.SerializeToString() for tr in tracks], 3, counts, _STATE)
-    ok = e.values(11, "|u1") == 1
-    valid[e.owner[ok], e.step[ok]] = True
-    sub = e.subset(ok)
-    states[sub.owner, sub.step] = np.column_stack([sub.values(f, dtype) for f, dtype in _COLUMNS])
+    for index, rows, offsets in e.groups:  # per byte layout; invalid states stay zero unread
+        if 11 not in offsets:
+            continue
+        ok = rows[:, offsets[11]] == 1
+        rows, index = rows[ok], index[ok]
+        owner, step = e.owner[index], e.step[index]
+        valid[owner, step] = True
+        block = np.zeros((len(rows), len(_COLUMNS)))
+        for col, (f, dtype) in enumerate(_COLUMNS):
+            if f in offsets:
+                at = offsets[f]
+                block[:, col] = np.ascontiguousarray(rows[:, at : at + int(dtype[-1])]).view(dtype).ravel()
+        states[owner, step] = block
     for i in np.flatnonzero(~e.decoded):
         api_fill(int(i), tracks[int(i)], states, valid)
     return states, valid
