@@ -1,188 +1,286 @@
-"""Processing benchmark (README "Benchmarks"): frames/s of one worker and bytes per frame on disk.
+"""Processing benchmark (README "Benchmarks"): frames/s of one worker, before and after, from one run.
 
-Measured in-process (one worker = one core): read + parse of each scenario record, then frame extraction
-(`dipp_til.data.frames.scenario_frames`), then compressed serialisation. Real WOMD entries are skipped
-when `../shared/data/womd` is absent; synthetic entries when the synth generator is not available.
+A worker is one process on one core doing what `python -m dipp_til.data process` does per file: read the
+TFRecord (framing + CRCs), parse each `Scenario`, extract its frames (`frames.scenario_frames`: tracks,
+map, route once per scenario, then each frame), write each frame (`process_io.write_frame`: compressed
+`.npz`, atomic). Inputs: the real WOMD samples (`../shared/data/womd`, `--ego auto`; skipped when absent)
+and synthetic scenarios (`python -m dipp_til.data synth`, seed 0, `--ego sdc`).
+
+"before" is the code at `BEFORE_REV` (the commit before the processing speed-ups), checked out by
+`git worktree add --detach` into a temporary folder for this run and removed afterwards; "after" is this
+tree. Each measurement runs in a fresh subprocess whose PYTHONPATH puts that code first (the worker
+reports which `dipp_til` it imported) and processes every input once untimed (warm-up: imports and
+first-call costs, which a worker on a 500-scenario shard pays once) and then timed; before and after
+alternate `repeats` times on the same machine and the minimum per version is kept. Times are process CPU seconds (steadier than wall-clock time on a shared
+machine; wall seconds and the load average are reported too); peak memory is the worker's peak RSS
+(`ru_maxrss`, including the interpreter and imports) and its growth over the RSS before the first file.
+The frames written by both versions are compared array by array (bytes of every array of every frame).
+
+`python -m benchmarks.bench_processing [--quick] [--before-rev REV | --before-root DIR]` prints the table.
 """
 
 from __future__ import annotations
 
-import io
+import argparse
+import json
 import logging
+import os
+import subprocess
+import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dipp_til.config import DataConfig
-from dipp_til.data.tfrecord import read_records
-from dipp_til.data.womd import parse_scenario
-from dipp_til.types import FRAME_SHAPES
-
 LOG = logging.getLogger(__name__)
-WOMD_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
-KEPT: list[dict[str, np.ndarray]] = []  # a few frames kept for the loader benchmark
-DIPP_UNCOMPRESSED_BYTES = 4 * sum(int(np.prod(s)) for s in FRAME_SHAPES.values())  # raw float32 payload
+ROOT = Path(__file__).resolve().parents[1]
+WOMD_DIR = ROOT / ".." / "shared" / "data" / "womd"
+BEFORE_REV = "5aa94e2"  # main before the processing speed-ups (issue 16)
+STAGES = ("read", "parse", "extract", "write")
 
 
-def _npz_bytes(arrays: dict[str, np.ndarray], compressed: bool) -> int:
-    buf = io.BytesIO()
-    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
-    return buf.getbuffer().nbytes
+# --- worker (runs in a subprocess with the version's code first on PYTHONPATH) ---------------------
 
 
-def bench_file(path: Path, ego: str, repeats: int = 1) -> dict[str, Any]:
-    """Time parse + frame extraction + compression over every record of `path` (best of `repeats`)."""
+def _process_file(path: str, ego: str, out: Path) -> dict[str, Any]:
+    """One file as one `process` worker handles it; per-stage CPU / wall seconds."""
+    from dipp_til.config import DataConfig
+    from dipp_til.data import process_io
     from dipp_til.data.frames import scenario_frames
+    from dipp_til.data.tfrecord import read_records
+    from dipp_til.data.womd import parse_scenario
 
-    best: dict[str, Any] | None = None
-    for _ in range(repeats):
-        parse_s = extract_s = save_s = 0.0
-        frames, skipped, sizes, raw_sizes, first, later = 0, {}, [], [], [], []
-        cpu_s = 0.0  # process CPU time of parse + extraction + compression (steadier on a loaded machine)
-        for _, data in read_records(path):
-            c0 = time.process_time()
-            t0 = time.perf_counter()
-            scenario = parse_scenario(data)
-            t1 = time.perf_counter()
-            parse_s += t1 - t0
-            results, stamps = [], [t1]
-            for fr in scenario_frames(scenario, config=DataConfig(), ego=ego):
-                results.append(fr)
-                stamps.append(time.perf_counter())
-            extract_s += stamps[-1] - t1
-            gaps = np.diff(stamps)
-            first.append(float(gaps[0]) if len(gaps) else 0.0)
-            later.extend(gaps[1:].tolist())
-            for fr in results:
-                if fr.arrays is None:
-                    skipped[fr.skip_reason] = skipped.get(fr.skip_reason, 0) + 1
-                    continue
-                t2 = time.perf_counter()
-                sizes.append(_npz_bytes(fr.arrays, compressed=True))
-                if len(KEPT) < 8:
-                    KEPT.append(fr.arrays)
-                save_s += time.perf_counter() - t2
+    cfg = DataConfig()
+    cpu, wall = dict.fromkeys(STAGES, 0.0), dict.fromkeys(STAGES, 0.0)
+    frames = scenarios = 0
+    c, w = time.process_time(), time.perf_counter()
+
+    def tick(stage: str) -> None:
+        nonlocal c, w
+        c1, w1 = time.process_time(), time.perf_counter()
+        cpu[stage] += c1 - c
+        wall[stage] += w1 - w
+        c, w = c1, w1
+
+    records = iter(read_records(path))
+    while True:
+        item = next(records, None)
+        tick("read")
+        if item is None:
+            break
+        scenario = parse_scenario(item[1])
+        scenarios += 1
+        tick("parse")
+        for fr in scenario_frames(scenario, config=cfg, ego=ego):
+            tick("extract")
+            if fr.arrays is not None:
+                process_io.write_frame(out / f"{fr.frame_id}.npz", fr.arrays)
                 frames += 1
-            cpu_s += time.process_time() - c0
-            kept = [fr.arrays for fr in results if fr.arrays is not None]
-            raw_sizes.extend(_npz_bytes(arrays, compressed=False) for arrays in kept)
-        total = parse_s + extract_s + save_s
-        run = {
-            "file": path.name, "ego": ego, "frames": frames, "skipped": skipped,
-            "parse_s": parse_s, "extract_s": extract_s, "compress_s": save_s, "total_s": total,
-            "frames_per_s_per_worker": frames / total if total > 0 and frames else None,
-            "cpu_s": cpu_s, "frames_per_s_per_worker_cpu": frames / cpu_s if cpu_s > 0 and frames else None,
-            # per-scenario set-up (map, route) shows in the first frame; later frames are incremental
-            "first_frame_s": float(np.mean(first)) if first else None,
-            "later_frame_s": float(np.mean(later)) if later else None,
-            "bytes_per_frame_compressed": float(np.mean(sizes)) if sizes else None,
-            "bytes_per_frame_uncompressed_npz": float(np.mean(raw_sizes)) if raw_sizes else None,
-        }  # fmt: skip
-        if best is None or run["total_s"] < best["total_s"]:
-            best = run
-    assert best is not None
-    return best
+            tick("write")
+    return {"file": Path(path).name, "ego": ego, "scenarios": scenarios, "frames": frames,
+            "cpu_s": cpu, "wall_s": wall}  # fmt: skip
 
 
-def bench_loader(
-    frames: list[dict[str, np.ndarray]], batch_size: int = 32, batches: int = 4
-) -> dict[str, Any]:
-    """Frames/s of FrameDataset + collate_frames (one process) over compressed frame files."""
-    from dipp_til.data.dataset import FrameDataset, collate_frames
-    from dipp_til.data.process_io import write_frame
+def _worker(inputs: list[tuple[str, str]], out_dir: str | None) -> dict[str, Any]:
+    """Every (file, ego) once untimed (warm-up: imports, first-call costs, as in a worker past its first
+    scenario of a 500-scenario shard), then timed; peak RSS over both."""
+    import resource
 
+    import dipp_til
+
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with tempfile.TemporaryDirectory() as tmp:
-        paths = []
-        for i, arrays in enumerate(frames):
-            paths.append(Path(tmp) / f"frame_{i}.npz")
-            write_frame(paths[-1], arrays)
-        ds = FrameDataset([paths[i % len(paths)] for i in range(batch_size * batches)])
-        start = time.perf_counter()
-        for b in range(batches):
-            collate_frames([ds[i] for i in range(b * batch_size, (b + 1) * batch_size)])
-        seconds = time.perf_counter() - start
-    return {"batch_size": batch_size, "frames": batch_size * batches, "seconds": seconds,
-            "frames_per_s_one_process": batch_size * batches / seconds,
-            "batches_per_s_one_process": batches / seconds}  # fmt: skip
+        warm = Path(tmp) / "warm-up"
+        warm.mkdir()
+        for path, ego in inputs:
+            _process_file(path, ego, warm)
+        files = [_process_file(path, ego, Path(out_dir or tmp)) for path, ego in inputs]
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"dipp_til": str(Path(dipp_til.__file__).parent), "files": files,
+            "peak_rss_mb": peak / 1024.0, "rss_growth_mb": (peak - rss0) / 1024.0}  # fmt: skip
 
 
-def bench_cli(load_path: str, ego: str) -> dict[str, Any]:
-    """End to end `process --workers 1` (includes disk writes): frames/s from its own summary."""
-    import json
+def _run_worker(code_root: Path, inputs: list[tuple[str, str]], out_dir: Path | None) -> dict[str, Any]:
+    """One measurement in a fresh process importing `dipp_til` from code_root."""
+    env = {**os.environ, "PYTHONPATH": str(code_root), "OMP_NUM_THREADS": "1"}
+    with tempfile.TemporaryDirectory() as tmp:
+        result = Path(tmp) / "result.json"
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(inputs), str(result)]
+        if out_dir is not None:
+            cmd.append(str(out_dir))
+        subprocess.run(cmd, env=env, cwd=str(code_root), check=True)
+        report = json.loads(result.read_text())
+    if Path(report["dipp_til"]).resolve() != (code_root / "dipp_til").resolve():
+        raise RuntimeError(f"worker imported {report['dipp_til']}, not {code_root / 'dipp_til'}")
+    return report
 
-    from dipp_til.data import process
 
-    with tempfile.TemporaryDirectory() as out:
-        rc = process.main(["--load_path", load_path, "--save_path", out, "--workers", "1", "--ego", ego])
-        rep = json.loads((Path(out) / "process_summary.json").read_text())
-        disk = [p.stat().st_size for p in Path(out).glob("*.npz")]
-    return {"exit_code": rc, "frames_written": rep["frames_written"], "seconds": rep["seconds"],
-            "frames_per_s_one_worker": rep["frames_per_second"],
-            "bytes_per_frame_on_disk": float(np.mean(disk)) if disk else None}  # fmt: skip
+# --- before checkout, inputs, comparison ---------------------------------------------------------
 
 
-def _synthetic_files(folder: Path, quick: bool) -> list[Path]:
-    """A few synthetic scenarios written by `python -m dipp_til.data synth` (empty if unavailable)."""
+@contextmanager
+def before_checkout(rev: str):
+    """A temporary `git worktree` of `rev` (None when git or the revision is unavailable)."""
+    tmp = Path(tempfile.mkdtemp(prefix="bench-processing-before-"))
+    target = tmp / "code"
+    try:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(target), rev],
+                       check=True, capture_output=True)  # fmt: skip
+    except (OSError, subprocess.CalledProcessError) as exc:
+        LOG.warning("no 'before' code (git worktree of %s): %s", rev, getattr(exc, "stderr", exc))
+        yield None
+        return
+    try:
+        yield target
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(target)], check=False)
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "prune"], check=False)
+
+
+def _synthetic_file(folder: Path, scenarios: int) -> Path | None:
     try:
         from dipp_til.data import synth
 
-        synth.main(
-            ["--out", str(folder), "--scenarios", "1" if quick else "3", "--seed", "0", "--no-progress"]
-        )
+        synth.main(["--out", str(folder), "--scenarios", str(scenarios), "--seed", "0", "--no-progress"])
     except Exception as exc:  # generator missing or failing: report, do not fail the benchmark
         LOG.warning("synthetic scenarios unavailable: %r", exc)
-        return []
-    return sorted(p for p in folder.rglob("*") if p.is_file() and "tfrecord" in p.name)
+        return None
+    found = sorted(p for p in folder.rglob("*") if p.is_file() and "tfrecord" in p.name)
+    return found[0] if found else None
 
 
-def run(quick: bool = False) -> dict[str, Any]:
-    """Benchmark entries per input file plus a summary; JSON-serialisable."""
-    repeats = 1 if quick else 2
-    entries: list[dict[str, Any]] = []
-    KEPT.clear()
-    real = sorted(WOMD_DIR.glob("*.tfrecord")) if WOMD_DIR.is_dir() else []
-    cli: dict[str, Any] = {}
-    for path in real:
-        entries.append({"source": "womd", **bench_file(path, ego="auto", repeats=repeats)})
-    if real:
-        cli["womd"] = bench_cli(str(WOMD_DIR), ego="auto")
-    with tempfile.TemporaryDirectory() as tmp:
-        synthetic = _synthetic_files(Path(tmp), quick)
-        for path in synthetic:
-            entries.append({"source": "synthetic", **bench_file(path, ego="sdc", repeats=repeats)})
-        if synthetic:
-            cli["synthetic"] = bench_cli(str(Path(tmp) / "*tfrecord*"), ego="sdc")
-    out: dict[str, Any] = {"entries": entries, "dipp_raw_float32_bytes_per_frame": DIPP_UNCOMPRESSED_BYTES}
-    out["process_cli"] = cli
-    out["loader"] = bench_loader(KEPT, batches=2 if quick else 8) if KEPT else {"skipped": "no frames"}
-    for source in ("womd", "synthetic"):
-        sel = [e for e in entries if e["source"] == source and e["frames"]]
-        if not sel:
-            out[source] = {"skipped": "no input"}
-            continue
-        frames, total = sum(e["frames"] for e in sel), sum(e["total_s"] for e in sel)
-        cpu = sum(e["cpu_s"] for e in sel)
-        comp = sum(e["bytes_per_frame_compressed"] * e["frames"] for e in sel) / frames
-        raw = sum(e["bytes_per_frame_uncompressed_npz"] * e["frames"] for e in sel) / frames
-        first = float(np.mean([e["first_frame_s"] for e in sel]))
-        later = float(np.mean([e["later_frame_s"] for e in sel if e["later_frame_s"] is not None] or [first]))
-        overhead = sum(e["parse_s"] + e["compress_s"] for e in sel) / frames  # per frame
-        out[source] = {
-            "frames": frames, "seconds": total, "frames_per_s_per_worker": frames / total,
-            "cpu_seconds": cpu, "frames_per_s_per_worker_cpu": frames / cpu if cpu > 0 else None,
-            # a 20-s WOMD training scenario has 13 frames: one set-up frame and 12 incremental ones
-            "projected_frames_per_s_per_worker_13_frame_scenario": 13 / (first + 12 * later + 13 * overhead),
-            "bytes_per_frame_compressed": comp, "bytes_per_frame_uncompressed_npz": raw,
-            "compression_ratio": raw / comp,
-        }  # fmt: skip
-    return out
+def compare_frames(before: Path, after: Path) -> dict[str, Any]:
+    """Same frame files and, in each, the same keys and bytes of every array."""
+    names_b = sorted(p.name for p in before.glob("*.npz"))
+    names_a = sorted(p.name for p in after.glob("*.npz"))
+    problems = [] if names_b == names_a else [f"frame files differ: {sorted(set(names_b) ^ set(names_a))}"]
+    arrays = 0
+    for name in sorted(set(names_b) & set(names_a)):
+        with np.load(before / name) as b, np.load(after / name) as a:
+            if b.files != a.files:
+                problems.append(f"{name}: keys {b.files} → {a.files}")
+                continue
+            for key in b.files:
+                x, y = b[key], a[key]
+                arrays += 1
+                if x.dtype != y.dtype or x.shape != y.shape or x.tobytes() != y.tobytes():
+                    problems.append(f"{name}/{key} differs")
+    return {"identical": not problems and bool(names_b), "frames": len(names_b), "arrays_compared": arrays,
+            "problems": problems[:20]}  # fmt: skip
+
+
+# --- summary and table ----------------------------------------------------------------------------
+
+
+def _summary(report: dict[str, Any], source: str) -> dict[str, Any]:
+    sel = [f for f in report["files"] if f["source"] == source]
+    frames = sum(f["frames"] for f in sel)
+    cpu = {s: sum(f["cpu_s"][s] for f in sel) for s in STAGES}
+    wall = {s: sum(f["wall_s"][s] for f in sel) for s in STAGES}
+    total, total_wall = sum(cpu.values()), sum(wall.values())
+    return {
+        "frames": frames, "scenarios": sum(f["scenarios"] for f in sel), "cpu_s": total, "wall_s": total_wall,
+        "frames_per_s_per_worker_cpu": frames / total if total > 0 else None,
+        "frames_per_s_per_worker_wall": frames / total_wall if total_wall > 0 else None,
+        "ms_per_frame_cpu": {s: 1000 * v / frames for s, v in cpu.items()} if frames else {},
+    }  # fmt: skip
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """The before/after table (frames/s per worker from CPU time, per-stage ms per frame, memory)."""
+    rows = ["| input | version | frames | frames/s per worker (CPU) | wall | "
+            + " | ".join(f"{s} ms" for s in STAGES) + " | peak RSS MB |",
+            "|---" * (6 + len(STAGES)) + "|"]  # fmt: skip
+    for source, entry in result["sources"].items():
+        for version in ("before", "after"):
+            s = entry.get(version)
+            if not s:
+                continue
+            ms = " | ".join(f"{s['ms_per_frame_cpu'].get(k, float('nan')):.2f}" for k in STAGES)
+            rss = result["memory"][version]["peak_rss_mb"]
+            rows.append(f"| {source} | {version} | {s['frames']} | {s['frames_per_s_per_worker_cpu']:.1f} | "
+                        f"{s['frames_per_s_per_worker_wall']:.1f} | {ms} | {rss:.0f} |")  # fmt: skip
+        if "speedup_cpu" in entry:
+            rows.append(f"| {source} | after / before | | {entry['speedup_cpu']:.2f}× | | | | | | |")
+    same = result.get("outputs", {})
+    rows.append(f"\noutputs identical: {same.get('identical')} ({same.get('arrays_compared', 0)} arrays of "
+                f"{same.get('frames', 0)} frames); load average {result['load_average_before']} → "
+                f"{result['load_average_after']}")  # fmt: skip
+    return "\n".join(rows)
+
+
+def _load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def run(quick: bool = False, before_rev: str = BEFORE_REV, before_root: str | None = None) -> dict[str, Any]:
+    """Before/after per source (womd, synthetic) from one run; JSON-serialisable, with "table"."""
+    repeats = 2 if quick else 3
+    result: dict[str, Any] = {"repeats": repeats, "load_average_before": _load()}
+    with tempfile.TemporaryDirectory() as tmp, before_checkout(before_rev) as checkout:
+        tmp = Path(tmp)
+        inputs = [(str(p), "auto", "womd") for p in sorted(WOMD_DIR.glob("*.tfrecord"))]
+        synthetic = _synthetic_file(tmp / "synth", 1 if quick else 3)
+        inputs += [(str(synthetic), "sdc", "synthetic")] if synthetic else []
+        versions = {"after": ROOT}
+        before = Path(before_root) if before_root else checkout
+        if before is not None:
+            versions = {"before": before, "after": ROOT}
+        best: dict[str, dict[str, Any]] = {}
+        for r in range(repeats):  # interleaved: before, after, before, after, …
+            for version, code in versions.items():
+                out = tmp / version if r == 0 else None
+                if out is not None:
+                    out.mkdir()
+                rep = _run_worker(code, [(p, ego) for p, ego, _ in inputs], out)
+                for f, (_, _, source) in zip(rep["files"], inputs):
+                    f["source"] = source
+                total = sum(sum(f["cpu_s"].values()) for f in rep["files"])
+                if version not in best or total < best[version]["_total"]:
+                    best[version] = {**rep, "_total": total}
+        result["sources"] = {}
+        for source in dict.fromkeys(s for _, _, s in inputs):
+            entry = {v: _summary(rep, source) for v, rep in best.items()}
+            if "before" in entry and entry["before"]["cpu_s"] > 0:
+                entry["speedup_cpu"] = entry["before"]["cpu_s"] / entry["after"]["cpu_s"]
+            result["sources"][source] = entry
+        result["memory"] = {v: {k: r[k] for k in ("peak_rss_mb", "rss_growth_mb")} for v, r in best.items()}
+        sizes = {v: [p.stat().st_size for p in (tmp / v).glob("*.npz")] for v in versions}
+        result["bytes_per_frame"] = {v: float(np.mean(x)) if x else None for v, x in sizes.items()}
+        if "before" in versions:
+            result["outputs"] = compare_frames(tmp / "before", tmp / "after")
+        result["before"] = {"rev": before_rev if not before_root else None, "root": str(before)}
+    result["load_average_after"] = _load()
+    result["table"] = format_table(result)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--before-rev", default=BEFORE_REV, help="git revision of the 'before' code")
+    parser.add_argument("--before-root", default=None, help="a ready checkout of the 'before' code")
+    parser.add_argument("--json", default=None, help="also write the result JSON here")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    result = run(args.quick, args.before_rev, args.before_root)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2, default=float))
+    print(result["table"])
+    same = result.get("outputs", {"identical": True})
+    return 0 if same["identical"] else 1
 
 
 if __name__ == "__main__":
-    import json
-
-    logging.basicConfig(level=logging.INFO)
-    print(json.dumps(run(quick=True), indent=2, default=float))
+    if len(sys.argv) >= 4 and sys.argv[1] == "--worker":
+        out_dir = sys.argv[4] if len(sys.argv) > 4 else None
+        Path(sys.argv[3]).write_text(
+            json.dumps(_worker([tuple(x) for x in json.loads(sys.argv[2])], out_dir))
+        )
+    else:
+        raise SystemExit(main())

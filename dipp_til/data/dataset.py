@@ -1,7 +1,8 @@
 """Frame dataset and collate (docs/FRAME_FORMAT.md "Loading").
 
 A frame is one `{scenario_id}_{t}.npz` file with DIPP's keys, shapes and float32 dtype
-(`dipp_til.types.FRAME_SHAPES`); both `np.savez` (upstream) and `np.savez_compressed` (ours) files load.
+(`dipp_til.types.FRAME_SHAPES`); both `np.savez` (upstream) and compressed (ours: `npz.npz_bytes`, the
+format of `np.savez_compressed`) files load.
 Frames are untrusted input: every member's declared sizes (zip directory and npy header) are checked
 before anything is decompressed, only the expected number of bytes is ever read, and non-finite values
 are rejected. `FrameDataset(skip_bad=True)` + `FrameLoader` turn a bad frame into a counted, named skip.
