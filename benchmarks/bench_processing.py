@@ -11,8 +11,9 @@ and synthetic scenarios (`python -m dipp_til.data synth`, seed 0, `--ego sdc`).
 tree. Each measurement runs in a fresh subprocess whose PYTHONPATH puts that code first (the worker
 reports which `dipp_til` it imported) and processes every input once untimed (warm-up: imports and
 first-call costs, which a worker on a 500-scenario shard pays once) and then timed; before and after
-alternate `repeats` times on the same machine and the minimum per version is kept. Times are process CPU seconds (steadier than wall-clock time on a shared
-machine; wall seconds and the load average are reported too); peak memory is the worker's peak RSS
+alternate `repeats` times on the same machine and the minimum per version is kept. Times are process
+CPU seconds (steadier than wall-clock time on a shared machine; wall seconds and the load average are
+reported too); peak memory is the worker's peak RSS
 (`ru_maxrss`, including the interpreter and imports) and its growth over the RSS before the first file.
 The frames written by both versions are compared array by array (bytes of every array of every frame).
 
