@@ -165,8 +165,8 @@ def depth_first_search(
 def remove_overlapping(seqs: list[list[int]]) -> list[list[int]]:
     """Drop every j overlapping a not-yet-dropped i (i, j in list order); keeps order.
 
-    = `is_overlapping(seqs[i], seqs[j])` for every pair, with tails and lane sets built once and pairs
-    whose j is already dropped skipped (dropping it again changes nothing)."""
+    j overlaps i when it has the same lanes after the first, or its lanes are a subset of i's; tails and
+    lane sets are built once, and pairs whose j is already dropped are skipped (no change)."""
     n = len(seqs)
     tails = [tuple(s[1:]) for s in seqs]
     sets = [frozenset(s) for s in seqs]

@@ -1,14 +1,14 @@
 """Processing speed-ups give exactly the reference answers: wire decoding of tracks and polylines (with
-the protobuf-API fallback), the iterative lane DFS and the matrix overlap removal."""
+the protobuf-API fallback), the iterative lane DFS and the overlap removal."""
 
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from frame_scenes import WOMD_DIR, grid_scenario, load_real
 
 from dipp_til.data import schema
 from dipp_til.data.frames import agents, lanes, wire
+from tests.unit.data.frames.frame_scenes import WOMD_DIR, grid_scenario, load_real
 
 
 def _api_tracks(sc):
