@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from dipp_til.config import ModelConfig, TrainConfig
+from dipp_til.config import FinetuneConfig, ModelConfig, TrainConfig
 from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
 from dipp_til.evaluation.summary import average_rows
 from dipp_til.evaluation.tables import DEMO_ROW_LABELS, write_dipp_table
@@ -158,6 +158,28 @@ def make_users(a: argparse.Namespace, frames: Path, users: Path) -> None:
     )
 
 
+def experiment_settings(
+    a: argparse.Namespace, pretrained: str, frames: Path, users: Path, out: Path
+) -> ExperimentSettings:
+    """The demo's fine-tuning and evaluation templates (one repeat, the demo's sizes)."""
+    finetune = FinetuneConfig(
+        pretrained=pretrained,
+        train_set=str(frames / "train"),
+        users=str(users),
+        num_users=a.num_users,
+        repeats=1,
+        steps=a.finetune_steps,
+        batch_size=a.finetune_batch,
+        lr=a.finetune_lr,
+        cf_lr=a.finetune_cf_lr,
+        seed=a.seed,
+    )
+    evaluation = OpenLoopConfig(
+        test_set=str(frames / "test"), max_frames=a.test_frames, planner_iterations=a.planner_iterations
+    )
+    return ExperimentSettings(finetune=finetune, evaluation=evaluation, out=str(out), progress=a.progress)
+
+
 def run_grids(a: argparse.Namespace, s: ExperimentSettings) -> dict:
     """Results table (demo rows, 3 users) and the step curves (user 1, two curves)."""
     from dipp_til.experiments.__main__ import run_experiment
@@ -166,7 +188,7 @@ def run_grids(a: argparse.Namespace, s: ExperimentSettings) -> dict:
     table = run_experiment("table", s.replace(out=str(Path(s.out) / "table")), rows)
     steps = run_experiment(
         "steps",
-        s.replace(out=str(Path(s.out) / "steps"), num_users=1),
+        s.tuned({"num_users": 1}, out=str(Path(s.out) / "steps")),
         (),
         tuple(a.step_grid),
         DEMO_STEP_CURVES,
@@ -178,11 +200,11 @@ def render(a: argparse.Namespace, s: ExperimentSettings, out: Path) -> None:
     """Draw scenes with the NN&CF / TIL model of user 1 (falls back to the pretrained network)."""
     records = [json.loads(x) for x in (Path(s.out) / "table" / "cells.jsonl").read_text().splitlines() if x]
     til = [r for r in records if r["row"]["label"] == "NN&CF / TIL" and r["row"]["user"] == 1]
-    ckpt, structure = (til[0]["checkpoints"][0], "nn_cf") if til else (s.pretrained, "nn")
+    ckpt, structure = (til[0]["checkpoints"][0], "nn_cf") if til else (s.finetune.pretrained, "nn")
     run_open_loop(
         OpenLoopConfig(
             checkpoints=(ckpt,),
-            test_set=s.test_set,
+            test_set=s.evaluation.test_set,
             users="",
             out=str(out / "render_eval"),
             structure=structure,
@@ -215,9 +237,9 @@ def closed_loop(a: argparse.Namespace, s: ExperimentSettings, scen: Path, out: P
     cfg = ClosedLoopConfig(
         name="runs",
         test_set=str(folder / "test_scenarios.tfrecord"),
-        checkpoints=(s.pretrained, *til[:1]),
+        checkpoints=(s.finetune.pretrained, *til[:1]),
         out=str(folder),
-        users=s.users,
+        users=s.finetune.users,
         user=1,
         render=1,
         batch_scenarios=a.closed_loop_scenarios,
@@ -277,23 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     pretrained = pretrained or str(max(ckpts, key=lambda p: int(p.stem.split("_")[1])))
     st.run("users", (users / "user_expectations.json").is_file(), make_users, a, frames, users)
     # 5-6. fine-tune + evaluate the main configurations; step curves (cells are resumable)
-    s = ExperimentSettings(
-        pretrained=pretrained,
-        train_set=str(frames / "train"),
-        test_set=str(frames / "test"),
-        users=str(users),
-        out=str(out / "experiments"),
-        num_users=a.num_users,
-        repeats=1,
-        steps=a.finetune_steps,
-        batch_size=a.finetune_batch,
-        lr=a.finetune_lr,
-        cf_lr=a.finetune_cf_lr,
-        max_frames=a.test_frames,
-        planner_iterations=a.planner_iterations,
-        seed=a.seed,
-        progress=a.progress,
-    )
+    s = experiment_settings(a, pretrained, frames, users, out / "experiments")
     grids = st.run("finetune+evaluate", False, run_grids, a, s)
     # 7. scenes, then the headline files and one summary
     st.run("render", False, render, a, s, out)

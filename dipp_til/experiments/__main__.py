@@ -25,6 +25,27 @@ from dipp_til.experiments.runner import ExperimentSettings, averaged_rows, check
 log = logging.getLogger("dipp_til.experiments")
 
 
+# size flags → (template, field) of ExperimentSettings (None: the study's own field)
+FLAGS: dict[str, tuple[str | None, str, type]] = {
+    "num_users": ("finetune", "num_users", int),
+    "repeats": ("finetune", "repeats", int),
+    "steps": ("finetune", "steps", int),
+    "batch_size": ("finetune", "batch_size", int),
+    "max_frames": ("evaluation", "max_frames", int),
+    "eval_batch_size": ("evaluation", "batch_size", int),
+    "planner_iterations": ("evaluation", "planner_iterations", int),
+    "seed": ("finetune", "seed", int),
+    "lr": ("finetune", "lr", float),
+    "cf_lr": ("finetune", "cf_lr", float),
+    "jobs": (None, "jobs", int),
+}
+
+
+def _default(s: ExperimentSettings, flag: str):
+    part, name, _ = FLAGS[flag]
+    return getattr(getattr(s, part) if part else s, name)
+
+
 def build_parser() -> argparse.ArgumentParser:
     d = ExperimentSettings()
     p = argparse.ArgumentParser(
@@ -36,21 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
     for name in ("pretrained", "train_set", "test_set", "users"):
         p.add_argument(f"--{name}", type=Path, required=True)
     p.add_argument("--out", type=Path, default=Path(d.out))
-    for name, kind in (
-        ("num_users", int),
-        ("repeats", int),
-        ("steps", int),
-        ("batch_size", int),
-        ("max_frames", int),
-        ("eval_batch_size", int),
-        ("planner_iterations", int),
-        ("seed", int),
-        ("lr", float),
-        ("cf_lr", float),
-        ("jobs", int),
-    ):
+    for name, (part, field, kind) in FLAGS.items():
+        where = f"{part}.{field}" if part else field
         p.add_argument(
-            f"--{name}", type=kind, default=None, help=f"default {getattr(d, name)} (smaller with --quick)"
+            f"--{name}",
+            type=kind,
+            default=None,
+            help=f"{where}, default {_default(d, name)} (smaller with --quick)",
         )
     p.add_argument(
         "--step_grid", type=int, nargs="+", default=None, help=f"steps curve points (default {STEP_GRID})"
@@ -67,9 +80,26 @@ def build_parser() -> argparse.ArgumentParser:
         default=False,
         help="1 repeat, 2 steps, N = 8, 16 test frames, 5 GN iterations, step grid (0, 2, 4)",
     )
-    p.add_argument("--device", default=d.device)
+    p.add_argument("--device", default=d.finetune.device, help="fine-tuning and evaluation device")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
     return p
+
+
+def settings_from_args(a: argparse.Namespace) -> ExperimentSettings:
+    """The settings the parsed flags give (ValueError for a bad value): --quick sizes, then the flags."""
+    d = ExperimentSettings()
+    base = d.tuned(
+        dict(pretrained=str(a.pretrained), train_set=str(a.train_set), users=str(a.users), device=a.device),
+        dict(test_set=str(a.test_set), device=a.device),
+        out=str(a.out / a.experiment),
+        progress=a.progress,
+    )
+    base = base.quick() if a.quick else base
+    changes: dict[str | None, dict] = {"finetune": {}, "evaluation": {}, None: {}}
+    for flag, (part, name, _) in FLAGS.items():
+        if getattr(a, flag) is not None:
+            changes[part][name] = getattr(a, flag)
+    return base.tuned(changes["finetune"], changes["evaluation"], **changes[None])
 
 
 def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, ExperimentSettings]:
@@ -80,37 +110,11 @@ def parse_settings(argv: list[str] | None = None) -> tuple[argparse.Namespace, E
             p.error(f"--{name} {getattr(a, name)} is not a folder")
     if not a.pretrained.is_file():
         p.error(f"--pretrained {a.pretrained} not found")
-    base = ExperimentSettings(
-        pretrained=str(a.pretrained),
-        train_set=str(a.train_set),
-        test_set=str(a.test_set),
-        users=str(a.users),
-        out=str(a.out / a.experiment),
-        device=a.device,
-        progress=a.progress,
-    )
-    base = base.quick() if a.quick else base
-    overrides = {
-        k: getattr(a, k)
-        for k in (
-            "num_users",
-            "repeats",
-            "steps",
-            "batch_size",
-            "max_frames",
-            "eval_batch_size",
-            "planner_iterations",
-            "seed",
-            "lr",
-            "cf_lr",
-            "jobs",
-        )
-        if getattr(a, k) is not None
-    }
     a.step_grid = tuple(a.step_grid or (QUICK_STEP_GRID if a.quick else STEP_GRID))
     try:  # every bad setting stops here, before any cell runs
-        s = base.replace(**overrides)
-        cells = build_cells(a.experiment, s.num_users, s.steps, tuple(a.rows), a.step_grid, tuple(a.curves))
+        s = settings_from_args(a)
+        ft = s.finetune
+        cells = build_cells(a.experiment, ft.num_users, ft.steps, tuple(a.rows), a.step_grid, tuple(a.curves))
         check_cells(cells, s)
     except ValueError as exc:  # e.g. lr 0, an unknown --rows entry, a missing user set
         p.error(str(exc))
@@ -125,7 +129,8 @@ def run_experiment(
     curves: tuple[str, ...] = (),
 ) -> list[Path]:
     """Run one grid; returns the written table / figure paths."""
-    cells = build_cells(experiment, s.num_users, s.steps, tuple(rows), step_grid, tuple(curves))
+    ft = s.finetune
+    cells = build_cells(experiment, ft.num_users, ft.steps, tuple(rows), step_grid, tuple(curves))
     records = run_cells(cells, s)
     averaged = averaged_rows(cells, records)
     out = Path(s.out)

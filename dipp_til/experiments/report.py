@@ -172,7 +172,7 @@ def write_report(
     p: Preset, s: ExperimentSettings, cells: Sequence[Cell], records: dict[str, dict], out: Path
 ) -> dict:
     """Every output file; returns a summary (paths, verdicts, cell times)."""
-    rows = result_rows(cells, records, s.users, s.num_users, p.replicates, p.seed)
+    rows = result_rows(cells, records, s.finetune.users, s.finetune.num_users, p.replicates, p.seed)
     part = {k: [r for r in rows if r.part == k] for k in PARTS.values()}
     paths = write_ci_table(part["table"], out / "table", "Open-loop results (ours with 95 % CI; paper)", True)
     paths += write_ci_table(part["alpha"], out / "ablation_alpha", "Loss ablation (α)")

@@ -21,8 +21,9 @@ import resource
 import time
 from pathlib import Path
 
-from dipp_til.config import ModelConfig, TrainConfig
+from dipp_til.config import FinetuneConfig, ModelConfig, TrainConfig
 from dipp_til.data.dataset import list_frames
+from dipp_til.evaluation.open_loop import OpenLoopConfig
 from dipp_til.experiments.presets import Preset
 from dipp_til.experiments.runner import ExperimentSettings
 
@@ -176,23 +177,30 @@ def recovery(p: Preset, frames: Path, users: Path, scen: Path, out: Path) -> Non
 
 def settings(p: Preset, out: Path, pretrained: Path, device: str, progress: bool) -> ExperimentSettings:
     frames = out / "frames"
-    return ExperimentSettings(
+    finetune = FinetuneConfig(
         pretrained=str(pretrained),
         train_set=str(frames / "train"),
-        test_set=str(frames / "test"),
         users=str(out / "users"),
-        out=str(out / "cells"),
         num_users=p.num_users,
         repeats=p.repeats,
         steps=p.steps,
         batch_size=p.batch_size,
         lr=p.lr,
         cf_lr=p.cf_lr,
-        max_frames=p.test_frames,
-        eval_batch_size=p.eval_batch_size,
-        planner_iterations=p.planner_iterations,
         device=device,
         seed=p.seed,
+    )
+    evaluation = OpenLoopConfig(
+        test_set=str(frames / "test"),
+        max_frames=p.test_frames,
+        batch_size=p.eval_batch_size,
+        planner_iterations=p.planner_iterations,
+        device=device,
+    )
+    return ExperimentSettings(
+        finetune=finetune,
+        evaluation=evaluation,
+        out=str(out / "cells"),
         progress=progress,
         expert_cache=str(out / "cells" / "expert_classes.json"),
         jobs=p.jobs,
@@ -203,7 +211,7 @@ def expert_cache(s: ExperimentSettings) -> None:
     from dipp_til.learning.finetune_data import expert_classes
 
     Path(s.out).mkdir(parents=True, exist_ok=True)
-    expert_classes(s.train_set, cache_dir=s.out)
+    expert_classes(s.finetune.train_set, cache_dir=s.out)
 
 
 def run(p: Preset, out: Path, device: str = "cpu", progress: bool = True) -> dict:

@@ -2,7 +2,7 @@
 
 Finished cells are appended to `{out}/cells.jsonl` (one JSON object per line: key, id, group, row,
 settings, finetune options, checkpoints) and skipped on the next run. A cell's `key` hashes every
-setting that changes its result (`cell_settings`: the effective fine-tuning config, the evaluation
+setting that changes its result (`settings.cell_settings`: the effective fine-tuning config, the evaluation
 sizes, the input paths and the pretrained checkpoint's bytes), so a rerun with other settings recomputes
 instead of reporting old numbers, and cells of different grids with the same settings are run once.
 A torn last line (a run killed while writing) is skipped and that cell recomputed. Settings are
@@ -12,180 +12,62 @@ pooled inside a cell's evaluation) produces one row per configuration.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
-import shlex
 import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 
 from tqdm import tqdm
 
-from dipp_til.config import ConfigBase, FinetuneConfig
 from dipp_til.data.users import user_set_path
-from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
+from dipp_til.evaluation.open_loop import run_open_loop
 from dipp_til.evaluation.summary import average_rows, json_safe
 from dipp_til.experiments.grid import Cell
+from dipp_til.experiments.settings import (  # noqa: F401  (re-exported: the runner's interface)
+    ExperimentSettings,
+    _file_digest,
+    cell_key,
+    cell_settings,
+    command_line,
+    eval_config,
+    finetune_config,
+)
 from dipp_til.style import STYLE_CLASSES
 
 log = logging.getLogger(__name__)
 CELLS_FILE = "cells.jsonl"
 
 
-@dataclass(frozen=True)
-class ExperimentSettings(ConfigBase):
-    """Inputs and sizes shared by all cells (paper defaults; `quick()` shrinks them)."""
-
-    pretrained: str = ""
-    train_set: str = ""
-    test_set: str = ""
-    users: str = ""
-    out: str = "runs/experiments"
-    num_users: int = 3
-    repeats: int = 3
-    steps: int = 100  # fine-tuning steps of table / ablation cells
-    batch_size: int = 64  # fine-tuning N per class step
-    lr: float = 1e-5  # fine-tuning network learning rate (paper)
-    cf_lr: float = 1e-3  # fine-tuning cost-weight learning rate (paper)
-    max_frames: int = 0  # test frames per evaluation (0 = all)
-    eval_batch_size: int = 32
-    planner_iterations: int = 50  # test-mode GN iterations (the paper's 50)
-    device: str = "cpu"
-    seed: int = 25
-    progress: bool = True
-    expert_cache: str = ""  # an expert_classes.json of train_set, copied into each run (saves a pass)
-    jobs: int = 1  # worker processes for the cells (1 = in this process); no effect on results
-
-    def __post_init__(self) -> None:
-        if min(self.num_users, self.repeats, self.batch_size, self.eval_batch_size, self.jobs) < 1:
-            raise ValueError("num_users, repeats, batch_size, eval_batch_size and jobs must be >= 1")
-        if min(self.steps, self.max_frames) < 0 or self.planner_iterations < 1:
-            raise ValueError("steps and max_frames must be >= 0, planner_iterations >= 1")
-        if not (self.lr > 0 and self.cf_lr > 0):
-            raise ValueError(f"lr and cf_lr must be > 0, got {self.lr}, {self.cf_lr}")
-
-    def quick(self) -> ExperimentSettings:
-        """Small sizes for tests and the demo: 2 steps, 1 repeat, 16 test frames, N = 8, 5 GN iterations."""
-        return self.replace(repeats=1, steps=2, batch_size=8, max_frames=16, planner_iterations=5)
-
-
-def finetune_config(cell: Cell, s: ExperimentSettings, out: Path) -> FinetuneConfig:
-    """The FinetuneConfig of a training cell (= one finetune_til.py invocation)."""
-    return FinetuneConfig(
-        pretrained=s.pretrained,
-        train_set=s.train_set,
-        users=s.users,
-        user=str(cell.user),
-        repeats=s.repeats,
-        batch_size=s.batch_size,
-        lr=s.lr,
-        cf_lr=s.cf_lr,
-        device=s.device,
-        seed=s.seed,
-        num_users=s.num_users,
-        out=str(out),
-        **{"steps": s.steps, **cell.options},
-    )
-
-
-def command_line(cfg: FinetuneConfig) -> str:
-    """The finetune_til.py command equivalent to cfg (recorded with every cell)."""
-    keys = (
-        "pretrained",
-        "train_set",
-        "users",
-        "user",
-        "structure",
-        "update",
-        "method",
-        "alpha",
-        "proportion",
-        "steps",
-        "batch_size",
-        "lr",
-        "cf_lr",
-        "cost_weights",
-        "repeats",
-        "seed",
-        "out",
-    )
-    return "python finetune_til.py " + " ".join(f"--{k} {shlex.quote(str(getattr(cfg, k)))}" for k in keys)
-
-
-@lru_cache(maxsize=8)
-def _file_digest(path: str) -> str:
-    """sha1 of a file's bytes ("" when it does not exist)."""
-    if not Path(path).is_file():
-        return ""
-    h = hashlib.sha1()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def cell_settings(cell: Cell, s: ExperimentSettings) -> dict:
-    """Every setting that changes the cell's result: inputs, evaluation sizes and, for a training cell,
-    its effective fine-tuning config (run folder and progress bar left out)."""
-    out = {
-        "pretrained": s.pretrained,
-        "pretrained_sha1": _file_digest(s.pretrained),
-        "test_set": s.test_set,
-        "users": s.users,
-        "num_users": s.num_users,
-        "max_frames": s.max_frames,
-        "planner_iterations": s.planner_iterations,
-        "eval_batch_size": s.eval_batch_size,  # the planner's stopping test may be batch-wide
-        "device": s.device,
-        "user": cell.user,
-        "structure": cell.options["structure"],
-    }
-    if cell.trains:
-        cfg = finetune_config(cell, s, Path("")).to_dict()
-        skip = ("out", "pretrained", "users", "snapshot_steps")  # snapshots do not change the result
-        out["finetune"] = {k: v for k, v in sorted(cfg.items()) if k not in skip}
-    else:
-        out["cost_weights"] = cell.options.get("cost_weights", "equal")
-    return out
-
-
-def cell_key(cell: Cell, s: ExperimentSettings) -> str:
-    """Readable, settings-hashed id of a cell's result, e.g. "nn_cf-nn_cf-til-equal/u2/1a2b3c4d5e"."""
-    o = cell.options
-    name = "-".join(str(o.get(k, "none")) for k in ("structure", "update", "method", "cost_weights"))
-    if not cell.trains:
-        name = f"{o['structure']}-none-{o.get('cost_weights', 'equal')}"
-    blob = json.dumps(json_safe(cell_settings(cell, s)), sort_keys=True)
-    return f"{name}/u{cell.user}/{hashlib.sha1(blob.encode()).hexdigest()[:10]}"
-
-
 def check_cells(cells: Sequence[Cell], s: ExperimentSettings) -> None:
     """Reject bad settings before any cell runs: every cell's configs must build and the inputs exist."""
     problems = []
-    if not Path(s.pretrained).is_file():
-        problems.append(f"pretrained checkpoint {s.pretrained!r} not found")
-    for name in ("test_set", "users") + (("train_set",) if any(c.trains for c in cells) else ()):
-        if not Path(getattr(s, name)).is_dir():
-            problems.append(f"{name} {getattr(s, name)!r} is not a folder")
-    if Path(s.users).is_dir():
+    ft = s.finetune
+    if not Path(ft.pretrained).is_file():
+        problems.append(f"pretrained checkpoint {ft.pretrained!r} not found")
+    folders = {"test_set": s.evaluation.test_set, "users": ft.users}
+    if any(c.trains for c in cells):
+        folders["train_set"] = ft.train_set
+    for name, folder in folders.items():
+        if not Path(folder).is_dir():
+            problems.append(f"{name} {folder!r} is not a folder")
+    if Path(ft.users).is_dir():
         missing = [
-            user_set_path(s.users, c, u).name
+            user_set_path(ft.users, c, u).name
             for c in STYLE_CLASSES
-            for u in range(1, s.num_users + 1)
-            if not user_set_path(s.users, c, u).is_file()
+            for u in range(1, ft.num_users + 1)
+            if not user_set_path(ft.users, c, u).is_file()
         ]
         if missing:
-            problems.append(f"user sets missing in {s.users}: {missing}")
+            problems.append(f"user sets missing in {ft.users}: {missing}")
     for cell in cells:
         try:
             if cell.trains:
                 finetune_config(cell, s, Path(""))
-            OpenLoopConfig(structure=cell.options["structure"], batch_size=s.eval_batch_size)
+            eval_config(cell, s, (), "")
         except (ValueError, TypeError) as exc:
             problems.append(f"cell {cell.id}: {exc}")
     if problems:
@@ -241,31 +123,14 @@ def run_cell(cell: Cell, s: ExperimentSettings, key: str | None = None, share: S
     """Fine-tune (when the cell trains; from `share`'s run when given) and evaluate; returns the record."""
     key = key or cell_key(cell, s)
     share = share or Share(cell, key)
-    eval_kwargs = {"structure": cell.options["structure"]}
     command = ""
     clock = _Clock()
     if cell.trains:
         checkpoints, command = _finetune(cell, s, key, share)
     else:
-        checkpoints = [s.pretrained]
-        eval_kwargs["cost_weights"] = cell.options.get("cost_weights", "equal")
+        checkpoints = [s.finetune.pretrained]
     clock.lap("finetune")
-    report = run_open_loop(
-        OpenLoopConfig(
-            checkpoints=tuple(checkpoints),
-            test_set=s.test_set,
-            users=s.users,
-            out=str(cell_dir(s, key) / "eval"),
-            batch_size=s.eval_batch_size,
-            device=s.device,
-            max_frames=s.max_frames,
-            planner_iterations=s.planner_iterations,
-            eval_users=tuple(range(1, s.num_users + 1)),
-            label=cell.label,
-            structure_label=cell.structure,
-            **eval_kwargs,
-        )
-    )
+    report = run_open_loop(eval_config(cell, s, tuple(checkpoints), str(cell_dir(s, key) / "eval")))
     clock.lap("evaluate")
     row = dict(report["row"], user=cell.user, x=cell.x)
     return {

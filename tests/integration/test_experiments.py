@@ -159,10 +159,10 @@ def test_reproduce_rejects_bad_settings_before_running(tmp_path):
 
 
 def _settings(root: Path, out: str, **changes) -> runner.ExperimentSettings:
-    s = runner.ExperimentSettings(pretrained=str(root / "pre.pth"), train_set=str(root / "train"),
-                                  test_set=str(root / "test"), users=str(root / "users"), out=str(root / out),
-                                  num_users=1, progress=False)  # fmt: skip
-    return s.quick().replace(steps=2, batch_size=2, max_frames=4, planner_iterations=1, **changes)
+    s = runner.ExperimentSettings(out=str(root / out), progress=False).tuned(
+        dict(pretrained=str(root / "pre.pth"), train_set=str(root / "train"), users=str(root / "users"),
+             num_users=1), dict(test_set=str(root / "test")))  # fmt: skip
+    return s.quick().tuned(dict(steps=2, batch_size=2), dict(max_frames=4, planner_iterations=1), **changes)
 
 
 def _close(a, b) -> bool:

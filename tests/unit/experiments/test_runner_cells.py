@@ -18,15 +18,11 @@ def inputs(tmp_path):
     for c in ("straight", "turn"):
         for u in (1, 2):
             (tmp_path / "users" / f"{c}_user{u}.npz").write_bytes(b"")
-    return ExperimentSettings(
-        pretrained=str(tmp_path / "pre.pth"),
-        train_set=str(tmp_path / "train"),
-        test_set=str(tmp_path / "test"),
-        users=str(tmp_path / "users"),
-        out=str(tmp_path / "out"),
-        num_users=2,
-        progress=False,
-    )
+    return ExperimentSettings(out=str(tmp_path / "out"), progress=False).tuned(
+        dict(pretrained=str(tmp_path / "pre.pth"), train_set=str(tmp_path / "train"), num_users=2,
+             users=str(tmp_path / "users")),
+        dict(test_set=str(tmp_path / "test")),
+    )  # fmt: skip
 
 
 def _til(num_users=2, steps=100):
@@ -36,11 +32,13 @@ def _til(num_users=2, steps=100):
 def test_key_changes_with_every_result_setting(inputs):
     cell = _til()
     base = cell_key(cell, inputs)
-    for change in ({"steps": 5}, {"batch_size": 8}, {"repeats": 2}, {"lr": 1e-4}, {"seed": 1},
-                   {"max_frames": 16}, {"eval_batch_size": 8}, {"planner_iterations": 3}):  # fmt: skip
-        s = inputs.replace(**change)
-        c = _til(steps=s.steps)
-        assert cell_key(c, s) != base, change
+    changes = [({"steps": 5}, {}), ({"batch_size": 8}, {}), ({"repeats": 2}, {}), ({"lr": 1e-4}, {})]
+    changes += [({"seed": 1}, {}), ({"lr_step": 50}, {}), ({}, {"max_frames": 16}), ({}, {"batch_size": 8})]
+    changes += [({}, {"planner_iterations": 3}), ({}, {"device": "cuda"})]
+    for ft, ev in changes:
+        s = inputs.tuned(ft, ev)
+        c = _til(steps=s.finetune.steps)
+        assert cell_key(c, s) != base, (ft, ev)
     same = inputs.replace(progress=True, out="elsewhere", expert_cache="x.json")  # no effect on results
     assert cell_key(cell, same) == base
 
@@ -81,7 +79,7 @@ def test_rerun_with_other_steps_recomputes(inputs, monkeypatch, caplog):
     assert len(calls) == 2
     run_cells(cells, inputs)
     assert len(calls) == 2  # nothing new
-    s = inputs.replace(steps=7)
+    s = inputs.tuned({"steps": 7})
     with caplog.at_level("INFO"):
         run_cells(grid.build_cells("table", 2, 7, ("NN: NN / TIL",)), s)
     assert len(calls) == 4
@@ -116,6 +114,6 @@ def test_bad_settings_rejected_before_any_cell(inputs, monkeypatch):
         run_cells(cells, inputs)
     assert calls == []
     with pytest.raises(ValueError, match="user sets missing"):
-        check_cells(cells[:1], inputs.replace(num_users=3))
-    with pytest.raises(ValueError, match="lr and cf_lr"):
-        inputs.replace(lr=0.0)
+        check_cells(cells[:1], inputs.tuned({"num_users": 3}))
+    with pytest.raises(ValueError, match="cf_lr must be > 0"):
+        inputs.tuned({"cf_lr": 0.0})
