@@ -176,6 +176,10 @@ class MotionPlanner(nn.Module):
                 controls = info.best_solution[CONTROLS].to(device=controls.device, dtype=controls.dtype)
             # Σ ||w_k r_k||² at the solution, through the objective's own cost functions (fast path caches).
             cost = built.objective.error({CONTROLS: controls}).square().sum(dim=-1)
+        except RuntimeError as exc:
+            if _wrapped_solver_failure(exc):
+                raise torch.linalg.LinAlgError(str(exc)) from exc
+            raise
         finally:
             built.clear_caches()
         controls = controls.view(controls.shape[0], FUTURE_LEN, 2)
@@ -204,3 +208,11 @@ class MotionPlanner(nn.Module):
                 raise ValueError(
                     f"{name} must be (B, {', '.join(map(str, shape))}), got {tuple(feed[name].shape)}"
                 )
+
+
+def _wrapped_solver_failure(exc: RuntimeError) -> bool:
+    """Whether `exc` is a failed linear solve that Theseus re-raised as a plain RuntimeError (it does with
+    autograd on). The planner raises it as `torch.linalg.LinAlgError`, the one error training skips."""
+    return not isinstance(exc, torch.linalg.LinAlgError) and isinstance(
+        exc.__context__, torch.linalg.LinAlgError
+    )

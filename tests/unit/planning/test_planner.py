@@ -47,6 +47,38 @@ def test_train_solve_lowers_objective_and_passes_gradients():
         assert torch.isfinite(grad).all() and grad.abs().sum() > 0
 
 
+@pytest.mark.parametrize("mode", ["train", "test"])
+def test_singular_system_raises_linalg_error(mode):
+    """All-zero weights make the Gauss-Newton system singular. With autograd on, Theseus re-raises the
+    solver's LinAlgError as a plain RuntimeError; the planner raises it as LinAlgError again (the one
+    error a training step skips), with Theseus's message and the original as its cause."""
+    scene = _scene()
+    planner = MotionPlanner(mode=mode)
+    init = scene["controls"].clone().requires_grad_(True)
+    with pytest.raises(torch.linalg.LinAlgError, match="error while running the linear optimizer") as exc:
+        planner(init, *_args(scene), torch.zeros_like(WEIGHTS))
+    assert isinstance(exc.value.__cause__.__context__, torch.linalg.LinAlgError)
+
+
+def test_only_a_wrapped_linalg_error_counts_as_a_solver_failure():
+    from dipp_til.planning.planner import _wrapped_solver_failure
+
+    def raised(inner: BaseException | None) -> RuntimeError:
+        try:
+            try:
+                if inner is not None:
+                    raise inner
+            finally:
+                raise RuntimeError("There was an error while running the linear optimizer.")
+        except RuntimeError as exc:
+            return exc
+
+    assert _wrapped_solver_failure(raised(torch.linalg.LinAlgError("singular")))
+    assert not _wrapped_solver_failure(raised(RuntimeError("mat1 and mat2 shapes cannot be multiplied")))
+    assert not _wrapped_solver_failure(raised(None))
+    assert not _wrapped_solver_failure(torch.linalg.LinAlgError("already the right type"))
+
+
 def test_test_mode_returns_best_solution():
     scene = _scene(seed=2)
     planner = MotionPlanner(config=PlannerConfig(test_iterations=10), mode="test")
