@@ -7,7 +7,7 @@ planner, and one PP-TIL fine-tuning step per structure (nn, nn_cf) at N = 64, ea
   (`PlannerConfig(jacobians="autodiff")`);
 - "after": `DIPPPredictor` and the default planner (`PlannerConfig()`: the fused path).
 
-The steps are the library's own: `learning.pretrain.forward_losses` + `learning.loop.OptimStep`
+The steps are the library's own: `learning.pretrain.forward_losses` in `learning.loop.StepRunner`
 (forward, MFMA loss, planner, backward, clip, Adam) and `learning.finetune.FineTuner.class_step`
 (one straight + one turn optimiser step). Each case runs in its own spawned process so its peak RSS
 (resource.ru_maxrss, MB, includes the interpreter and imports) is separable; `peak_rss_steps_mb` is the
@@ -86,7 +86,7 @@ def _pretrain_case(
     torch.set_num_threads(threads)
     from benchmarks.bench_training import _batch
     from dipp_til.config import ModelConfig
-    from dipp_til.learning.loop import OptimStep
+    from dipp_til.learning.loop import StepRunner
     from dipp_til.learning.pretrain import forward_losses
     from dipp_til.model import DIPPPredictor
     from dipp_til.planning import make_plan_head
@@ -99,12 +99,11 @@ def _pretrain_case(
     model.train()
     head = make_plan_head("nn_cf" if planning else "nn", _planner_config(variant), "train")
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-4)
-    opt_step = OptimStep(optimizer, model.parameters(), grad_clip=5.0, max_bad_steps=1000)
+    opt_step = StepRunner(optimizer, model.parameters(), grad_clip=5.0, max_bad_steps=1000)
     data, _ = _batch(batch)
 
     def step() -> None:
-        loss, _ = forward_losses(model, head, data, train=True, plan_loss=planning)
-        opt_step(loss)
+        opt_step(lambda: forward_losses(model, head, data, train=True, plan_loss=planning))
 
     return {
         "kind": "pretrain",

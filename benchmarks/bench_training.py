@@ -53,7 +53,7 @@ def _case(config_name: str, batch_size: int, planning: bool, repeats: int, threa
     """One (config, planner on/off) measurement; runs inside a spawned worker process."""
     torch.set_num_threads(threads)
     from dipp_til.config import ModelConfig, PlannerConfig
-    from dipp_til.learning.loop import OptimStep
+    from dipp_til.learning.loop import StepRunner
     from dipp_til.learning.pretrain import forward_losses
     from dipp_til.model import DIPPPredictor, num_parameters
     from dipp_til.planning import make_plan_head
@@ -63,14 +63,13 @@ def _case(config_name: str, batch_size: int, planning: bool, repeats: int, threa
     model = DIPPPredictor(config).train()
     head = make_plan_head("nn_cf" if planning else "nn", PlannerConfig(), "train")
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-4)
-    step = OptimStep(optimizer, model.parameters(), grad_clip=5.0, max_bad_steps=1000)
+    step = StepRunner(optimizer, model.parameters(), grad_clip=5.0, max_bad_steps=1000)
     batch, loader = _batch(batch_size)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 
     def one_step() -> tuple[float, float]:
         start, cpu = time.perf_counter(), time.process_time()
-        loss, _ = forward_losses(model, head, batch, train=True, plan_loss=planning)
-        step(loss)
+        step(lambda: forward_losses(model, head, batch, train=True, plan_loss=planning))
         return time.perf_counter() - start, time.process_time() - cpu
 
     one_step()  # warm-up

@@ -5,11 +5,14 @@
         for class k in (straight, turn):
             batch = ⌊N·P⌋ expert frames of class k  +  N − ⌊N·P⌋ frames of user u's class-k set
             plan  = score-argmax mode's controls → (nn) bicycle rollout | (nn_cf) Theseus planner with w_k
-            loss  = L_IL | L_IRL | L_TIL on the mixed batch; one guarded optimiser step (`loop.OptimStep`)
+            loss  = L_IL | L_IRL | L_TIL on the mixed batch; one guarded step (`loop.StepRunner`)
         learning rates × γ every `lr_step` steps
 
-Only the parts named by `--update` are trainable (none | nn | cf | nn_cf). The planner uses its
-training settings (2 GN iterations, step 0.4). Outputs per (user, repeat): a checkpoint and a CSV log.
+A configuration of the shared training step: initialised from the pretrained checkpoint, only the parts
+named by `--update` trained (none | nn | cf | nn_cf; one Adam group each), batches from the
+`MixedBatchSampler`, the loss above. Solver failures and non-finite losses are skipped and counted
+toward `max_bad_steps` whatever `--update` (also `none`). The planner uses its training settings
+(2 GN iterations, step 0.4). Outputs per (user, repeat): a checkpoint and a CSV log.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import csv
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +45,7 @@ from dipp_til.learning.finetune_model import (
     make_cost_weights,
     save_finetuned,
 )
-from dipp_til.learning.loop import OptimStep, derive_seed, seed_everything
+from dipp_til.learning.loop import Trainables, derive_seed, make_trainables, seed_everything
 from dipp_til.learning.losses import planner_ade_fde
 from dipp_til.learning.til import combine, il_loss, irl_loss
 from dipp_til.planning.costs import make_terms, preset_weights
@@ -69,17 +73,8 @@ LOG_COLUMNS = (
 )
 
 
-@dataclass
-class Trainables:
-    """What `--update` trains: the optimiser (None for 'none'), its guarded step and the scheduler."""
-
-    optimizer: torch.optim.Optimizer | None
-    step: OptimStep | None
-    scheduler: torch.optim.lr_scheduler.StepLR | None
-
-
 def set_trainable(cfg: FinetuneConfig, model: torch.nn.Module, cf: ClassCostWeights) -> Trainables:
-    """Freeze everything but the parts in `cfg.update`; build Adam with one group per part."""
+    """Freeze everything but the parts in `cfg.update`; Adam with one group per part (none for 'none')."""
     train_nn = cfg.update in ("nn", "nn_cf")
     train_cf = cfg.update in ("cf", "nn_cf")
     model.requires_grad_(train_nn)
@@ -90,15 +85,7 @@ def set_trainable(cfg: FinetuneConfig, model: torch.nn.Module, cf: ClassCostWeig
         groups.append({"params": [p for p in model.parameters()], "lr": cfg.lr, "name": "nn"})
     if train_cf:
         groups.append({"params": list(cf.parameters()), "lr": cfg.cf_lr, "name": "cf"})
-    if not groups:
-        return Trainables(None, None, None)
-    opt = torch.optim.Adam(groups)
-    params = [p for g in groups for p in g["params"]]
-    return Trainables(
-        opt,
-        OptimStep(opt, params, cfg.grad_clip, cfg.max_bad_steps),
-        torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma),
-    )
+    return make_trainables(groups, cfg.lr, cfg.grad_clip, cfg.max_bad_steps, cfg.lr_step, cfg.lr_gamma)
 
 
 class FineTuner:
@@ -123,6 +110,13 @@ class FineTuner:
         self.sampler = MixedBatchSampler(index, sizes, cfg.batch_size, cfg.proportion, seed)
         self.train = set_trainable(cfg, model, cf)
 
+    def forward(
+        self, batch: ScenarioBatch, frame_class: FrameClass
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The step's forward (`loop.StepRunner`): (loss, `losses` parts)."""
+        parts = self.losses(batch, frame_class)
+        return parts["loss"], parts
+
     def losses(self, batch: ScenarioBatch, frame_class: FrameClass) -> dict[str, torch.Tensor]:
         """Forward the mixed batch → {loss, l_il, l_irl, features (B, 7), traj (B, T, 4)}."""
         out, plan = final_plan(self.model, batch, self.head, self.cf(frame_class))
@@ -143,21 +137,13 @@ class FineTuner:
         }
 
     def class_step(self, frame_class: FrameClass) -> dict[str, float]:
-        """One per-class optimiser step on a fresh mixed batch; returns the logged scalars."""
+        """One per-class guarded step on a fresh mixed batch; returns the logged scalars (ok 0: skipped)."""
         e_rows, u_rows = self.sampler.sample(frame_class)
         batch = mixed_batch(self.expert_files, e_rows, self.user[frame_class], u_rows).to(self.device)
-        with torch.set_grad_enabled(self.train.step is not None):
-            try:
-                parts = self.losses(batch, frame_class)
-            except RuntimeError as exc:  # solver failure (e.g. singular system): skip and count
-                log.warning("forward failed: %s", exc)
-                parts = None
-        ok = True
-        if self.train.step is not None:
-            ok = self.train.step(None if parts is None else parts["loss"]).ok
-        if parts is None:
+        result = self.train.runner(partial(self.forward, batch, frame_class))
+        if result.output is None:  # the planner's solve failed
             return {"ok": 0.0}
-        return {"ok": float(ok), **self._metrics(parts, batch, len(e_rows), frame_class)}
+        return {"ok": float(result.ok), **self._metrics(result.output, batch, len(e_rows), frame_class)}
 
     def _metrics(
         self, parts: dict[str, torch.Tensor], batch: ScenarioBatch, n_expert: int, frame_class: FrameClass

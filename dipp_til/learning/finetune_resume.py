@@ -4,9 +4,9 @@ progress checkpoint.
 A finished `user{u}_rep{r}.pth` written with the same configuration and the same inputs (pretrained
 checkpoint, user sets, expert files: names, sizes, modification times, in `{name}.inputs.json`) is
 reused. While a run goes, every `RESUME_EVERY` steps its full state (network, cost weights, optimiser,
-scheduler, sampler and global RNG states, log rows) goes to `user{u}_rep{r}.resume.pth`; a rerun with
-the same configuration continues after the saved step and gives the same result as an uninterrupted
-run. Another configuration starts over (logged, saying so).
+scheduler, sampler and global RNG states, skip counters, log rows) goes to `user{u}_rep{r}.resume.pth`;
+a rerun with the same configuration continues after the saved step and gives the same result as an
+uninterrupted run. Another configuration starts over (logged, saying so).
 """
 
 from __future__ import annotations
@@ -98,7 +98,8 @@ def save_progress(path: Path, tuner, step: int, rows: list[dict]) -> None:
     t = tuner.train
     state = build_state(tuner.model, t.optimizer, t.scheduler, config=tuner.cfg.to_dict(), step=step,
                         kind=PROGRESS_KIND, cost_weights_state=tuner.cf.state_dict(),
-                        sampler=tuner.sampler.generator.get_state(), rows=list(rows))  # fmt: skip
+                        sampler=tuner.sampler.generator.get_state(), rows=list(rows),
+                        optim_step=t.runner.state_dict())  # fmt: skip
     save_checkpoint(path, state)
 
 
@@ -113,6 +114,7 @@ def load_progress(path: Path, tuner) -> tuple[int, list[dict]] | None:
         tuner.train.optimizer.load_state_dict(state["optimizer"])
         tuner.train.scheduler.load_state_dict(state["scheduler"])
     tuner.sampler.generator.set_state(state["sampler"])
+    tuner.train.runner.load_state_dict(state.get("optim_step", {}))
     restore_rng_state(state["rng"])
     log.info("resuming %s after step %d", path, state["step"])
     return int(state["step"]), list(state["rows"])

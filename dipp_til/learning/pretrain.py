@@ -1,5 +1,8 @@
 """DIPP pretraining: two stages, validation, CSV/log/config outputs, checkpoints, resume, DDP.
 
+A configuration of the shared training step (`loop.StepRunner`): a freshly seeded network, all of it
+trained (one Adam group, StepLR per epoch), batches from a per-(seed, epoch, rank) `DistributedSampler`,
+and the loss below (`forward_losses`).
 Stage 1 (epochs < pretrain_epochs, or always without --use_planning): MFMA loss only.
 Stage 2 (--use_planning): the Theseus planner (train settings) starts from the GT-best mode's
 controls and predictions; loss = MFMA + plan imitation + 1e-3·plan cost.
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import logging
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +41,7 @@ from dipp_til.learning.distributed import (
     teardown_distributed,
     wrap_model,
 )
-from dipp_til.learning.loop import OptimStep, RunningMeans, derive_seed, seed_everything
+from dipp_til.learning.loop import RunningMeans, derive_seed, make_trainables, seed_everything, solve_or_none
 from dipp_til.model import DIPPPredictor
 from dipp_til.planning.plan_head import PlanHead, make_plan_head
 from dipp_til.types import ScenarioBatch
@@ -118,11 +122,14 @@ class Pretrainer:
         self.term_names = list(self.heads["nn"].term_names)
         self.net = DIPPPredictor(config.model, self.term_names).to(info.device)
         self.model = wrap_model(self.net, info)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
-        self.scheduler = torch.optim.lr_scheduler.StepLR(
-            self.optimizer, config.scheduler_step, config.scheduler_gamma
+        self.train = make_trainables(
+            self.net.parameters(),
+            config.learning_rate,
+            config.grad_clip,
+            config.max_bad_steps,
+            config.scheduler_step,
+            config.scheduler_gamma,
         )
-        self.step = OptimStep(self.optimizer, self.net.parameters(), config.grad_clip, config.max_bad_steps)
         self.train_loader = self._loader(config.train_set, shuffle=True)
         self.valid_loader = self._loader(config.valid_set, shuffle=False)
         self.start_epoch = 0
@@ -143,9 +150,9 @@ class Pretrainer:
         """Continue from a checkpoint written by this trainer (weights, optimiser, scheduler, epoch)."""
         state = load_checkpoint(path, cost_terms=self.term_names, map_location=self.info.device)
         load_weights(self.net, state["model"], path)
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.scheduler.load_state_dict(state["scheduler"])
-        self.step.load_state_dict(state.get("optim_step", {}))
+        self.train.optimizer.load_state_dict(state["optimizer"])
+        self.train.scheduler.load_state_dict(state["scheduler"])
+        self.train.runner.load_state_dict(state.get("optim_step", {}))
         restore_rng_state(state["rng"])
         self.start_epoch = int(state["epoch"])
         rows = _read_csv(self.run_dir / "train_log.csv")
@@ -163,25 +170,18 @@ class Pretrainer:
         means = RunningMeans()
         limit = self.config.max_steps_per_epoch if train else 0
         desc = f"epoch {epoch + 1} {'train' if train else 'valid'}{' +planner' if planning else ''}"
+        model, cost_weight = (self.model if train else self.net), self.config.plan_cost_weight
         for i, batch in enumerate(tqdm(loader, desc=desc, disable=not self.info.is_main, leave=False)):
             if limit and i >= limit:
                 break
             batch = batch.to(self.info.device)
-            with torch.set_grad_enabled(train):
-                try:
-                    loss, metrics = forward_losses(
-                        self.model if train else self.net,
-                        head,
-                        batch,
-                        train,
-                        self.config.plan_cost_weight,
-                        plan_loss=planning,
-                    )
-                except torch.linalg.LinAlgError as exc:  # planner solve failed (singular system)
-                    log.warning("planner solve failed on batch %d: %s", i, exc)
-                    loss, metrics = None, None
-            if train and not self.step(loss).ok:
-                continue
+            forward = partial(forward_losses, model, head, batch, train, cost_weight, plan_loss=planning)
+            if train:  # one guarded step (skips counted toward the abort limit)
+                result = self.train.runner(forward)
+                metrics = result.output if result.ok else None
+            else:  # validation: a failed solve leaves the batch out of the means
+                with torch.no_grad():
+                    metrics = solve_or_none(forward)[1]
             if metrics is not None:
                 means.add(metrics, weight=len(batch))
         return reduce_sums(means.sums, means.counts, self.info)
@@ -189,7 +189,7 @@ class Pretrainer:
     def fit(self) -> dict[str, Any]:
         """Run epochs start_epoch … train_epochs − 1; returns run folder, last checkpoint and history."""
         for epoch in range(self.start_epoch, self.config.train_epochs):
-            lr = self.optimizer.param_groups[0]["lr"]
+            lr = self.train.optimizer.param_groups[0]["lr"]
             train = self.run_epoch(epoch, train=True)
             valid = self.run_epoch(epoch, train=False)
             if not valid:  # never a checkpoint named after a NaN validation ADE
@@ -197,7 +197,7 @@ class Pretrainer:
                     f"epoch {epoch + 1}: no validation batch gave metrics ({self.config.valid_set}: "
                     f"{len(self.valid_loader.skipped)} of {len(self.valid_loader.dataset)} frames unusable)"
                 )
-            self.scheduler.step()
+            self.train.scheduler.step()
             row = {
                 "epoch": epoch + 1,
                 "loss": train.get("loss", float("nan")),
@@ -211,7 +211,7 @@ class Pretrainer:
                 "epoch %d: %s (skipped steps so far: %d)",
                 epoch + 1,
                 ", ".join(f"{k}={v:.4f}" for k, v in row.items() if k != "epoch"),
-                self.step.skipped,
+                self.train.runner.skipped,
             )
             if self.info.is_main:
                 self._write_outputs(epoch, row)
@@ -223,7 +223,7 @@ class Pretrainer:
             "run_dir": self.run_dir,
             "last_checkpoint": self.last_checkpoint,
             "history": self.history,
-            "skipped_steps": self.step.skipped,
+            "skipped_steps": self.train.runner.skipped,
             "skipped_frames": {
                 "train": dict(self.train_loader.skipped),
                 "valid": dict(self.valid_loader.skipped),
@@ -236,15 +236,15 @@ class Pretrainer:
         _write_csv(self.run_dir / "train_log.csv", self.history)
         state = build_state(
             self.net,
-            self.optimizer,
-            self.scheduler,
+            self.train.optimizer,
+            self.train.scheduler,
             self.config.to_dict(),
             epoch=epoch + 1,
-            step=self.step.steps,
+            step=self.train.runner.steps,
             metrics=row,
             cost_terms=self.term_names,
             cost_module=self.config.planner.cost_module,
-            optim_step=self.step.state_dict(),
+            optim_step=self.train.runner.state_dict(),
             model_config=self.config.model.to_dict(),
         )
         name = f"model_{epoch + 1}_{row['val-planningADE']:.4f}.pth"
