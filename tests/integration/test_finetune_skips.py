@@ -8,7 +8,6 @@ import dataclasses
 import pytest
 import theseus as th
 import torch
-from test_finetune import ws  # noqa: F401 - the module's fixture (tiny experts, users, checkpoints)
 
 from dipp_til.config import FinetuneConfig
 from dipp_til.learning import finetune
@@ -17,6 +16,7 @@ from dipp_til.learning.finetune_data import expert_classes
 from dipp_til.learning.finetune_model import make_cost_weights
 from dipp_til.learning.loop import TrainingDivergedError
 from dipp_til.planning import MotionPlanner, make_plan_head
+from tests.integration.test_finetune import ws  # noqa: F401 - the module's fixture (tiny experts, users, checkpoints)
 
 # Every step skipped: the LR schedule advances with no optimiser step, which PyTorch warns about.
 SCHEDULER_ONLY = "ignore:Detected call of `lr_scheduler.step\\(\\)` before `optimizer.step\\(\\)`:UserWarning"
