@@ -20,78 +20,41 @@ import logging
 import sys
 from pathlib import Path
 
+from dipp_til.cli import add_config_args, parse_into
 from dipp_til.data.process_io import resolve_inputs
 from dipp_til.evaluation.models import resolve_checkpoints
 from dipp_til.evaluation.open_loop import check_cost_terms
-from dipp_til.planning.costs import add_cost_term_args
-from dipp_til.planning.plan_head import STRUCTURES
 from dipp_til.simulation.runner import ClosedLoopConfig, run_closed_loop
+
+# The script's own defaults where they differ from the library's.
+BASE = ClosedLoopConfig(name="Test1")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The models to drive (--checkpoint / --run_dir) and every other ClosedLoopConfig field."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--name", default="Test1", help="run name: outputs go to OUT/NAME")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", action="append", type=Path, help="a .pth checkpoint (repeatable)")
     src.add_argument("--run_dir", type=Path, help="fine-tuning run folder: its user checkpoints")
-    p.add_argument("--test_set", required=True, help="WOMD TFRecord file, folder or glob (raw scenarios)")
-    p.add_argument(
-        "--structure", choices=STRUCTURES, default=None, help="override the checkpoint's structure"
-    )
-    p.add_argument(
-        "--cost_weights",
-        choices=("equal", "human", "pretrained"),
-        default=None,
-        help="planner weights for nn_cf instead of the checkpoint's (pretrained = the network's cost head)",
-    )
-    p.add_argument("--users", type=Path, default=None, help="user-set folder (style expectations)")
-    p.add_argument("--user", type=int, default=0, help="user to score (and, with --run_dir, to load)")
-    p.add_argument("--max_scenarios", type=int, default=0, help="cap on scenarios (0 = all)")
-    p.add_argument(
-        "--render", type=int, nargs="?", const=1, default=0, help="animate N scenarios (default 1)"
-    )
-    p.add_argument("--batch_scenarios", type=int, default=4, help="scenarios simulated per network call")
-    p.add_argument("--planner_iterations", type=int, default=0, help="test-mode GN iterations (0 = 50)")
-    p.add_argument("--horizon", type=int, default=150, help="simulated steps (DIPP: 150 = 15 s)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--out", type=Path, default=Path("testing_log"))
-    add_cost_term_args(p)
+    add_config_args(p, BASE)
     return p
 
 
 def parse_config(argv: list[str] | None = None) -> ClosedLoopConfig:
     """CLI → ClosedLoopConfig; bad values exit 2 before anything is written."""
     p = build_parser()
-    a = p.parse_args(argv)
+    args = vars(p.parse_args(argv))
+    user = args.get("user", BASE.user)
+    pattern = f"user{user}_*.pth" if user else "*.pth"
     try:
-        files = resolve_checkpoints(a.checkpoint, a.run_dir, f"user{a.user}_*.pth" if a.user else "*.pth")
+        files = resolve_checkpoints(args.pop("checkpoint"), args.pop("run_dir"), pattern)
     except ValueError as exc:
         p.error(str(exc))
-    if not resolve_inputs(a.test_set):
-        p.error(f"--test_set {a.test_set}: no TFRecord files")
-    if a.users is not None and not a.users.is_dir():
-        p.error(f"--users {a.users} is not a folder")
-    try:
-        return ClosedLoopConfig(
-            name=a.name,
-            test_set=a.test_set,
-            checkpoints=tuple(str(f) for f in files),
-            out=str(a.out),
-            structure=a.structure or "",
-            cost_weights=a.cost_weights or "",
-            users=str(a.users or ""),
-            user=a.user,
-            max_scenarios=a.max_scenarios,
-            render=a.render,
-            device=a.device,
-            batch_scenarios=a.batch_scenarios,
-            planner_iterations=a.planner_iterations,
-            horizon=a.horizon,
-            cost_terms=a.cost_terms or (),
-            cost_module=a.cost_module,
-        )
-    except ValueError as exc:
-        p.error(str(exc))
+    if not resolve_inputs(args["test_set"]):
+        p.error(f"--test_set {args['test_set']}: no TFRecord files")
+    if args.get("users") and not Path(args["users"]).is_dir():
+        p.error(f"--users {args['users']} is not a folder")
+    return parse_into(p, BASE.replace(checkpoints=tuple(str(f) for f in files)), args)
 
 
 def check_checkpoints(cfg: ClosedLoopConfig) -> None:

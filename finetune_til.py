@@ -5,7 +5,7 @@ Example (the paper's NN&CF / NN&CF / TIL row for all users):
         --users data/users --structure nn_cf --update nn_cf --method til --out runs/til_nncf
 
 The planner's term list (and `--cost_module`) come from the pretrained checkpoint; `--cost_terms`, when
-given, must match it.
+given, must match it. Every other planner setting is `--planner.NAME` (e.g. `--planner.train_iterations`).
 """
 
 from __future__ import annotations
@@ -16,45 +16,19 @@ import logging
 import sys
 from pathlib import Path
 
-from dipp_til.config import (
-    FINETUNE_COST_INITS,
-    FINETUNE_IRL_LOSSES,
-    FINETUNE_METHODS,
-    FINETUNE_STRUCTURES,
-    FINETUNE_UPDATES,
-    FINETUNE_USERS,
-    FinetuneConfig,
-)
+from dipp_til.cli import add_config_args, parse_into
+from dipp_til.config import FinetuneConfig
 
 D = FinetuneConfig()
+# Documented short forms of the planner's term-list options.
+ALIASES = {"planner.cost_terms": ("--cost_terms",), "planner.cost_module": ("--cost_module",)}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--pretrained", required=True, help="pretrained predictor checkpoint")
-    p.add_argument("--train_set", required=True, help="folder of training-split frames (expert data)")
-    p.add_argument("--users", required=True, help="folder from `python -m dipp_til.data users`")
-    p.add_argument("--user", choices=FINETUNE_USERS, default=D.user)
-    p.add_argument("--structure", choices=FINETUNE_STRUCTURES, default=D.structure)
-    p.add_argument("--update", choices=FINETUNE_UPDATES, default=D.update)
-    p.add_argument("--method", choices=FINETUNE_METHODS, default=D.method)
-    p.add_argument("--alpha", type=float, default=D.alpha, help="L_TIL = L_IL + alpha·L_IRL")
-    p.add_argument("--proportion", type=float, default=D.proportion, help="expert share P in [0, 1]")
-    p.add_argument("--steps", type=int, default=D.steps)
-    p.add_argument("--batch_size", type=int, default=D.batch_size, help="N frames per class step")
-    p.add_argument("--lr", type=float, default=D.lr, help="network learning rate")
-    p.add_argument("--cf_lr", type=float, default=D.cf_lr, help="cost-weight learning rate")
-    p.add_argument("--cost_weights", choices=FINETUNE_COST_INITS, default=D.cost_weights)
-    p.add_argument("--irl_loss", choices=FINETUNE_IRL_LOSSES, default=D.irl_loss)
-    p.add_argument("--repeats", type=int, default=D.repeats)
-    p.add_argument("--seed", type=int, default=D.seed)
-    p.add_argument("--device", default=D.device)
-    p.add_argument("--out", default="", help="run folder (default runs/finetune/STRUCTURE_UPDATE_METHOD)")
-    p.add_argument("--model_config", default="", help="ModelConfig JSON if the checkpoint has none")
+    """Every FinetuneConfig field (planner settings as `--planner.*`), plus --progress."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_config_args(p, D, aliases=ALIASES)
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
-    from dipp_til.planning.costs import add_cost_term_args
-
-    add_cost_term_args(p)
     return p
 
 
@@ -79,20 +53,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = vars(parser.parse_args(argv))
     progress = args.pop("progress")
-    cost_terms, cost_module = args.pop("cost_terms"), args.pop("cost_module")
-    args["out"] = args["out"] or f"runs/finetune/{args['structure']}_{args['update']}_{args['method']}"
+    cost_terms, cost_module = args.pop("planner.cost_terms", None), args.pop("planner.cost_module", "")
     from dipp_til.learning.checkpoint import CheckpointError, load_checkpoint
     from dipp_til.learning.finetune import load_inputs, run_finetuning
     from dipp_til.learning.saved_terms import planner_config_for
 
     summary = Path(args["users"]) / "user_expectations.json"
-    if summary.is_file():  # the user folder says how many users per class it holds
+    if "num_users" not in args and summary.is_file():  # the user folder says how many users it holds
         try:
             args["num_users"] = int(json.loads(summary.read_text()).get("num_users", D.num_users))
         except (ValueError, AttributeError) as exc:
             parser.error(f"{summary}: unreadable ({type(exc).__name__}: {exc})")
+    cfg = parse_into(parser, D, args)
+    if not cfg.out:
+        cfg = cfg.replace(out=f"runs/finetune/{cfg.structure}_{cfg.update}_{cfg.method}")
     try:
-        cfg = FinetuneConfig(**args)
         check_paths(cfg)
         state = load_checkpoint(cfg.pretrained)
         planner = planner_config_for(state, cfg.planner, cost_terms, cost_module, cfg.pretrained)

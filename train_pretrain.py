@@ -16,43 +16,49 @@ import logging
 import sys
 from pathlib import Path
 
-from dipp_til.config import DEFAULT_COST_TERMS, ModelConfig, PlannerConfig, TrainConfig, add_dataclass_args
+from dipp_til.cli import add_config_args, parse_into
+from dipp_til.config import DEFAULT_COST_TERMS, ModelConfig, PlannerConfig, TrainConfig
 
 MODEL_CONFIGS = {"default": ModelConfig, "small": ModelConfig.small}
+# Documented short forms of the planner's term-list options.
+ALIASES = {"planner.cost_terms": ("--cost_terms",), "planner.cost_module": ("--cost_module",)}
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """Every TrainConfig field (`--planner.*`, `--model.*` nested), plus the model size and --resume."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    add_dataclass_args(parser, TrainConfig)
+    add_config_args(parser, TrainConfig(), aliases=ALIASES)
     parser.add_argument(
         "--model_config",
         choices=sorted(MODEL_CONFIGS),
         default="default",
-        help="network size: DIPP's default (7.7 M parameters) or the small CPU config",
+        help="network size: DIPP's default (7.7 M parameters) or the small CPU config; --model.* "
+        "options change single sizes of it",
     )
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint (.pth) to continue from")
-    from dipp_til.planning.costs import add_cost_term_args
-
-    add_cost_term_args(parser)
     return parser
 
 
 def planner_config(
-    cost_terms: tuple[str, ...] | None, cost_module: str, resume: Path | None
+    cost_terms: tuple[str, ...] | None,
+    cost_module: str,
+    resume: Path | None,
+    base: PlannerConfig = PlannerConfig(),
 ) -> PlannerConfig:
-    """The planner's term list: the resumed checkpoint's (an explicit list must agree), else the given
-    one, else the nine defaults; the cost module is imported first and every name must be registered."""
+    """`base`'s settings with the planner's term list: the resumed checkpoint's (an explicit list must
+    agree), else the given one, else the nine defaults; the cost module is imported first and every
+    name must be registered."""
     from dipp_til.learning.checkpoint import load_checkpoint
     from dipp_til.learning.saved_terms import planner_config_for
     from dipp_til.planning.costs import import_cost_module, make_terms
 
     import_cost_module(cost_module)
     if resume is not None:
-        config = planner_config_for(load_checkpoint(resume), PlannerConfig(), cost_terms, cost_module, resume)
+        config = planner_config_for(load_checkpoint(resume), base, cost_terms, cost_module, resume)
     else:
-        config = PlannerConfig(cost_terms=cost_terms or DEFAULT_COST_TERMS, cost_module=cost_module)
+        config = base.replace(cost_terms=cost_terms or DEFAULT_COST_TERMS, cost_module=cost_module)
     make_terms(config.cost_terms)
     return config
 
@@ -61,20 +67,20 @@ def parse_config(argv: list[str] | None = None) -> tuple[TrainConfig, Path | Non
     """Parse the CLI into a TrainConfig; bad values → argparse error (exit 2), nothing written."""
     parser = build_parser()
     args = vars(parser.parse_args(argv))
-    model = MODEL_CONFIGS[args.pop("model_config")]()
     resume = args.pop("resume")
-    cost_terms, cost_module = args.pop("cost_terms"), args.pop("cost_module")
+    cost_terms, cost_module = args.pop("planner.cost_terms", None), args.pop("planner.cost_module", "")
     for key in ("train_set", "valid_set"):
-        if not args[key] or not Path(args[key]).is_dir():
+        if not Path(args[key]).is_dir():
             parser.error(f"--{key} must be an existing folder of frames, got {args[key]!r}")
     if resume is not None and not resume.is_file():
         parser.error(f"--resume: no such checkpoint {resume}")
+    base = TrainConfig(model=MODEL_CONFIGS[args.pop("model_config")]())
+    config = parse_into(parser, base, args)
     try:
-        planner = planner_config(cost_terms, cost_module, resume)
-        config = TrainConfig(**args, model=model, planner=planner)
+        planner = planner_config(cost_terms, cost_module, resume, config.planner)
     except (ValueError, KeyError) as exc:
         parser.error(str(exc))
-    return config, resume
+    return config.replace(planner=planner), resume
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,19 +1,24 @@
-"""Frozen configuration dataclasses with validation, JSON round trip and an argparse bridge.
+"""Frozen configuration dataclasses with validation and JSON round trip.
 
 Every run folder and checkpoint stores the configs it was made with (`to_dict`). Defaults are
 the upstream values (DIPP / PP-TIL); `ModelConfig.small()` is the documented small network used
-by tests and `make demo` on CPU.
+by tests and `make demo` on CPU. Choice fields hold `dipp_til.choices` members (saved as their
+strings); each field's help text is its metadata, from which `dipp_til.cli` builds the command lines.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any, TypeVar
+
+from dipp_til import types
+from dipp_til.choices import CostInit, IrlLoss, Jacobians, Method, Solver, Structure, Update
+from dipp_til.cli import choice, coerce_choices, option
 
 C = TypeVar("C", bound="ConfigBase")
 
@@ -22,7 +27,8 @@ class ConfigBase:
     """Mixin: dict / JSON round trip and `replace` for frozen dataclasses."""
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)  # type: ignore[arg-type]
+        """Plain values only (choice members as their strings), nested configs as dicts."""
+        return _plain(dataclasses.asdict(self))  # type: ignore[arg-type]
 
     @classmethod
     def from_dict(cls: type[C], data: dict[str, Any]) -> C:
@@ -48,6 +54,16 @@ class ConfigBase:
         return dataclasses.replace(self, **changes)  # type: ignore[type-var]
 
 
+def _plain(value: Any) -> Any:
+    if isinstance(value, StrEnum):
+        return value.value
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain(v) for v in value)
+    return value
+
+
 def _positive(name: str, value: float) -> None:
     if not value > 0:
         raise ValueError(f"{name} must be > 0, got {value!r}")
@@ -71,15 +87,15 @@ def _in_unit(name: str, value: float) -> None:
 class DataConfig(ConfigBase):
     """Frame extraction constants (docs/FRAME_FORMAT.md). Distances in m, angles in degrees where noted."""
 
-    hist_len: int = 20  # steps, current step included
-    future_len: int = 50  # steps (5 s at 10 Hz)
+    hist_len: int = types.HIST_LEN  # steps, current step included
+    future_len: int = types.FUTURE_LEN  # steps (5 s at 10 Hz)
     stride: int = 10  # steps between frames
     first_step: int = 20  # first current step t
-    num_neighbors: int = 10
-    num_lanes: int = 6
-    num_crosswalks: int = 4
-    num_map_points: int = 100
-    ref_line_len: int = 1200  # rows at 0.1 m
+    num_neighbors: int = types.NUM_NEIGHBORS
+    num_lanes: int = types.NUM_LANES
+    num_crosswalks: int = types.NUM_CROSSWALKS
+    num_map_points: int = types.NUM_MAP_POINTS
+    ref_line_len: int = types.REF_LINE_LEN  # rows at types.REF_LINE_SPACING
     lane_search_radius: float = 3.5  # m, grows by this much per retry
     lane_search_heading: float = 10.0  # degrees, grows by this much per retry
     pedestrian_search_radius: float = 5.0  # m
@@ -127,17 +143,17 @@ DEFAULT_COST_TERMS = (
 class ModelConfig(ConfigBase):
     """DIPP predictor sizes. Defaults are DIPP's (7,738,180 parameters)."""
 
-    width: int = 256  # feature width everywhere (LSTM hidden, attention d_model)
-    lane_hidden: int = 384  # lane point-net hidden layer
-    heads: int = 8  # agent-agent and agent-map cross-attention heads
-    mode_heads: int = 4  # multi-modal map attention heads
-    ffn: int = 1024  # feed-forward width of attention blocks
-    encoder_layers: int = 2  # agent-agent transformer layers
-    lstm_layers: int = 2
-    modes: int = 3
-    num_neighbors: int = 10
-    future_len: int = 50
-    dropout: float = 0.1
+    width: int = option(256, "feature width everywhere (LSTM hidden, attention d_model)")
+    lane_hidden: int = option(384, "lane point-net hidden layer")
+    heads: int = option(8, "agent-agent and agent-map cross-attention heads")
+    mode_heads: int = option(4, "multi-modal map attention heads")
+    ffn: int = option(1024, "feed-forward width of attention blocks")
+    encoder_layers: int = option(2, "agent-agent transformer layers")
+    lstm_layers: int = option(2, "history LSTM layers")
+    modes: int = option(3, "predicted modes")
+    num_neighbors: int = option(types.NUM_NEIGHBORS, "neighbours per frame")
+    future_len: int = option(types.FUTURE_LEN, "future steps")
+    dropout: float = option(0.1, "dropout probability")
     # The cost-weight head is sized by the planner's term list (each term declares its head scale or
     # constant, `planning.costs.head_layout`), not by this config.
 
@@ -169,30 +185,36 @@ class ModelConfig(ConfigBase):
 class PlannerConfig(ConfigBase):
     """Theseus planner settings (README: cost terms): train = 2 GN iterations step 0.4, test = 50 step 0.2."""
 
-    train_iterations: int = 2
-    train_step_size: float = 0.4
-    train_solver: str = "lu"  # "lu" | "cholesky" (dense)
-    test_iterations: int = 50
-    test_step_size: float = 0.2
-    test_solver: str = "cholesky"
-    abs_err_tolerance: float = 1e-2
-    autograd_mode: str = "vmap"
-    # "fused" (one cost function from the term list, fused normal equations) | "analytic"
-    # (one hand-written cost function per term) | "autodiff" (all AutoDiff, the reference)
-    jacobians: str = "fused"
-    cost_terms: tuple[str, ...] = DEFAULT_COST_TERMS  # registered term names, in weight order
-    cost_module: str = ""  # module(s) imported before the terms are built (they register user terms)
+    train_iterations: int = option(2, "Gauss-Newton iterations in training mode")
+    train_step_size: float = option(0.4, "Gauss-Newton step size in training mode")
+    train_solver: str = choice(Solver, Solver.LU, "dense linear solver in training mode")
+    test_iterations: int = option(50, "Gauss-Newton iterations in test mode (upstream 50)")
+    test_step_size: float = option(0.2, "Gauss-Newton step size in test mode")
+    test_solver: str = choice(Solver, Solver.CHOLESKY, "dense linear solver in test mode")
+    abs_err_tolerance: float = option(1e-2, "Theseus absolute error tolerance")
+    autograd_mode: str = option("vmap", "Theseus AutoDiff mode of the AutoDiff cost functions")
+    jacobians: str = choice(
+        Jacobians,
+        Jacobians.FUSED,
+        "fused: one cost function from the term list, fused normal equations; analytic: one "
+        "hand-written cost function per term; autodiff: all AutoDiff (the reference)",
+    )
+    cost_terms: tuple[str, ...] = option(
+        DEFAULT_COST_TERMS,
+        "planner cost terms in weight order, comma-separated (registered names); must match a "
+        "checkpoint's list",
+    )
+    cost_module: str = option(
+        "", "python module(s), comma-separated, imported first so they can register their own terms"
+    )
 
     def __post_init__(self) -> None:
         if not self.cost_terms or len(set(self.cost_terms)) != len(self.cost_terms):
             raise ValueError(f"cost_terms must be non-empty and unique, got {list(self.cost_terms)}")
         _check_finite(self)
+        coerce_choices(self)
         for name in ("train_step_size", "test_step_size", "abs_err_tolerance"):
             _positive(name, getattr(self, name))
-        if self.train_solver not in ("lu", "cholesky") or self.test_solver not in ("lu", "cholesky"):
-            raise ValueError("solvers must be 'lu' or 'cholesky'")
-        if self.jacobians not in ("fused", "analytic", "autodiff"):
-            raise ValueError("jacobians must be 'fused', 'analytic' or 'autodiff'")
         _positive("train_iterations", self.train_iterations)
         _positive("test_iterations", self.test_iterations)
 
@@ -201,25 +223,24 @@ class PlannerConfig(ConfigBase):
 class TrainConfig(ConfigBase):
     """Pretraining (train_pretrain.py, README "Pretraining"). DIPP's defaults."""
 
-    name: str = "DIPP"
-    train_set: str = ""
-    valid_set: str = ""
-    seed: int = 42
-    num_workers: int = 2
-    pretrain_epochs: int = 5
-    train_epochs: int = 20
-    batch_size: int = 32
-    learning_rate: float = 2e-4
-    use_planning: bool = False
-    device: str = "cpu"
-    scheduler_step: int = 4  # epochs
-    scheduler_gamma: float = 0.5
-    grad_clip: float = 5.0
-    plan_cost_weight: float = 1e-3
-    max_bad_steps: int = 10  # consecutive NaN/inf steps before aborting
-    log_dir: str = "training_log"
-    max_steps_per_epoch: int = 0  # 0 = full epoch (tests cap it)
-    debug_state_dir: str = ""  # test-only: each rank writes its final weights to {dir}/rank{r}.pt
+    name: str = option("DIPP", "run name: outputs go to LOG_DIR/NAME")
+    train_set: str = option("", "folder of training-split frames", required=True)
+    valid_set: str = option("", "folder of validation frames", required=True)
+    seed: int = option(42, "random seed")
+    num_workers: int = option(2, "data-loader worker processes")
+    pretrain_epochs: int = option(5, "epochs of prediction-only training before the planner stage")
+    train_epochs: int = option(20, "total epochs")
+    batch_size: int = option(32, "frames per step (per rank under torchrun)")
+    learning_rate: float = option(2e-4, "Adam learning rate")
+    use_planning: bool = option(False, "train through the Theseus planner after pretrain_epochs")
+    device: str = option("cpu", "torch device")
+    scheduler_step: int = option(4, "epochs between learning-rate decays")
+    scheduler_gamma: float = option(0.5, "learning-rate decay factor")
+    grad_clip: float = option(5.0, "gradient-norm clip")
+    plan_cost_weight: float = option(1e-3, "weight of the planner cost in the loss")
+    max_bad_steps: int = option(10, "consecutive NaN/inf steps before aborting")
+    log_dir: str = option("training_log", "folder of run folders")
+    max_steps_per_epoch: int = option(0, "cap on steps per epoch (0 = full epoch)")
     model: ModelConfig = field(default_factory=ModelConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
@@ -238,33 +259,12 @@ class TrainConfig(ConfigBase):
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        data = dict(data)
+        data = {k: v for k, v in data.items() if k != "debug_state_dir"}  # a removed test-only field
         if isinstance(data.get("model"), dict):
             data["model"] = ModelConfig.from_dict(data["model"])
         if isinstance(data.get("planner"), dict):
             data["planner"] = PlannerConfig.from_dict(data["planner"])
         return super().from_dict.__func__(cls, data)  # type: ignore[attr-defined]
-
-
-def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
-    """Add one `--field` option per scalar dataclass field (bools as BooleanOptionalAction)."""
-    for f in dataclasses.fields(cls):
-        if f.name in skip or dataclasses.is_dataclass(f.type) or f.name in ("model", "planner"):
-            continue
-        default = f.default if f.default is not dataclasses.MISSING else None
-        if isinstance(default, bool):
-            parser.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, default=default)
-        else:
-            kind = type(default) if default is not None else str
-            parser.add_argument(f"--{f.name}", type=kind, default=default)
-
-
-FINETUNE_USERS = ("1", "2", "3", "all")
-FINETUNE_STRUCTURES = ("nn", "nn_cf")
-FINETUNE_UPDATES = ("none", "nn", "cf", "nn_cf")
-FINETUNE_METHODS = ("il", "irl", "til")
-FINETUNE_COST_INITS = ("equal", "human", "pretrained")
-FINETUNE_IRL_LOSSES = ("l1", "smooth_l1")
 
 
 @dataclass(frozen=True)
@@ -275,35 +275,36 @@ class FinetuneConfig(ConfigBase):
     user frames → one optimiser step. The learning rates are halved every `lr_step` steps.
     """
 
-    pretrained: str = ""  # pretrained predictor checkpoint (.pth)
-    train_set: str = ""  # folder of training-split frames (the expert / source data)
-    users: str = ""  # folder written by `python -m dipp_til.data users`
-    user: str = "all"  # "1".."3" or "all"
-    structure: str = "nn"  # nn (network plan) | nn_cf (network + Theseus planner in the loop)
-    update: str = "nn"  # none | nn | cf | nn_cf: which part is trained
-    method: str = "til"  # il | irl | til
-    alpha: float = 100.0  # L_TIL = L_IL + alpha·L_IRL
-    proportion: float = 0.5  # P: expert share of each per-class batch, in [0, 1]
-    steps: int = 100  # S
-    batch_size: int = 64  # N per class step
-    lr: float = 1e-5  # network learning rate
-    cf_lr: float = 1e-3  # cost-weight learning rate (on log-weights)
-    lr_step: int = 200  # steps between halvings
-    lr_gamma: float = 0.5
-    cost_weights: str = "equal"  # equal | human | pretrained
-    irl_loss: str = "l1"  # l1 (paper) | smooth_l1 (upstream code)
-    repeats: int = 1
-    seed: int = 25
-    device: str = "cpu"
-    out: str = ""  # run folder
-    model_config: str = ""  # ModelConfig JSON when the checkpoint does not carry one
-    num_users: int = 3  # users per class in the user folder
-    grad_clip: float = 5.0  # ≤ 0 disables (upstream fine-tuning does not clip)
-    plan_cost_weight: float = 1e-3
-    max_bad_steps: int = 10
+    pretrained: str = option("", "pretrained predictor checkpoint (.pth)", required=True)
+    train_set: str = option("", "folder of training-split frames (expert data)", required=True)
+    users: str = option("", "folder from `python -m dipp_til.data users`", required=True)
+    user: str = option("all", "the user to fine-tune: 1..num_users or all")
+    structure: str = choice(Structure, Structure.NN, "nn: network plan; nn_cf: network + planner")
+    update: str = choice(Update, Update.NN, "which part is trained")
+    method: str = choice(Method, Method.TIL, "fine-tuning loss")
+    alpha: float = option(100.0, "L_TIL = L_IL + alpha·L_IRL")
+    proportion: float = option(0.5, "expert share P of each per-class batch, in [0, 1]")
+    steps: int = option(100, "outer steps S")
+    batch_size: int = option(64, "N frames per class step")
+    lr: float = option(1e-5, "network learning rate")
+    cf_lr: float = option(1e-3, "cost-weight learning rate (on log-weights)")
+    lr_step: int = option(200, "steps between learning-rate halvings")
+    lr_gamma: float = option(0.5, "learning-rate decay factor")
+    cost_weights: str = choice(CostInit, CostInit.EQUAL, "initial planner cost weights")
+    irl_loss: str = choice(IrlLoss, IrlLoss.L1, "L_IRL distance: l1 (paper) or smooth_l1 (upstream)")
+    repeats: int = option(1, "independent fine-tuning runs per user")
+    seed: int = option(25, "random seed")
+    device: str = option("cpu", "torch device")
+    out: str = option("", "run folder (default runs/finetune/STRUCTURE_UPDATE_METHOD)")
+    model_config: str = option("", "ModelConfig JSON when the checkpoint carries none")
+    num_users: int = option(3, "users per class in the user folder (default: the folder's summary)")
+    grad_clip: float = option(5.0, "gradient-norm clip; <= 0 disables (upstream does not clip)")
+    plan_cost_weight: float = option(1e-3, "weight of the planner cost in L_IL")
+    max_bad_steps: int = option(10, "skipped steps before aborting")
     planner: PlannerConfig = field(default_factory=PlannerConfig)
-    # also save user{u}_rep{r}.pth as after these steps, in step{n}/ (= a run with steps n; 0 < n < steps)
-    snapshot_steps: tuple[int, ...] = ()
+    snapshot_steps: tuple[int, ...] = option(
+        (), "also save each user{u}_rep{r}.pth as after these steps, in step{n}/ (0 < n < steps)"
+    )
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -312,24 +313,15 @@ class FinetuneConfig(ConfigBase):
             raise ValueError(
                 f"snapshot_steps must lie in (0, steps = {self.steps}), got {self.snapshot_steps}"
             )
-        checks = (
-            ("user", FINETUNE_USERS),
-            ("structure", FINETUNE_STRUCTURES),
-            ("update", FINETUNE_UPDATES),
-            ("method", FINETUNE_METHODS),
-            ("cost_weights", FINETUNE_COST_INITS),
-            ("irl_loss", FINETUNE_IRL_LOSSES),
-        )
-        for name, choices in checks:
-            if getattr(self, name) not in choices:
-                raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
-        if self.user != "all" and int(self.user) > self.num_users:
-            raise ValueError(f"user {self.user} does not exist (num_users = {self.num_users})")
+        coerce_choices(self)
+        _positive("num_users", self.num_users)
+        if self.user != "all" and not (self.user.isdigit() and 1 <= int(self.user) <= self.num_users):
+            raise ValueError(f"user must be all or 1..{self.num_users}, got {self.user!r}")
         if not 0.0 <= self.proportion <= 1.0:
             raise ValueError(f"proportion P must be in [0, 1], got {self.proportion}")
         if self.alpha < 0:
             raise ValueError(f"alpha must be >= 0, got {self.alpha}")
-        if self.structure == "nn" and self.update in ("cf", "nn_cf"):
+        if self.structure == Structure.NN and self.update in (Update.CF, Update.NN_CF):
             raise ValueError(f"--update {self.update} needs --structure nn_cf (no planner in 'nn')")
         if self.steps < 0 or self.repeats < 1 or self.lr_step < 1:
             raise ValueError("steps must be >= 0, repeats >= 1 and lr_step >= 1")

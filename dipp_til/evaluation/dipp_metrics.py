@@ -12,8 +12,8 @@ both exist under distinct names and each table uses its own upstream's:
   T. PP-TIL `metrics.prediction_errors_pptil` masks each coordinate by its own GT (x, y ≠ 0) and its
   table pools neighbours over a batch; DIPP `prediction_errors_dipp` zeroes a step's whole error
   where GT x = 0, per frame the mean over its neighbours, then the mean over frames.
-- style error: set-level `metrics.style_error` (error of the mean features, PP-TIL open loop) vs
-  per-frame `metrics.frame_style_error` averaged over frames (PP-TIL closed loop).
+- style error: set-level `style.error.style_error` (error of the mean features, PP-TIL open loop)
+  vs per-frame `style.error.frame_style_error` averaged over frames (PP-TIL closed loop).
 
 Shared by both sets (one definition, in `metrics`): `collision` and the plan errors (L2 at points
 9 / 29 / 49, DIPP's "similarity"). DIPP-only: the dynamics (`dynamics`: Acc, Jerk, Lat. acc of a plan

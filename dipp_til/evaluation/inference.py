@@ -13,13 +13,12 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from dipp_til.choices import ClassifyBy
 from dipp_til.learning.losses import score_mode, select_mode
 from dipp_til.planning.kinematics import bicycle_rollout, rollout_to_states
 from dipp_til.planning.plan_head import PlanHead
 from dipp_til.style import STYLE_CLASSES, classify, classify_ground_truth, trajectory_features
 from dipp_til.types import FrameClass, ScenarioBatch
-
-CLASSIFY_BY = ("gt", "plan")
 
 
 @dataclass
@@ -62,11 +61,11 @@ class BatchOutput:
 
 def frame_classes(batch: ScenarioBatch, network_traj: torch.Tensor, classify_by: str) -> torch.Tensor:
     """(B,) classes from the ground-truth future (`gt`) or the network's plan rollout (`plan`)."""
-    if classify_by == "gt":
+    if classify_by == ClassifyBy.GT:
         return classify_ground_truth(batch.ground_truth)
-    if classify_by == "plan":
+    if classify_by == ClassifyBy.PLAN:
         return classify(rollout_to_states(network_traj))
-    raise ValueError(f"classify_by must be one of {CLASSIFY_BY}, got {classify_by!r}")
+    raise ValueError(f"classify_by must be one of {', '.join(ClassifyBy)}, got {classify_by!r}")
 
 
 def class_weight_rows(classes: torch.Tensor, class_weights: torch.Tensor) -> torch.Tensor:

@@ -191,22 +191,6 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * mask).sum(dim=1) / mask.sum(dim=1).clamp(min=1)
 
 
-def style_error(features: torch.Tensor, expectation: torch.Tensor) -> torch.Tensor:
-    """Style error (1/7)·Σ_i |mean_b f̂_{b,i} − f_i| of a frame set (README "Open-loop evaluation").
-
-    features: (B, 7) style features of the model's plans; expectation: (7,) the user's
-    class feature expectation. Returns a scalar tensor (NaN for an empty set)."""
-    if features.shape[0] == 0:
-        return torch.tensor(float("nan"))
-    return (features.mean(dim=0) - expectation).abs().mean()
-
-
-def frame_style_error(features: torch.Tensor, expectation: torch.Tensor) -> MetricResult:
-    """Per-frame (1/7)·Σ|f̂ − f| (B,) of features (B, 7) against expectation (7,) or (B, 7)."""
-    err = (features - expectation).abs().mean(dim=-1)
-    return MetricResult(err, torch.isfinite(err))
-
-
 def open_loop_metrics(
     traj: torch.Tensor,
     predictions: torch.Tensor | None,

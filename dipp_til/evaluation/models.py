@@ -9,16 +9,16 @@ override the saved structure / weights (e.g. `structure="nn_cf", cost_weights="h
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import torch
 
-from dipp_til.config import ModelConfig, PlannerConfig
+from dipp_til.choices import CostInit, Structure
+from dipp_til.config import PlannerConfig
 from dipp_til.evaluation.inference import EvalModel
-from dipp_til.learning.checkpoint import load_checkpoint, load_weights
-from dipp_til.learning.cost_weights import initial_weights
+from dipp_til.learning.checkpoint import load_checkpoint, load_weights, saved_model_config
+from dipp_til.learning.cost_weights import network_initial_weights
 from dipp_til.learning.finetune_model import load_finetuned
 from dipp_til.learning.saved_terms import planner_config_for
 from dipp_til.model import DIPPPredictor
@@ -45,13 +45,6 @@ def resolve_checkpoints(
     return files
 
 
-def model_config(state: Mapping[str, Any]) -> ModelConfig:
-    """The predictor's ModelConfig saved in a checkpoint (`model_config`, else `config.model`); DIPP's
-    default size when neither is present."""
-    data = state.get("model_config") or (state.get("config") or {}).get("model")
-    return ModelConfig.from_dict(dict(data)) if isinstance(data, Mapping) else ModelConfig()
-
-
 def load_eval_model(
     path: str | Path,
     structure: str | None = None,
@@ -74,20 +67,20 @@ def load_eval_model(
         with torch.no_grad():
             saved = fm.cost_weights.all_weights().detach().float()
     else:
-        net = DIPPPredictor(model_config(state), pcfg.cost_terms)
+        net = DIPPPredictor(saved_model_config(state, path), pcfg.cost_terms)
         load_weights(net, state["model"], path)
         net.to(device).eval()
-        user, saved_structure, saved = None, "nn", None
+        user, saved_structure, saved = None, Structure.NN, None
     structure = structure or saved_structure
     heads = {} if heads is None else heads
     if (structure, pcfg) not in heads:
         heads[(structure, pcfg)] = make_plan_head(structure, pcfg, "test", device)
     head = heads[(structure, pcfg)]
     weights = None
-    if structure == "nn_cf":
+    if structure == Structure.NN_CF:
         weights = saved if cost_weights is None and saved is not None else None
         if weights is None:
-            weights = _initial_class_weights(cost_weights or "equal", head.terms, net)
+            weights = _initial_class_weights(cost_weights or CostInit.EQUAL, head.terms, net)
     name = Path(path).stem if user is None else f"{Path(path).stem}-user{user}"
     log.info("loaded %s: structure %s, user %s, cost terms %s", path, structure, user, pcfg.cost_terms)
     return EvalModel(net, head, weights.to(device) if weights is not None else None, user, name)
@@ -95,9 +88,5 @@ def load_eval_model(
 
 def _initial_class_weights(init: str, terms: list, net: torch.nn.Module) -> torch.Tensor:
     """(C, K) initial weights (equal | human | pretrained cost head), the same for every class."""
-    pretrained = None
-    if init == "pretrained":
-        with torch.no_grad():
-            pretrained = net.av_decoder.cost_weights()
-    w = initial_weights(init, terms, pretrained)
+    w = network_initial_weights(init, terms, net)
     return w[None].expand(len(STYLE_CLASSES), -1).clone()

@@ -21,18 +21,22 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import Subset
 from tqdm import tqdm
 
+from dipp_til.choices import ClassifyBy, CostInit, Structure, StructureLabel
+from dipp_til.cli import choice, coerce_choices, option
 from dipp_til.config import ConfigBase, PlannerConfig
 from dipp_til.data.dataset import FrameDataset, FrameLoader
 from dipp_til.data.users import EXPECTATIONS_JSON, class_name, load_user_set
 from dipp_til.evaluation import dipp_metrics, metrics, summary
-from dipp_til.evaluation.inference import CLASSIFY_BY, EvalModel, run_batch
+from dipp_til.evaluation.inference import EvalModel, run_batch
 from dipp_til.evaluation.models import load_eval_model
 from dipp_til.evaluation.tables import write_dipp_table, write_table
 from dipp_til.style import FEATURE_NAMES, STYLE_CLASSES
+from dipp_til.style.error import feature_distance
 from dipp_til.types import ScenarioBatch
 
 log = logging.getLogger(__name__)
@@ -40,36 +44,41 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class OpenLoopConfig(ConfigBase):
-    """checkpoints: .pth files; test_set: test-split frame folder; users: user-set folder (README "Users");
-    out: output folder; structure / cost_weights: overrides ("" = from the checkpoint); label /
-    structure_label: the table row; max_frames: cap on test frames (0 = all); render: scenes to draw."""
+    """Open-loop test settings (open_loop_test.py); each field's help is its metadata."""
 
-    checkpoints: tuple[str, ...] = ()
-    test_set: str = ""
-    users: str = ""
-    out: str = "testing_log/open_loop"
-    classify_by: str = "gt"
-    batch_size: int = 32
-    device: str = "cpu"
-    max_frames: int = 0
-    render: int = 0
-    structure: str = ""
-    cost_weights: str = ""
-    label: str = ""
-    structure_label: str = ""
-    num_workers: int = 0
-    planner_iterations: int = 0  # test-mode Gauss-Newton iterations (0 = PlannerConfig's 50)
-    eval_users: tuple[int, ...] = ()  # users a model without a user is compared with (() = all)
-    cost_terms: tuple[str, ...] = ()  # planner terms; () = each checkpoint's own (a mismatch is an error)
-    cost_module: str = ""  # module(s) registering user terms ("" = the checkpoint's)
+    checkpoints: tuple[str, ...] = option((), ".pth files to evaluate", skip=True)
+    test_set: str = option("", "folder of test-split frames", required=True)
+    users: str = option("", "user-set folder (python -m dipp_til.data users)")
+    out: str = option("testing_log/open_loop", "output folder")
+    classify_by: str = choice(
+        ClassifyBy,
+        ClassifyBy.GT,
+        "frame class from the ground-truth future (default, as upstream) or the network plan",
+    )
+    batch_size: int = option(32, "frames per forward pass")
+    device: str = option("cpu", "torch device")
+    max_frames: int = option(0, "cap on test frames (0 = all)")
+    render: int = option(0, "draw N scenes (a bare --render draws 8)", const=8)
+    structure: str = choice(Structure, "", "override the checkpoint's structure", optional=True)
+    cost_weights: str = choice(
+        CostInit, "", "planner weights for nn_cf instead of the checkpoint's", optional=True
+    )
+    label: str = option("", "table row label, e.g. 'NN&CF / TIL' (default 'None')")
+    structure_label: str = choice(StructureLabel, "", "table structure column", optional=True)
+    num_workers: int = option(0, "data-loader worker processes")
+    planner_iterations: int = option(
+        50, "test-mode Gauss-Newton iterations (upstream 50; fewer for quick runs)"
+    )
+    eval_users: tuple[int, ...] = option((), "users a model without a user is compared with (default all)")
+    cost_terms: tuple[str, ...] = option(
+        (), "planner cost terms, comma-separated (default each checkpoint's own; must match it)"
+    )
+    cost_module: str = option("", "python module(s), comma-separated, registering user terms")
 
     def __post_init__(self) -> None:
-        if self.classify_by not in CLASSIFY_BY:
-            raise ValueError(f"classify_by must be one of {CLASSIFY_BY}")
-        if self.batch_size < 1 or min(self.max_frames, self.render, self.planner_iterations) < 0:
-            raise ValueError("batch_size must be >= 1; max_frames, render and planner_iterations >= 0")
-        if self.structure not in ("", "nn", "nn_cf"):
-            raise ValueError("structure must be nn or nn_cf")
+        coerce_choices(self)
+        if self.batch_size < 1 or min(self.max_frames, self.render) < 0 or self.planner_iterations < 1:
+            raise ValueError("batch_size and planner_iterations must be >= 1; max_frames and render >= 0")
 
 
 def load_expectations(users_dir: str | Path) -> dict[tuple[int, str], list[float]]:
@@ -147,7 +156,9 @@ def batch_records(
         row.update({f"f_{n}": f for n, f in zip(FEATURE_NAMES, feats)})
         target = expectations.get((user, cls))
         row["style_error_frame"] = (
-            sum(abs(a - b) for a, b in zip(feats, target)) / len(feats) if target is not None else math.nan
+            float(feature_distance(np.asarray(feats), np.asarray(target, dtype=np.float64)))
+            if target is not None
+            else math.nan
         )
         rows.append(row)
     return rows, res
@@ -239,10 +250,9 @@ def write_records(path: Path, records: Sequence[dict]) -> None:
 
 
 def planner_config(cfg: OpenLoopConfig) -> PlannerConfig:
-    """Test-mode planner settings (`planner_iterations` > 0 overrides the 50 GN iterations); the term
-    list is each checkpoint's (`models.load_eval_model`)."""
-    base = PlannerConfig(cost_module=cfg.cost_module)
-    return base.replace(test_iterations=cfg.planner_iterations) if cfg.planner_iterations else base
+    """Test-mode planner settings (`planner_iterations` Gauss-Newton iterations); the term list is each
+    checkpoint's (`models.load_eval_model`)."""
+    return PlannerConfig(cost_module=cfg.cost_module, test_iterations=cfg.planner_iterations)
 
 
 def missing_classes(records: Sequence[dict], out_domain: bool = True) -> list[str]:
@@ -268,13 +278,14 @@ def check_cost_terms(cfg: OpenLoopConfig) -> None:
     from dipp_til.learning.checkpoint import load_checkpoint
     from dipp_til.learning.saved_terms import planner_config_for
     from dipp_til.planning.costs import make_terms, preset_weights
+    from dipp_til.planning.costs.term_list import PRESETS
 
     for path in cfg.checkpoints:
         pcfg = planner_config_for(
             load_checkpoint(path), planner_config(cfg), cfg.cost_terms or None, cfg.cost_module, path
         )
         terms = make_terms(pcfg.cost_terms)
-        if cfg.cost_weights in ("equal", "human"):
+        if cfg.cost_weights in PRESETS:
             preset_weights(terms, cfg.cost_weights)
 
 
@@ -301,7 +312,8 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
         stationary += skipped
     write_records(out / "frames.csv", records)
     result = summary.summarise(records, expectations)
-    structure = cfg.structure_label or ("NN&CF" if models and models[0].structure == "nn_cf" else "NN")
+    nn_cf = models and models[0].structure == Structure.NN_CF
+    structure = cfg.structure_label or (StructureLabel.NN_CF if nn_cf else StructureLabel.NN)
     row = summary.table_row(result, structure, cfg.label or "None")
     write_table([row], out / "results")
     test_records = [r for r in records if r["domain"] == "out"]
@@ -317,7 +329,9 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
         "stationary_frames": stationary,
         "nonfinite_plans": nonfinite,
         "frames_skipped": dict(sorted(bad_frames.items())),
-        "missing_classes": missing_classes(records, not cfg.max_frames) if cfg.classify_by == "gt" else [],
+        "missing_classes": missing_classes(records, not cfg.max_frames)
+        if cfg.classify_by == ClassifyBy.GT
+        else [],
         "summary": result,
         "row": row,
         "dipp_row": dipp_row,

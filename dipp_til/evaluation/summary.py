@@ -23,6 +23,7 @@ import numpy as np
 from dipp_til.evaluation.dipp_metrics import DIPP_FLAG_KEYS, DIPP_METRIC_KEYS
 from dipp_til.evaluation.metrics import METRIC_KEYS
 from dipp_til.style import FEATURE_NAMES
+from dipp_til.style.error import feature_distance
 
 FEATURE_KEYS = tuple(f"f_{n}" for n in FEATURE_NAMES)
 DOMAINS = ("in", "out")
@@ -88,7 +89,7 @@ def cell_style_errors(
             continue
         mean = np.nanmean(np.asarray(feats, dtype=np.float64), axis=0)
         name = f"u{user}/{cls}" + (f"/b{batch}" if batch >= 0 else "")
-        out[name] = float(np.abs(mean - np.asarray(target, dtype=np.float64)).mean())
+        out[name] = float(feature_distance(mean, np.asarray(target, dtype=np.float64)))
     return out
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import random
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ import torch
 
 import dipp_til
 from dipp_til.atomic import atomic_file
+from dipp_til.config import ModelConfig
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +30,17 @@ FORMAT = "dipp_til.checkpoint/1"
 
 class CheckpointError(ValueError):
     """A checkpoint is unreadable, of an unknown format, or incompatible with the current setup."""
+
+
+def saved_model_config(
+    state: Mapping[str, Any], source: str | Path = "the checkpoint", hint: str = ""
+) -> ModelConfig:
+    """The predictor's ModelConfig a loaded checkpoint was made with (`model_config`, else the
+    `config.model` of its run); CheckpointError (message + `hint`) when it carries neither."""
+    data = state.get("model_config") or (state.get("config") or {}).get("model")
+    if not isinstance(data, Mapping):
+        raise CheckpointError(f"{source} carries no model config{hint}")
+    return ModelConfig.from_dict(dict(data))
 
 
 def rng_state() -> dict[str, Any]:

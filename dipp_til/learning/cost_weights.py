@@ -17,11 +17,10 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from dipp_til.choices import CostInit
 from dipp_til.planning.costs import CostTerm, get_term, preset_weights
 from dipp_til.style.classify import STYLE_CLASSES
 from dipp_til.types import FrameClass
-
-INITS = ("equal", "human", "pretrained")
 
 
 def initial_weights(
@@ -33,16 +32,25 @@ def initial_weights(
     naming it.
     """
     terms = [t if isinstance(t, CostTerm) else get_term(t) for t in terms]
-    if init == "pretrained":
+    if init == CostInit.PRETRAINED:
         if pretrained is None:
             raise ValueError("cost_weights='pretrained' needs the predictor's cost-head output")
         w = pretrained.detach().reshape(-1).to(torch.float32).clone()
         if w.numel() != len(terms):
             raise ValueError(f"pretrained cost weights have {w.numel()} entries for {len(terms)} terms")
         return w
-    if init not in INITS:
-        raise ValueError(f"unknown cost-weight init {init!r}; choose from {INITS}")
+    if init not in tuple(CostInit):
+        raise ValueError(f"unknown cost-weight init {init!r}; choose from {', '.join(CostInit)}")
     return torch.tensor(preset_weights(terms, init), dtype=torch.float32)
+
+
+def network_initial_weights(init: str, terms: Sequence[CostTerm | str], net: nn.Module) -> torch.Tensor:
+    """`initial_weights` (K,) of a predictor: `pretrained` reads its cost head (`av_decoder`)."""
+    pretrained = None
+    if init == CostInit.PRETRAINED:
+        with torch.no_grad():
+            pretrained = net.av_decoder.cost_weights().cpu()
+    return initial_weights(init, terms, pretrained)
 
 
 class ClassCostWeights(nn.Module):

@@ -23,8 +23,9 @@ from dipp_til.learning.checkpoint import (
     load_checkpoint,
     load_weights,
     save_checkpoint,
+    saved_model_config,
 )
-from dipp_til.learning.cost_weights import ClassCostWeights, initial_weights
+from dipp_til.learning.cost_weights import ClassCostWeights, network_initial_weights
 from dipp_til.learning.losses import score_mode, select_mode
 from dipp_til.learning.saved_terms import saved_terms
 from dipp_til.model.predictor import DIPPPredictor
@@ -68,10 +69,7 @@ def load_pretrained(cfg: FinetuneConfig) -> Pretrained:
     if cfg.model_config:
         model_cfg = ModelConfig.from_json(cfg.model_config)
     else:
-        data = state.get("model_config") or (state.get("config") or {}).get("model")
-        if not isinstance(data, dict):
-            raise CheckpointError(f"{cfg.pretrained} carries no model config; pass --model_config JSON")
-        model_cfg = ModelConfig.from_dict(data)
+        model_cfg = saved_model_config(state, cfg.pretrained, "; pass --model_config JSON")
     pretrained = Pretrained(str(cfg.pretrained), state["model"], model_cfg, tuple(cfg.planner.cost_terms))
     pretrained.build_model()  # a size mismatch fails now (CheckpointError), not mid-run
     return pretrained
@@ -79,9 +77,7 @@ def load_pretrained(cfg: FinetuneConfig) -> Pretrained:
 
 def make_cost_weights(cfg: FinetuneConfig, model: DIPPPredictor, head: PlanHead) -> ClassCostWeights:
     """Per-class CF over the head's terms, initialised by `cfg.cost_weights` (pretrained = the cost head)."""
-    with torch.no_grad():
-        pretrained = model.av_decoder.cost_weights().cpu()
-    init = initial_weights(cfg.cost_weights, head.terms, pretrained)
+    init = network_initial_weights(cfg.cost_weights, head.terms, model)
     return ClassCostWeights(init, head.style_mask, head.term_names)
 
 
@@ -187,7 +183,7 @@ def load_finetuned(
         raise CheckpointError(f"{path} is not a fine-tuned checkpoint (kind {state.get('kind')!r})")
     names, module = saved_terms(state)
     import_cost_module(module)
-    model = DIPPPredictor(ModelConfig.from_dict(state["model_config"]), names)
+    model = DIPPPredictor(saved_model_config(state, path), names)
     load_weights(model, state["model"], path)
     model.to(device).eval()
     classes = [FrameClass[c.upper()] for c in state["cost_weight_classes"]]

@@ -19,7 +19,7 @@ import torch
 from tqdm import tqdm
 
 from dipp_til.atomic import atomic_file
-from dipp_til.config import ModelConfig, TrainConfig
+from dipp_til.config import TrainConfig
 from dipp_til.data.dataset import FrameDataset, FrameLoader
 from dipp_til.learning import losses
 from dipp_til.learning.checkpoint import (
@@ -28,6 +28,7 @@ from dipp_til.learning.checkpoint import (
     load_weights,
     restore_rng_state,
     save_checkpoint,
+    saved_model_config,
 )
 from dipp_til.learning.distributed import (
     DistInfo,
@@ -215,11 +216,8 @@ class Pretrainer:
             )
             if self.info.is_main:
                 self._write_outputs(epoch, row)
-        if self.config.debug_state_dir:
-            out = Path(self.config.debug_state_dir)
-            out.mkdir(parents=True, exist_ok=True)
-            torch.save(self.net.state_dict(), out / f"rank{self.info.rank}.pt")
         return {
+            "net": self.net,  # the trained network (this rank's copy under torchrun)
             "run_dir": self.run_dir,
             "last_checkpoint": self.last_checkpoint,
             "history": self.history,
@@ -281,10 +279,10 @@ def pretrain(config: TrainConfig, resume: str | Path | None = None) -> dict[str,
     handler = None
     try:
         if resume is not None:
-            saved = load_checkpoint(resume)["config"].get("model")
-            if saved is not None and ModelConfig.from_dict(saved) != config.model:
+            saved = saved_model_config(load_checkpoint(resume), resume)
+            if saved != config.model:
                 log.info("resume: using the checkpoint's model config %s", saved)
-                config = config.replace(model=ModelConfig.from_dict(saved))
+                config = config.replace(model=saved)
         trainer = Pretrainer(config, info)
         if info.is_main:
             trainer.run_dir.mkdir(parents=True, exist_ok=True)

@@ -12,24 +12,22 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from dipp_til.choices import IrlLoss, Method
 from dipp_til.learning.losses import imitation_loss, mfma_loss, plan_cost_term
 from dipp_til.planning.plan_head import PlanResult
-from dipp_til.style.error import feature_expectation
+from dipp_til.style.error import feature_distance, feature_expectation
 from dipp_til.types import PredictorOutput, ScenarioBatch
-
-METHODS = ("il", "irl", "til")
-IRL_LOSSES = ("l1", "smooth_l1")
 
 
 def irl_loss(plan_features: torch.Tensor, expectation: torch.Tensor, kind: str = "l1") -> torch.Tensor:
     """L_IRL (scalar) between the batch-mean plan features (B, 7) and the user's expectation (7,)."""
     mean = feature_expectation(plan_features)
     target = expectation.to(mean)
-    if kind == "l1":
-        return (mean - target).abs().mean()
-    if kind == "smooth_l1":
+    if kind == IrlLoss.L1:
+        return feature_distance(mean, target)
+    if kind == IrlLoss.SMOOTH_L1:
         return F.smooth_l1_loss(mean, target)
-    raise ValueError(f"unknown irl loss {kind!r}; choose from {IRL_LOSSES}")
+    raise ValueError(f"unknown irl loss {kind!r}; choose from {', '.join(IrlLoss)}")
 
 
 def il_loss(
@@ -42,14 +40,14 @@ def il_loss(
 
 def combine(method: str, l_il: torch.Tensor | None, l_irl: torch.Tensor, alpha: float) -> torch.Tensor:
     """The optimised loss for `method`: il → L_IL, irl → L_IRL, til → L_IL + α·L_IRL."""
-    if method == "il":
+    if method == Method.IL:
         if l_il is None:
             raise ValueError("method 'il' needs L_IL")
         return l_il
-    if method == "irl":
+    if method == Method.IRL:
         return l_irl
-    if method == "til":
+    if method == Method.TIL:
         if l_il is None:
             raise ValueError("method 'til' needs L_IL")
         return l_il + alpha * l_irl
-    raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
+    raise ValueError(f"unknown method {method!r}; choose from {', '.join(Method)}")

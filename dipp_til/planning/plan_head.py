@@ -18,12 +18,11 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from dipp_til.config import FINETUNE_STRUCTURES, PlannerConfig
+from dipp_til.choices import Structure
+from dipp_til.config import PlannerConfig
 from dipp_til.planning.costs import CostTerm, import_cost_module, make_terms, objective_dim, style_mask
 from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.planner import MotionPlanner, make_planner
-
-STRUCTURES = FINETUNE_STRUCTURES  # "nn" | "nn_cf"
 
 
 @dataclass
@@ -71,7 +70,7 @@ class PlanHead(nn.Module):
 class NetworkPlan(PlanHead):
     """`nn`: the network's controls rolled out directly (predictions, ref line and weights unused)."""
 
-    structure = "nn"
+    structure = Structure.NN
 
     def forward(self, controls, predictions, ref_line, current_state, weights=None) -> PlanResult:
         traj = bicycle_rollout(controls, current_state[:, 0])
@@ -81,7 +80,7 @@ class NetworkPlan(PlanHead):
 class PlannerPlan(PlanHead):
     """`nn_cf`: the Theseus planner refines the network's controls with the given weights (1|B, K)."""
 
-    structure = "nn_cf"
+    structure = Structure.NN_CF
 
     def __init__(self, planner: MotionPlanner) -> None:
         super().__init__(planner.terms)
@@ -105,9 +104,9 @@ def make_plan_head(
     device: torch.device | str = "cpu",
 ) -> PlanHead:
     """The plan head of a structure over `config.cost_terms` (planner settings of `mode` for nn_cf)."""
-    if structure not in STRUCTURES:
-        raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
-    if structure == "nn_cf":
+    if structure not in tuple(Structure):
+        raise ValueError(f"structure must be one of {', '.join(Structure)}, got {structure!r}")
+    if structure == Structure.NN_CF:
         return PlannerPlan(make_planner(config, mode, device))
     import_cost_module(config.cost_module)
     return NetworkPlan(make_terms(config.cost_terms)).to(device)

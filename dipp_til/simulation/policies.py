@@ -13,11 +13,12 @@ from typing import Protocol
 
 import torch
 
+from dipp_til.choices import Structure
 from dipp_til.evaluation.inference import EvalModel, class_weight_rows
 from dipp_til.learning.losses import score_mode, select_mode
-from dipp_til.planning.kinematics import DT, WHEELBASE, bicycle_rollout, rollout_to_states, wrap_angle
+from dipp_til.planning.kinematics import WHEELBASE, bicycle_rollout, rollout_to_states, wrap_angle
 from dipp_til.style import classify
-from dipp_til.types import FrameClass, ScenarioBatch
+from dipp_til.types import DT, FrameClass, ScenarioBatch
 
 
 @dataclass
@@ -46,7 +47,7 @@ class NetworkPolicy:
     (DIPP's cost head, Human / equal weights) the class does not matter."""
 
     def __init__(self, model: EvalModel):
-        if model.structure == "nn_cf" and model.class_weights is None:
+        if model.structure == Structure.NN_CF and model.class_weights is None:
             raise ValueError(f"{model.name}: structure nn_cf needs per-class cost weights")
         self.model, self.name = model, model.name
 

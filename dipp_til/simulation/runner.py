@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dipp_til.choices import CostInit, Structure
+from dipp_til.cli import choice, coerce_choices, option
 from dipp_til.config import ConfigBase, DataConfig
 from dipp_til.data.process_io import resolve_inputs
 from dipp_til.data.womd import read_scenarios
@@ -35,40 +37,38 @@ RATE_KEYS = ("collision", "off_route")
 
 @dataclass(frozen=True)
 class ClosedLoopConfig(ConfigBase):
-    """name: run name (outputs in out/name); test_set: TFRecord file, folder or glob; checkpoints: .pth
-    files; structure / cost_weights: overrides ("" = the checkpoint's); users / user: user-set folder and
-    the user whose expectations score the style (0 = the model's own user); max_scenarios: cap (0 = all);
-    render: scenarios animated per model; batch_scenarios: scenarios simulated per policy call;
-    planner_iterations: test-mode GN iterations (0 = upstream's 50); horizon: steps (DIPP's 150);
-    cost_terms / cost_module: planner term list (() = each checkpoint's own; a list that disagrees with
-    a checkpoint's is an error) and module(s) registering user terms ("" = the checkpoint's)."""
+    """Closed-loop test settings (closed_loop_test.py); each field's help is its metadata."""
 
-    name: str = "closed_loop"
-    test_set: str = ""
-    checkpoints: tuple[str, ...] = ()
-    out: str = "testing_log"
-    structure: str = ""
-    cost_weights: str = ""
-    users: str = ""
-    user: int = 0
-    max_scenarios: int = 0
-    render: int = 0
-    device: str = "cpu"
-    batch_scenarios: int = 4
-    planner_iterations: int = 0
-    horizon: int = 150
-    cost_terms: tuple[str, ...] = ()
-    cost_module: str = ""
+    name: str = option("closed_loop", "run name: outputs go to OUT/NAME")
+    test_set: str = option("", "WOMD TFRecord file, folder or glob (raw scenarios)", required=True)
+    checkpoints: tuple[str, ...] = option((), ".pth files to simulate", skip=True)
+    out: str = option("testing_log", "output folder")
+    structure: str = choice(Structure, "", "override the checkpoint's structure", optional=True)
+    cost_weights: str = choice(
+        CostInit,
+        "",
+        "planner weights for nn_cf instead of the checkpoint's (pretrained = the network's cost head)",
+        optional=True,
+    )
+    users: str = option("", "user-set folder (style expectations)")
+    user: int = option(0, "user to score (and, with --run_dir, to load); 0 = each model's own")
+    max_scenarios: int = option(0, "cap on scenarios (0 = all)")
+    render: int = option(0, "animate N scenarios (a bare --render animates 1)", const=1)
+    device: str = option("cpu", "torch device")
+    batch_scenarios: int = option(4, "scenarios simulated per network call")
+    planner_iterations: int = option(50, "test-mode Gauss-Newton iterations (upstream 50)")
+    horizon: int = option(150, "simulated steps (DIPP: 150 = 15 s)")
+    cost_terms: tuple[str, ...] = option(
+        (), "planner cost terms, comma-separated (default each checkpoint's own; must match it)"
+    )
+    cost_module: str = option("", "python module(s), comma-separated, registering user terms")
 
     def __post_init__(self) -> None:
-        if self.structure not in ("", "nn", "nn_cf"):
-            raise ValueError("structure must be nn or nn_cf")
-        if self.cost_weights not in ("", "equal", "human", "pretrained"):
-            raise ValueError("cost_weights must be equal, human or pretrained")
-        if min(self.max_scenarios, self.render, self.user, self.planner_iterations) < 0:
-            raise ValueError("max_scenarios, render, user and planner_iterations must be >= 0")
-        if self.batch_scenarios < 1 or self.horizon < 1:
-            raise ValueError("batch_scenarios and horizon must be >= 1")
+        coerce_choices(self)
+        if min(self.max_scenarios, self.render, self.user) < 0:
+            raise ValueError("max_scenarios, render and user must be >= 0")
+        if self.batch_scenarios < 1 or self.horizon < 1 or self.planner_iterations < 1:
+            raise ValueError("batch_scenarios, horizon and planner_iterations must be >= 1")
 
 
 def iter_scenarios(test_set: str, limit: int = 0) -> Iterator[tuple[str, object]]:

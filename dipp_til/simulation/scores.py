@@ -23,9 +23,9 @@ import torch
 from dipp_til.data.frames.geometry import normalise_agents
 from dipp_til.data.users import class_name
 from dipp_til.evaluation.dipp_metrics import dynamics
-from dipp_til.evaluation.metrics import frame_style_error
 from dipp_til.simulation.episode import Episode
 from dipp_til.style import STYLE_CLASSES, classify, trajectory_features
+from dipp_til.style.error import frame_style_error
 from dipp_til.types import ScenarioBatch
 
 HUMAN_L2_STEPS = {"human_l2_3s": 29, "human_l2_5s": 49, "human_l2_10s": 99}
@@ -95,7 +95,7 @@ def style_error(ep: Episode, expectations: dict[str, list[float]]) -> float:
         if target is None:
             continue
         feats = trajectory_features(states, frame.ref_line, frame.ground_truth[:, 1:], frame.current_state)
-        errors.append(float(frame_style_error(feats, torch.tensor(target)).value[0]))
+        errors.append(float(frame_style_error(feats, torch.tensor(target))[0]))
     return float(np.mean(errors)) if errors else math.nan
 
 

@@ -29,7 +29,8 @@ def test_torchrun_two_ranks_gloo_identical_weights(tiny_frames, tmp_path):
         "--standalone",
         "--nnodes=1",
         "--nproc_per_node=2",
-        str(REPO / "train_pretrain.py"),
+        str(REPO / "tests" / "integration" / "ddp_worker.py"),
+        str(dump),
         "--name",
         "ddp",
         "--log_dir",
@@ -53,10 +54,9 @@ def test_torchrun_two_ranks_gloo_identical_weights(tiny_frames, tmp_path):
         "--use_planning",
         "--seed",
         "5",
-        "--debug_state_dir",
-        str(dump),
     ]
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore", PYTHONPATH=path)
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     output = proc.stdout + proc.stderr

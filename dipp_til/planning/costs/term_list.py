@@ -12,10 +12,11 @@ import importlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from dipp_til.choices import CostInit
 from dipp_til.planning.costs.base import CostTerm
 from dipp_til.planning.costs.registry import get_term
 
-PRESETS = ("equal", "human")
+PRESETS = (CostInit.EQUAL, CostInit.HUMAN)  # the inits each term declares a weight for
 
 
 def parse_term_names(text: str) -> tuple[str, ...]:
@@ -99,7 +100,7 @@ def head_layout(terms: Sequence[CostTerm]) -> HeadLayout:
 def preset_weights(terms: Sequence[CostTerm], preset: str) -> list[float]:
     """The `equal` / `human` weight of every term, in term order; a term without one is named."""
     if preset not in PRESETS:
-        raise ValueError(f"unknown cost-weight preset {preset!r}; choose from {PRESETS}")
+        raise ValueError(f"unknown cost-weight preset {preset!r}; choose from {', '.join(PRESETS)}")
     values = [getattr(t, f"{preset}_weight") for t in terms]
     missing = [t.name for t, v in zip(terms, values) if v is None]
     if missing:

@@ -204,23 +204,6 @@ def test_prediction_pptil_masks_each_coordinate_unlike_dipp():
     assert d_ade.value.item() == pytest.approx(1.5) and d_fde.value.item() == pytest.approx(0.5)
 
 
-def test_style_error_uses_batch_mean():
-    f = torch.tensor([[0.0] * 7, [0.2] * 7])
-    target = torch.full((7,), 0.3)
-    assert metrics.style_error(f, target).item() == pytest.approx(0.2)
-    assert metrics.frame_style_error(f, target).value.tolist() == pytest.approx([0.3, 0.1])
-    assert math.isnan(metrics.style_error(f[:0], target).item())
-
-
-def test_style_error_aggregations_differ():
-    # Set-level (error of the mean features, PP-TIL open loop) vs per-frame errors averaged
-    # (PP-TIL closed loop): features on both sides of the target cancel only in the first.
-    f = torch.tensor([[0.0] * 7, [0.4] * 7])
-    target = torch.full((7,), 0.3)
-    assert metrics.style_error(f, target).item() == pytest.approx(0.1)
-    assert metrics.frame_style_error(f, target).value.mean().item() == pytest.approx(0.2)
-
-
 def test_open_loop_metrics_keys_are_stable():
     gt = torch.zeros(3, 11, T, 5)
     out = metrics.open_loop_metrics(
