@@ -14,7 +14,7 @@ import math
 
 import torch
 
-from dipp_til.types import DT
+from dipp_til.types import DT, StateCol
 
 WHEELBASE = 3.089  # m
 MAX_ACCELERATION = 5.0  # m/s²
@@ -53,8 +53,6 @@ def bicycle_rollout(controls: torch.Tensor, current_state: torch.Tensor) -> torc
 
 def rollout_to_states(traj: torch.Tensor) -> torch.Tensor:
     """(..., T, 4) [x, y, θ, v] → (..., T, 5) [x, y, θ, vx, vy] (the ground-truth column layout)."""
-    v = traj[..., 3]
-    theta = traj[..., 2]
-    return torch.stack(
-        [traj[..., 0], traj[..., 1], theta, v * torch.cos(theta), v * torch.sin(theta)], dim=-1
-    )
+    v, theta = traj[..., StateCol.V], traj[..., StateCol.THETA]
+    x, y = traj[..., StateCol.X], traj[..., StateCol.Y]
+    return torch.stack([x, y, theta, v * torch.cos(theta), v * torch.sin(theta)], dim=-1)

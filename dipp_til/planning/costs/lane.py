@@ -21,7 +21,7 @@ from dipp_til.planning.costs.base import (
 from dipp_til.planning.kinematics import wrap_angle
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import gather_rows, nearest_index
-from dipp_til.types import FUTURE_LEN, RefCol
+from dipp_til.types import FUTURE_LEN, RefCol, StateCol
 
 ODD_STEPS = tuple(range(1, FUTURE_LEN, 2))
 
@@ -54,7 +54,8 @@ class LaneXYTerm(RolloutTerm):
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         odd = traj[..., 1::2, :]
         ref = _nearest_rows(odd, aux)
-        return torch.cat([odd[..., 0] - ref[..., RefCol.X], odd[..., 1] - ref[..., RefCol.Y]], dim=-1)
+        dx, dy = odd[..., StateCol.X] - ref[..., RefCol.X], odd[..., StateCol.Y] - ref[..., RefCol.Y]
+        return torch.cat([dx, dy], dim=-1)
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)
@@ -77,7 +78,7 @@ class LaneThetaTerm(RolloutTerm):
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         odd = traj[..., 1::2, :]
         ref = _nearest_rows(odd, aux)
-        return wrap_angle(odd[..., 2] - ref[..., RefCol.YAW])
+        return wrap_angle(odd[..., StateCol.THETA] - ref[..., RefCol.YAW])
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)

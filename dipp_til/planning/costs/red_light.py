@@ -10,9 +10,9 @@ from __future__ import annotations
 import torch
 
 from dipp_til.planning.costs.base import EXT_S, Aux, RolloutTerm, channel_grad
-from dipp_til.planning.kinematics import DT
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import red_light_stop
+from dipp_til.types import DT, StateCol
 
 STOP_MARGIN = 3.0  # m before the stop row
 _STOP, _HAS_STOP = "red_light.stop", "red_light.has_stop"  # prepared (aux-only) keys
@@ -33,7 +33,7 @@ class RedLightTerm(RolloutTerm):
 
     @staticmethod
     def _parts(traj: torch.Tensor, aux: Aux) -> tuple[torch.Tensor, torch.Tensor]:
-        s = torch.cumsum(traj[..., 3] * DT, dim=-1)
+        s = torch.cumsum(traj[..., StateCol.V] * DT, dim=-1)
         stop, has_stop = (aux[_STOP], aux[_HAS_STOP]) if _STOP in aux else red_light_stop(aux[REF_LINE])
         excess = s - (stop - STOP_MARGIN)[..., None]
         active = (excess > 0) & has_stop[..., None]

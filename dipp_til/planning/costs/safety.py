@@ -13,7 +13,7 @@ import torch
 from dipp_til.planning.costs.base import EXT_CHANNELS, NEAREST_INDEX, Aux, RolloutTerm
 from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
 from dipp_til.planning.reference import ego_index, frenet
-from dipp_til.types import AgentCol
+from dipp_til.types import AgentCol, StateCol
 
 KEY_STEPS = (0, 2, 5, 9, 14, 19, 24, 29, 39, 49)
 LATERAL_MARGIN = 0.5  # m
@@ -35,7 +35,7 @@ def neighbor_frenet(neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: t
 def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=None, ego_nearest=None):
     """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S))."""
     idx = torch.as_tensor(steps, device=traj.device)
-    ego = traj[..., idx, :2]  # (B, S, 2)
+    ego = traj[..., idx, StateCol.X : StateCol.Y + 1]  # (B, S, 2) x, y
     nbr = neighbors_xy[..., idx, :2]  # (B, N, S, 2)
     ego_row, nbr_rows = current_state[..., 0, :], current_state[..., 1:, :]
     valid = nbr_rows[..., AgentCol.HEIGHT] != 0  # (B, N)

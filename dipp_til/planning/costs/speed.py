@@ -7,6 +7,7 @@ import torch
 from dipp_til.planning.costs.base import EXT_V, Aux, RolloutTerm, channel_grad
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import speed_limit
+from dipp_til.types import StateCol
 
 
 class SpeedTerm(RolloutTerm):
@@ -19,7 +20,7 @@ class SpeedTerm(RolloutTerm):
     error_dim = 50
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
-        return traj[..., 3] - speed_limit(aux[REF_LINE])[..., None]
+        return traj[..., StateCol.V] - speed_limit(aux[REF_LINE])[..., None]
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)
