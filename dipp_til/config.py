@@ -8,79 +8,13 @@ strings); each field's help text is its metadata, from which `dipp_til.cli` buil
 
 from __future__ import annotations
 
-import dataclasses
-import json
-import math
 from dataclasses import dataclass, field
-from enum import StrEnum
-from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from dipp_til import types
 from dipp_til.choices import CostInit, IrlLoss, Jacobians, Method, Solver, Structure, Update
 from dipp_til.cli import choice, coerce_choices, option
-
-C = TypeVar("C", bound="ConfigBase")
-
-
-class ConfigBase:
-    """Mixin: dict / JSON round trip and `replace` for frozen dataclasses."""
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain values only (choice members as their strings), nested configs as dicts."""
-        return _plain(dataclasses.asdict(self))  # type: ignore[arg-type]
-
-    @classmethod
-    def from_dict(cls: type[C], data: dict[str, Any]) -> C:
-        names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-        unknown = set(data) - names
-        if unknown:
-            raise ValueError(f"{cls.__name__}: unknown fields {sorted(unknown)}")
-        values = {}
-        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-            if f.name in data:
-                v = data[f.name]
-                values[f.name] = tuple(v) if isinstance(v, list) else v
-        return cls(**values)
-
-    def to_json(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True))
-
-    @classmethod
-    def from_json(cls: type[C], path: str | Path) -> C:
-        return cls.from_dict(json.loads(Path(path).read_text()))
-
-    def replace(self: C, **changes: Any) -> C:
-        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, StrEnum):
-        return value.value
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return type(value)(_plain(v) for v in value)
-    return value
-
-
-def _positive(name: str, value: float) -> None:
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-
-
-def _check_finite(cfg: Any) -> None:
-    """Every float field (and float in a tuple field) must be finite: NaN / inf never pass validation."""
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        for v in value if isinstance(value, tuple) else (value,):
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"{f.name} must be finite, got {v!r}")
-
-
-def _in_unit(name: str, value: float) -> None:
-    if not 0.0 < value <= 1.0:
-        raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+from dipp_til.config_base import ConfigBase, check_finite, in_unit, positive
 
 
 @dataclass(frozen=True)
@@ -109,7 +43,7 @@ class DataConfig(ConfigBase):
     auto_ego_min_path: float = 5.0  # m, ego="auto": SDC paths shorter than this count as parked
 
     def __post_init__(self) -> None:
-        _check_finite(self)
+        check_finite(self)
         for name in (
             "hist_len",
             "future_len",
@@ -119,7 +53,7 @@ class DataConfig(ConfigBase):
             "ref_line_len",
             "lane_search_max_tries",
         ):
-            _positive(name, getattr(self, name))
+            positive(name, getattr(self, name))
         if self.first_step < self.hist_len - 1:
             raise ValueError("first_step must leave a full history (first_step >= hist_len - 1)")
 
@@ -158,9 +92,9 @@ class ModelConfig(ConfigBase):
     # constant, `planning.costs.head_layout`), not by this config.
 
     def __post_init__(self) -> None:
-        _check_finite(self)
+        check_finite(self)
         for name in ("width", "heads", "mode_heads", "ffn", "modes", "future_len"):
-            _positive(name, getattr(self, name))
+            positive(name, getattr(self, name))
         if self.width % self.heads or self.width % self.mode_heads:
             raise ValueError("width must be divisible by heads and mode_heads")
         if self.width % 4:
@@ -211,12 +145,12 @@ class PlannerConfig(ConfigBase):
     def __post_init__(self) -> None:
         if not self.cost_terms or len(set(self.cost_terms)) != len(self.cost_terms):
             raise ValueError(f"cost_terms must be non-empty and unique, got {list(self.cost_terms)}")
-        _check_finite(self)
+        check_finite(self)
         coerce_choices(self)
         for name in ("train_step_size", "test_step_size", "abs_err_tolerance"):
-            _positive(name, getattr(self, name))
-        _positive("train_iterations", self.train_iterations)
-        _positive("test_iterations", self.test_iterations)
+            positive(name, getattr(self, name))
+        positive("train_iterations", self.train_iterations)
+        positive("test_iterations", self.test_iterations)
 
 
 @dataclass(frozen=True)
@@ -245,11 +179,11 @@ class TrainConfig(ConfigBase):
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self) -> None:
-        _check_finite(self)
-        _positive("batch_size", self.batch_size)
-        _positive("learning_rate", self.learning_rate)
-        _positive("scheduler_step", self.scheduler_step)
-        _in_unit("scheduler_gamma", self.scheduler_gamma)
+        check_finite(self)
+        positive("batch_size", self.batch_size)
+        positive("learning_rate", self.learning_rate)
+        positive("scheduler_step", self.scheduler_step)
+        in_unit("scheduler_gamma", self.scheduler_gamma)
         if self.plan_cost_weight < 0:
             raise ValueError(f"plan_cost_weight must be >= 0, got {self.plan_cost_weight!r}")
         if self.train_epochs < 1 or self.pretrain_epochs < 0:
@@ -307,14 +241,14 @@ class FinetuneConfig(ConfigBase):
     )
 
     def __post_init__(self) -> None:
-        _check_finite(self)
+        check_finite(self)
         object.__setattr__(self, "snapshot_steps", tuple(sorted({int(n) for n in self.snapshot_steps})))
         if any(not 0 < n < self.steps for n in self.snapshot_steps):
             raise ValueError(
                 f"snapshot_steps must lie in (0, steps = {self.steps}), got {self.snapshot_steps}"
             )
         coerce_choices(self)
-        _positive("num_users", self.num_users)
+        positive("num_users", self.num_users)
         if self.user != "all" and not (self.user.isdigit() and 1 <= int(self.user) <= self.num_users):
             raise ValueError(f"user must be all or 1..{self.num_users}, got {self.user!r}")
         if not 0.0 <= self.proportion <= 1.0:
@@ -326,8 +260,8 @@ class FinetuneConfig(ConfigBase):
         if self.steps < 0 or self.repeats < 1 or self.lr_step < 1:
             raise ValueError("steps must be >= 0, repeats >= 1 and lr_step >= 1")
         for name in ("batch_size", "lr", "cf_lr", "max_bad_steps"):
-            _positive(name, getattr(self, name))
-        _in_unit("lr_gamma", self.lr_gamma)
+            positive(name, getattr(self, name))
+        in_unit("lr_gamma", self.lr_gamma)
         if self.plan_cost_weight < 0:
             raise ValueError(f"plan_cost_weight must be >= 0, got {self.plan_cost_weight!r}")
 
