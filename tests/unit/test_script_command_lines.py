@@ -57,3 +57,68 @@ def test_readme_command_line_parses(name, argv):
         if flag.startswith("--") and not flag.startswith("--no-"):
             key = flag[2:]
             assert key in args or key.replace("cost_", "planner.cost_") in args, flag
+
+
+def test_finetune_sets_schedule_clip_and_planner(tmp_path):
+    from dipp_til.cli import config_from_args
+    from dipp_til.config import FinetuneConfig
+
+    argv = [
+        "--pretrained",
+        "p.pth",
+        "--train_set",
+        "t",
+        "--users",
+        "u",
+        "--lr_step",
+        "100",
+        "--grad_clip",
+        "0",
+    ]
+    argv += [
+        "--planner.train_iterations",
+        "3",
+        "--planner.jacobians",
+        "autodiff",
+        "--cost_terms",
+        "speed,jerk",
+    ]
+    args = vars(_script("finetune_til").build_parser().parse_args(argv))
+    assert args["planner.cost_terms"] == ("speed", "jerk")  # the documented alias
+    cfg = config_from_args(FinetuneConfig(), args)
+    assert (cfg.lr_step, cfg.grad_clip, cfg.planner.train_iterations) == (100, 0.0, 3)
+    assert cfg.planner.jacobians == "autodiff" and cfg.planner.test_iterations == 50
+
+
+@pytest.mark.parametrize(
+    ("option", "value"), [("lr_step", "0"), ("planner.train_iterations", "0"), ("user", "9")]
+)
+def test_finetune_validation_exits_2(tmp_path, capsys, option, value):
+    argv = ["--pretrained", str(tmp_path / "p.pth"), "--train_set", str(tmp_path), "--users", str(tmp_path)]
+    with pytest.raises(SystemExit) as err:
+        _script("finetune_til").main([*argv, "--out", str(tmp_path / "run"), f"--{option}", value])
+    assert err.value.code == 2
+    assert option.split(".")[-1] in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_train_pretrain_nested_model_and_planner_options(tmp_path):
+    frames = str(tmp_path)
+    argv = ["--train_set", frames, "--valid_set", frames, "--model_config", "small", "--model.width", "128"]
+    cfg, resume = _script("train_pretrain").parse_config([*argv, "--planner.test_iterations", "7"])
+    assert resume is None and cfg.model.width == 128 and cfg.model.ffn == 128  # small's other sizes
+    assert cfg.planner.test_iterations == 7 and len(cfg.planner.cost_terms) == 9
+
+
+@pytest.mark.parametrize("name", ["open_loop_test", "closed_loop_test"])
+def test_planner_iterations_zero_is_refused(tmp_path, capsys, name):
+    ckpt = tmp_path / "m.pth"
+    ckpt.write_bytes(b"")
+    test_set = str(tmp_path) if name == "open_loop_test" else str(tmp_path / "s.tfrecord")
+    if name == "closed_loop_test":
+        (tmp_path / "s.tfrecord").write_bytes(b"")
+    with pytest.raises(SystemExit) as err:
+        _script(name).parse_config(
+            ["--checkpoint", str(ckpt), "--test_set", test_set, "--planner_iterations", "0"]
+        )
+    assert err.value.code == 2 and "planner_iterations" in capsys.readouterr().err
