@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from dipp_til.choices import Structure
 from dipp_til.config import ModelConfig, TrainConfig
 from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
 from dipp_til.evaluation.summary import average_rows
@@ -178,7 +179,7 @@ def render(a: argparse.Namespace, s: ExperimentSettings, out: Path) -> None:
     """Draw scenes with the NN&CF / TIL model of user 1 (falls back to the pretrained network)."""
     records = [json.loads(x) for x in (Path(s.out) / "table" / "cells.jsonl").read_text().splitlines() if x]
     til = [r for r in records if r["row"]["label"] == "NN&CF / TIL" and r["row"]["user"] == 1]
-    ckpt, structure = (til[0]["checkpoints"][0], "nn_cf") if til else (s.pretrained, "nn")
+    ckpt, structure = (til[0]["checkpoints"][0], Structure.NN_CF) if til else (s.pretrained, Structure.NN)
     run_open_loop(
         OpenLoopConfig(
             checkpoints=(ckpt,),

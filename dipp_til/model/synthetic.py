@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 
+from dipp_til import types
 from dipp_til.model.encoders import LANE_EMBEDDINGS
 from dipp_til.types import AgentCol, CrosswalkCol, LaneCol
 
@@ -16,11 +17,11 @@ from dipp_til.types import AgentCol, CrosswalkCol, LaneCol
 def random_inputs(
     batch: int,
     seed: int = 0,
-    num_neighbors: int = 10,
-    lanes: int = 6,
-    crosswalks: int = 4,
-    points: int = 100,
-    hist: int = 20,
+    num_neighbors: int = types.NUM_NEIGHBORS,
+    lanes: int = types.NUM_LANES,
+    crosswalks: int = types.NUM_CROSSWALKS,
+    points: int = types.NUM_MAP_POINTS,
+    hist: int = types.HIST_LEN,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """ego (B, H, 8), neighbors (B, N, H, 9), map_lanes (B, 1+N, NL, P, 17), crosswalks (B, 1+N, NC, P, 3)."""
     g = torch.Generator().manual_seed(seed)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import theseus as th
 import torch
 
+from dipp_til.choices import Jacobians
 from dipp_til.planning.costs.base import Aux, CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.fast_costs import LinearControlCost, RolloutCost
 from dipp_til.planning.jacobians import RolloutLinearization
@@ -84,7 +85,7 @@ def _autodiff_cost(term, controls, aux_vars, weight, mode) -> th.AutoDiffCostFun
 
 def build_objective(
     terms: Sequence[CostTerm],
-    jacobians: str = "analytic",
+    jacobians: str = Jacobians.ANALYTIC,
     autograd_mode: str = "vmap",
     dtype: torch.dtype = torch.float32,
     device: torch.device | str = "cpu",
@@ -100,7 +101,7 @@ def build_objective(
     for term in terms:
         weight = th.ScaleCostWeight(th.Variable(torch.ones(1, 1, dtype=dtype), name=weight_name(term)))
         term_aux = {n: aux[n] for n in AUX_NAMES if n in term.aux_names}
-        fast = jacobians == "analytic" and term.has_analytic_jacobian
+        fast = jacobians == Jacobians.ANALYTIC and term.has_analytic_jacobian
         if fast and isinstance(term, LinearControlTerm):
             cost = LinearControlCost(term, controls, weight, name=term.name)
         elif fast and isinstance(term, RolloutTerm):
