@@ -23,8 +23,9 @@ def _script(name: str):
 
 
 def readme_commands() -> list[tuple[str, list[str]]]:
-    """(script, argv) of each README command line that runs one of the scripts."""
-    text = README_TEXT.replace("\\\n", " ")
+    """(script, argv) of each command line in a README code block that runs one of the scripts."""
+    blocks = re.findall(r"```(\w*)\n(.*?)```", README_TEXT, flags=re.S)
+    text = "\n".join(body for lang, body in blocks if lang in ("", "bash", "sh")).replace("\\\n", " ")
     out, first = [], {}
     for line in text.splitlines():
         match = re.search(r"\b(" + "|".join(SCRIPTS) + r")\.py (.*)$", line)
