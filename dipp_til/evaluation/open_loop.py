@@ -18,58 +18,27 @@ import json
 import logging
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import Subset
 from tqdm import tqdm
 
-from dipp_til.config import ConfigBase, PlannerConfig
+from dipp_til.choices import ClassifyBy, Structure, StructureLabel
+from dipp_til.config import PlannerConfig
 from dipp_til.data.dataset import FrameDataset, FrameLoader
 from dipp_til.data.users import EXPECTATIONS_JSON, class_name, load_user_set
 from dipp_til.evaluation import dipp_metrics, metrics, summary
-from dipp_til.evaluation.inference import CLASSIFY_BY, EvalModel, run_batch
+from dipp_til.evaluation.inference import EvalModel, run_batch
 from dipp_til.evaluation.models import load_eval_model
+from dipp_til.evaluation.settings import OpenLoopConfig
 from dipp_til.evaluation.tables import write_dipp_table, write_table
 from dipp_til.style import FEATURE_NAMES, STYLE_CLASSES
+from dipp_til.style.error import feature_distance
 from dipp_til.types import ScenarioBatch
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class OpenLoopConfig(ConfigBase):
-    """checkpoints: .pth files; test_set: test-split frame folder; users: user-set folder (README "Users");
-    out: output folder; structure / cost_weights: overrides ("" = from the checkpoint); label /
-    structure_label: the table row; max_frames: cap on test frames (0 = all); render: scenes to draw."""
-
-    checkpoints: tuple[str, ...] = ()
-    test_set: str = ""
-    users: str = ""
-    out: str = "testing_log/open_loop"
-    classify_by: str = "gt"
-    batch_size: int = 32
-    device: str = "cpu"
-    max_frames: int = 0
-    render: int = 0
-    structure: str = ""
-    cost_weights: str = ""
-    label: str = ""
-    structure_label: str = ""
-    num_workers: int = 0
-    planner_iterations: int = 0  # test-mode Gauss-Newton iterations (0 = PlannerConfig's 50)
-    eval_users: tuple[int, ...] = ()  # users a model without a user is compared with (() = all)
-    cost_terms: tuple[str, ...] = ()  # planner terms; () = each checkpoint's own (a mismatch is an error)
-    cost_module: str = ""  # module(s) registering user terms ("" = the checkpoint's)
-
-    def __post_init__(self) -> None:
-        if self.classify_by not in CLASSIFY_BY:
-            raise ValueError(f"classify_by must be one of {CLASSIFY_BY}")
-        if self.batch_size < 1 or min(self.max_frames, self.render, self.planner_iterations) < 0:
-            raise ValueError("batch_size must be >= 1; max_frames, render and planner_iterations >= 0")
-        if self.structure not in ("", "nn", "nn_cf"):
-            raise ValueError("structure must be nn or nn_cf")
 
 
 def load_expectations(users_dir: str | Path) -> dict[tuple[int, str], list[float]]:
@@ -147,7 +116,9 @@ def batch_records(
         row.update({f"f_{n}": f for n, f in zip(FEATURE_NAMES, feats)})
         target = expectations.get((user, cls))
         row["style_error_frame"] = (
-            sum(abs(a - b) for a, b in zip(feats, target)) / len(feats) if target is not None else math.nan
+            float(feature_distance(np.asarray(feats), np.asarray(target, dtype=np.float64)))
+            if target is not None
+            else math.nan
         )
         rows.append(row)
     return rows, res
@@ -239,10 +210,9 @@ def write_records(path: Path, records: Sequence[dict]) -> None:
 
 
 def planner_config(cfg: OpenLoopConfig) -> PlannerConfig:
-    """Test-mode planner settings (`planner_iterations` > 0 overrides the 50 GN iterations); the term
-    list is each checkpoint's (`models.load_eval_model`)."""
-    base = PlannerConfig(cost_module=cfg.cost_module)
-    return base.replace(test_iterations=cfg.planner_iterations) if cfg.planner_iterations else base
+    """Test-mode planner settings (`planner_iterations` Gauss-Newton iterations); the term list is each
+    checkpoint's (`models.load_eval_model`)."""
+    return PlannerConfig(cost_module=cfg.cost_module, test_iterations=cfg.planner_iterations)
 
 
 def missing_classes(records: Sequence[dict], out_domain: bool = True) -> list[str]:
@@ -268,13 +238,14 @@ def check_cost_terms(cfg: OpenLoopConfig) -> None:
     from dipp_til.learning.checkpoint import load_checkpoint
     from dipp_til.learning.saved_terms import planner_config_for
     from dipp_til.planning.costs import make_terms, preset_weights
+    from dipp_til.planning.costs.term_list import PRESETS
 
     for path in cfg.checkpoints:
         pcfg = planner_config_for(
             load_checkpoint(path), planner_config(cfg), cfg.cost_terms or None, cfg.cost_module, path
         )
         terms = make_terms(pcfg.cost_terms)
-        if cfg.cost_weights in ("equal", "human"):
+        if cfg.cost_weights in PRESETS:
             preset_weights(terms, cfg.cost_weights)
 
 
@@ -301,7 +272,8 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
         stationary += skipped
     write_records(out / "frames.csv", records)
     result = summary.summarise(records, expectations)
-    structure = cfg.structure_label or ("NN&CF" if models and models[0].structure == "nn_cf" else "NN")
+    nn_cf = models and models[0].structure == Structure.NN_CF
+    structure = cfg.structure_label or (StructureLabel.NN_CF if nn_cf else StructureLabel.NN)
     row = summary.table_row(result, structure, cfg.label or "None")
     write_table([row], out / "results")
     test_records = [r for r in records if r["domain"] == "out"]
@@ -317,7 +289,9 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
         "stationary_frames": stationary,
         "nonfinite_plans": nonfinite,
         "frames_skipped": dict(sorted(bad_frames.items())),
-        "missing_classes": missing_classes(records, not cfg.max_frames) if cfg.classify_by == "gt" else [],
+        "missing_classes": missing_classes(records, not cfg.max_frames)
+        if cfg.classify_by == ClassifyBy.GT
+        else [],
         "summary": result,
         "row": row,
         "dipp_row": dipp_row,

@@ -7,6 +7,7 @@ import torch
 from dipp_til.planning.costs.base import EXT_V, Aux, RolloutTerm, channel_grad
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import speed_limit
+from dipp_til.types import StateCol
 
 _LIMIT = "speed.limit"  # prepared (aux-only) key
 
@@ -25,7 +26,7 @@ class SpeedTerm(RolloutTerm):
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         limit = aux[_LIMIT] if _LIMIT in aux else speed_limit(aux[REF_LINE])
-        return traj[..., 3] - limit[..., None]
+        return traj[..., StateCol.V] - limit[..., None]
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)
