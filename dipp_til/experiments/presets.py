@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dipp_til.choices import StructureLabel
 from dipp_til.config import ConfigBase
 from dipp_til.evaluation.tables import PAPER_ROWS
 from dipp_til.experiments.grid import ALPHAS, PROPORTIONS, STEP_CURVES, STEP_GRID
@@ -18,7 +19,7 @@ FINDING_ROWS = (
     "NN&CF: NN&CF / IL (DIPP)",
     "NN&CF: NN&CF / TIL",
 )
-STRUCTURES = ("NN", "NN&CF")
+STRUCTURES = tuple(StructureLabel)
 
 
 @dataclass(frozen=True)
