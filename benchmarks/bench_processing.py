@@ -39,7 +39,7 @@ import numpy as np
 LOG = logging.getLogger(__name__)
 ROOT = Path(__file__).resolve().parents[1]
 WOMD_DIR = ROOT / ".." / "shared" / "data" / "womd"
-BEFORE_REV = "5aa94e2"  # main before the processing speed-ups (issue 16)
+BEFORE_REV = "5aa94e2"  # main before the processing speed-ups
 STAGES = ("read", "parse", "extract", "write")
 
 
