@@ -26,6 +26,16 @@ def womd_dir() -> Path:
     return WOMD_DIR
 
 
+@pytest.fixture
+def single_thread():
+    """Run a test with one torch thread (small tensors: on the 2-core machine intra-op threads mostly wait
+    on each other); folders that want it for every test use it from an autouse fixture."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 # ---------------------------------------------------------------------------------------------
 # Tiny synthetic frames, from the library's frame factory (dipp_til.data.frame_factory).
 # ---------------------------------------------------------------------------------------------

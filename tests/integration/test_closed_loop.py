@@ -18,11 +18,8 @@ from tests.unit.simulation.sim_scenes import road_scenario, synthetic
 
 
 @pytest.fixture(autouse=True)
-def _single_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+def _single_thread(single_thread):
+    """Every test here runs with the shared `single_thread` fixture (tests/conftest.py)."""
 
 
 @pytest.fixture(scope="module")

@@ -8,19 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from dipp_til.config import DEFAULT_COST_TERMS
 from dipp_til.learning import checkpoint as ckpt
 
-TERMS = [
-    "speed",
-    "acceleration",
-    "jerk",
-    "steering",
-    "steering_change",
-    "lane_xy",
-    "lane_theta",
-    "red_light",
-    "safety",
-]
+TERMS = list(DEFAULT_COST_TERMS)
 
 
 def _trained():

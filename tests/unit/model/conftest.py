@@ -4,12 +4,8 @@ intra-op threads mostly wait on each other (measured: 10× slower with 2 threads
 from __future__ import annotations
 
 import pytest
-import torch
 
 
 @pytest.fixture(autouse=True)
-def _single_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+def _single_thread(single_thread):
+    """Every test here runs with the shared `single_thread` fixture (tests/conftest.py)."""

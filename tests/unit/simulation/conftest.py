@@ -4,12 +4,8 @@ threads mostly wait on each other, as in tests/unit/model)."""
 from __future__ import annotations
 
 import pytest
-import torch
 
 
 @pytest.fixture(autouse=True)
-def _single_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+def _single_thread(single_thread):
+    """Every test here runs with the shared `single_thread` fixture (tests/conftest.py)."""
