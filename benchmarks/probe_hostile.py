@@ -511,40 +511,23 @@ def _style_frames(tmp: Path, code: Path, turns: bool) -> Path:
     return tmp / "test"
 
 
+def _users_argv(frames: Path, tmp: Path) -> list[str]:
+    """`python -m dipp_til.data users` on `frames`, 2 frames per user, sets under tmp/u."""
+    users = ["-m", "dipp_til.data", "users", "--frames_per_user", "2"]
+    return [*users, "--test_set", str(frames), "--save_path", str(tmp / "u")]
+
+
 @case("users")
 def users_one_class_split(tmp: Path, code: Path) -> tuple[str, str]:
     frames = _style_frames(tmp, code, turns=False)
-    rc, err, _ = run_cli(
-        code,
-        [
-            "-m",
-            "dipp_til.data",
-            "users",
-            "--test_set",
-            str(frames),
-            "--save_path",
-            str(tmp / "u"),
-            "--frames_per_user",
-            "2",
-        ],
-    )
+    rc, err, _ = run_cli(code, _users_argv(frames, tmp))
     return ("wrong" if rc == 0 else "handled"), f"rc {rc}"
 
 
 @case("users")
 def users_rerun_fewer_users(tmp: Path, code: Path) -> tuple[str, str]:
     frames = _style_frames(tmp, code, turns=True)
-    base = [
-        "-m",
-        "dipp_til.data",
-        "users",
-        "--test_set",
-        str(frames),
-        "--save_path",
-        str(tmp / "u"),
-        "--frames_per_user",
-        "2",
-    ]
+    base = _users_argv(frames, tmp)
     run_cli(code, [*base, "--num_users", "3"])
     rc, err, _ = run_cli(code, [*base, "--num_users", "2"])
     left = sorted(p.name for p in (tmp / "u").glob("*user3.npz"))
@@ -555,22 +538,7 @@ def users_rerun_fewer_users(tmp: Path, code: Path) -> tuple[str, str]:
 def users_corrupt_frame(tmp: Path, code: Path) -> tuple[str, str]:
     frames = _style_frames(tmp, code, turns=True)
     (frames / "zz_bad_20.npz").write_bytes(b"PK\x03\x04" + bytes(64))
-    rc, err, _ = run_cli(
-        code,
-        [
-            "-m",
-            "dipp_til.data",
-            "users",
-            "--test_set",
-            str(frames),
-            "--save_path",
-            str(tmp / "u"),
-            "--frames_per_user",
-            "2",
-            "--num_users",
-            "2",
-        ],
-    )
+    rc, err, _ = run_cli(code, [*_users_argv(frames, tmp), "--num_users", "2"])
     crashed = "Traceback" in err
     return (
         "crash" if crashed else "handled" if rc == 0 else "wrong"
