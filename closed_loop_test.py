@@ -22,10 +22,10 @@ from pathlib import Path
 
 from dipp_til.cli import add_config_args, parse_into
 from dipp_til.data.process_io import resolve_inputs
+from dipp_til.entry import setup_entry_point
 from dipp_til.evaluation.models import resolve_checkpoints
 from dipp_til.evaluation.open_loop import check_cost_terms
 from dipp_til.simulation.runner import ClosedLoopConfig, run_closed_loop
-from dipp_til.warning_filters import install_warning_filters
 
 # The script's own defaults where they differ from the library's.
 BASE = ClosedLoopConfig(name="Test1")
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = parse_config(argv)
     check_checkpoints(cfg)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     summary = run_closed_loop(cfg)
     return 0 if any(s["scenarios"] for s in summary.values()) else 1
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from dipp_til.cli import add_config_args, parse_into
 from dipp_til.config import FinetuneConfig
-from dipp_til.warning_filters import install_warning_filters
+from dipp_til.entry import setup_entry_point
 
 D = FinetuneConfig()
 # Documented short forms of the planner's term-list options.
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, KeyError, CheckpointError) as exc:
         parser.error(str(exc))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     for path in run_finetuning(cfg, progress=progress, inputs=inputs):
         logging.getLogger("finetune_til").info("wrote %s", path)
     return 0

@@ -20,9 +20,9 @@ import sys
 from pathlib import Path
 
 from dipp_til.cli import add_config_args, parse_into
+from dipp_til.entry import setup_entry_point
 from dipp_til.evaluation.models import resolve_checkpoints
 from dipp_til.evaluation.open_loop import OpenLoopConfig, check_cost_terms, run_open_loop
-from dipp_til.warning_filters import install_warning_filters
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,7 +57,7 @@ def parse_config(argv: list[str] | None = None) -> OpenLoopConfig:
 def main(argv: list[str] | None = None) -> int:
     cfg = parse_config(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     report = run_open_loop(cfg)
     if report["nonfinite_plans"]:
         print(f"error: {report['nonfinite_plans']} plan(s) are non-finite (NaN / inf)", file=sys.stderr)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from dipp_til.cli import add_config_args, parse_into
 from dipp_til.config import DEFAULT_COST_TERMS, ModelConfig, PlannerConfig, TrainConfig
-from dipp_til.warning_filters import install_warning_filters
+from dipp_til.entry import setup_entry_point
 
 MODEL_CONFIGS = {"default": ModelConfig, "small": ModelConfig.small}
 # Documented short forms of the planner's term-list options.
@@ -87,7 +87,7 @@ def parse_config(argv: list[str] | None = None) -> tuple[TrainConfig, Path | Non
 def main(argv: list[str] | None = None) -> int:
     config, resume = parse_config(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     from dipp_til.learning.checkpoint import CheckpointError
     from dipp_til.learning.pretrain import NoUsableFramesError, pretrain
 

@@ -23,11 +23,11 @@ from pathlib import Path
 
 from dipp_til.choices import Structure
 from dipp_til.config import FinetuneConfig, ModelConfig, TrainConfig
+from dipp_til.entry import setup_entry_point
 from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
 from dipp_til.evaluation.summary import average_rows
 from dipp_til.evaluation.tables import DEMO_ROW_LABELS, write_dipp_table
 from dipp_til.experiments.runner import ExperimentSettings
-from dipp_til.warning_filters import install_warning_filters
 
 log = logging.getLogger("dipp_til.demo")
 DEMO_STEP_CURVES = ("(NN)/NN", "(NN&CF)/NN&CF")
@@ -288,7 +288,7 @@ def collect_dipp(out: Path, table_dir: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     out = a.out
     if a.fresh and out.exists():
         shutil.rmtree(out)

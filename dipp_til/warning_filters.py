@@ -1,8 +1,8 @@
 """Known third-party warnings that the entry points silence.
 
 Importing `dipp_til` changes no warning filter: the command-line entry points (the top-level scripts and
-the `python -m` mains) call `install_warning_filters()`, and the test suite lists the same filters in
-`pyproject.toml` (pytest's `filterwarnings`). The planning modules import Theseus inside
+the `python -m` mains) call it through `entry.setup_entry_point()`, and the test suite lists the same
+filters in `pyproject.toml` (pytest's `filterwarnings`). The planning modules import Theseus inside
 `theseus_import_quiet()`, which silences its import-time warning for that import only.
 """
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from dipp_til.allocator import keep_freed_memory
 from dipp_til.data.frame_factory import write_tiny_frames
 
 REPO = Path(__file__).resolve().parents[1]
@@ -16,6 +17,8 @@ WOMD_DIR = SHARED / "data" / "womd"
 
 # Keep the suite stable on the 2-core CI machine.
 torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+# As the entry points do (dipp_til.allocator): large freed tensors are reused instead of faulted in again.
+keep_freed_memory()
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ import importlib
 import logging
 import sys
 
-from dipp_til.warning_filters import install_warning_filters
+from dipp_til.entry import setup_entry_point
 
 SUBCOMMANDS = {
     "process": ("dipp_til.data.process", "scenario TFRecords -> DIPP frame .npz files"),
@@ -46,5 +46,5 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     sys.exit(main())

@@ -35,10 +35,10 @@ from tqdm import tqdm
 from dipp_til.atomic import atomic_file, other_files, replace_folder
 from dipp_til.data.dataset import FrameDataset, FrameLoader, list_frames, load_frame
 from dipp_til.data.user_tables import write_tables
+from dipp_til.entry import setup_entry_point
 from dipp_til.style.classify import STYLE_CLASSES, classify_ground_truth
 from dipp_til.style.features import FEATURE_NAMES, PAPER_LABELS, ground_truth_features
 from dipp_til.types import FRAME_SHAPES, FrameClass
-from dipp_til.warning_filters import install_warning_filters
 
 log = logging.getLogger(__name__)
 EFFICIENCY = FEATURE_NAMES.index("speed_gap")
@@ -319,7 +319,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     try:
         summary = build_users(
             args.test_set,

@@ -14,8 +14,8 @@ import logging
 import sys
 from pathlib import Path
 
+from dipp_til.entry import setup_entry_point
 from dipp_til.evaluation.score import ScoreInputError, run_score
-from dipp_til.warning_filters import install_warning_filters
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     try:
         result = run_score(a.test_set, a.plans, a.out)
     except ScoreInputError as exc:

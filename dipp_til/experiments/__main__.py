@@ -17,11 +17,11 @@ import logging
 import sys
 from pathlib import Path
 
+from dipp_til.entry import setup_entry_point
 from dipp_til.evaluation.tables import write_table
 from dipp_til.experiments.figures import write_step_curves
 from dipp_til.experiments.grid import EXPERIMENTS, QUICK_STEP_GRID, STEP_CURVES, STEP_GRID, build_cells
 from dipp_til.experiments.runner import ExperimentSettings, averaged_rows, check_cells, run_cells
-from dipp_til.warning_filters import install_warning_filters
 
 log = logging.getLogger("dipp_til.experiments")
 
@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         return reproduce_main(argv[1:])
     a, s = parse_settings(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     paths = run_experiment(a.experiment, s, tuple(a.rows), a.step_grid, tuple(a.curves))
     log.info("wrote %s", ", ".join(map(str, paths)))
     return 0

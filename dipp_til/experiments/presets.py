@@ -39,8 +39,8 @@ class Preset(ConfigBase):
     model_config: str = "small"  # small | default (DIPP's 7.7 M parameters)
     pretrain_batch: int = 32
     pretrain_lr: float = 1e-3
-    max_epochs: int = 40
-    patience: int = 3  # epochs without a better validation plan ADE before stopping
+    max_epochs: int = 12
+    patience: int = 2  # epochs without a better validation plan ADE before stopping
     steps_per_epoch: int = 0  # optimiser steps per pretraining epoch (0 = all)
     dataset_size: int = 10000  # test frames sampled for k-means
     frames_per_user: int = 64
@@ -58,9 +58,8 @@ class Preset(ConfigBase):
     alphas: tuple[float, ...] = (1.0, 100.0)
     proportions: tuple[float, ...] = (0.0, 0.5, 1.0)
     curves: tuple[str, ...] = ("NN / IL", "(NN)/NN")
-    # 0 / 100 are the table's None / S rows; 50, 150 and the 200-step runs (which also give the table's
-    # 100-step models as snapshots) come from one run per user
-    step_grid: tuple[int, ...] = (0, 50, 100, 150, 200)
+    # 0 / 100 are the table's None / S rows; the 100-step table runs save the 25 / 50 / 75-step snapshots
+    step_grid: tuple[int, ...] = (0, 25, 50, 75, 100)
     jobs: int = 2  # cells in parallel worker processes, one torch thread each (benchmarks/bench_jobs.py)
     replicates: int = 1000  # bootstrap replicates
     min_test_frames: int = 3000  # the study stops when the test split is smaller

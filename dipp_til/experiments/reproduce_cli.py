@@ -13,9 +13,9 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
+from dipp_til.entry import setup_entry_point
 from dipp_til.experiments import reproduce
 from dipp_til.experiments.presets import PRESETS, Preset
-from dipp_til.warning_filters import install_warning_filters
 
 log = logging.getLogger("dipp_til.experiments.reproduce")
 OVERRIDES = (
@@ -78,7 +78,7 @@ def check_preset(p: Preset, out: Path, device: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     a, preset = parse(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     if a.estimate:
         from dipp_til.experiments.estimate import estimate_presets
 

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from dipp_til.data.synth.convert import to_proto
 from dipp_til.data.synth.scenario import generate
 from dipp_til.data.womd import write_scenarios
-from dipp_til.warning_filters import install_warning_filters
+from dipp_til.entry import setup_entry_point
 
 LOG = logging.getLogger(__name__)
 MANIFEST = "synth_manifest.json"
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 9.0 <= args.duration <= 30.0:
         build_parser().error(f"--duration must be in [9, 30] s, got {args.duration}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    install_warning_filters()
+    setup_entry_point()
     write_dataset(
         args.out,
         args.scenarios,

@@ -63,9 +63,10 @@ def test_estimate_counts_one_run_per_group_of_cells_differing_in_steps():
 
     plan = cell_plan(DEFAULT)
     runs = [r for r in plan if r["model_steps"]]
-    # 3 users × 2 repeats × (NN IL and TIL to 200 steps + NN&CF IL, TIL, α = 1, P = 0, P = 1 at 100)
-    assert len(runs) == 21 and sum(r["model_steps"] for r in runs) == 6 * (2 * 200 + 5 * 100)
-    # evaluated: 3 untrained + 2 × 3 users × 2 repeats × 5 for the NN curves' 50..200 points and the rest
+    # 3 users × 2 repeats × (NN IL and TIL, whose 100-step runs also give the curves' 25 / 50 / 75-step
+    # snapshots, + NN&CF IL, TIL, α = 1, P = 0, P = 1), all at 100 steps
+    assert len(runs) == 21 and sum(r["model_steps"] for r in runs) == 6 * 7 * 100
+    # evaluated: 3 untrained + 2 × 3 users × 2 repeats × 4 for the NN curves' 25..100 points and the rest
     assert sum(r["models_evaluated"] for r in plan) == 3 + 2 * 6 * 4 + 5 * 6
 
 

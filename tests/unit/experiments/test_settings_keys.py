@@ -18,6 +18,8 @@ from dipp_til.experiments.settings import ExperimentSettings, cell_key, eval_con
 # flat ExperimentSettings from the same inputs (relative paths, pre.pth = b"fixed weights"). A change here
 # means every finished cell of an earlier study is recomputed: change it only on purpose.
 KEYS_89F0BF6 = (74, "c17cc94a03caa287941d64762ea8d7dad55abacf")
+# The default preset as of 89f0bf6 (its step curves have since been shortened to the table's 100 steps).
+PRESET_89F0BF6 = presets.DEFAULT.replace(step_grid=(0, 50, 100, 150, 200))
 
 
 def _cells_and_keys() -> list[str]:
@@ -28,8 +30,8 @@ def _cells_and_keys() -> list[str]:
     one = s.tuned({"num_users": 1})
     steps = build_cells("steps", 1, a.finetune_steps, (), tuple(a.step_grid), demo.DEMO_STEP_CURVES)
     cells += [(c, one) for c in steps]
-    study = reproduce.settings(presets.DEFAULT, Path("study"), Path("pre.pth"), "cpu", False)
-    cells += [(c, study) for c in report.study_cells(presets.DEFAULT)]
+    study = reproduce.settings(PRESET_89F0BF6, Path("study"), Path("pre.pth"), "cpu", False)
+    cells += [(c, study) for c in report.study_cells(PRESET_89F0BF6)]
     return [f"{c.id} {cell_key(c, st)}" for c, st in cells]
 
 
