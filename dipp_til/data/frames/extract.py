@@ -27,7 +27,7 @@ from dipp_til.data.frames.agents import (
     neighbor_history,
     select_neighbors,
 )
-from dipp_til.data.frames.crosswalks import agent_crosswalks
+from dipp_til.data.frames.crosswalks import agents_crosswalks
 from dipp_til.data.frames.lanes import agent_lanes
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.data.frames.route import Route, RouteError
@@ -89,14 +89,15 @@ def _agent_maps(ctx: _Context, neighbors: np.ndarray, t: int, cfg: DataConfig) -
     lanes = np.zeros((1 + cfg.num_neighbors, cfg.num_lanes, cfg.num_map_points, 17))
     cws = np.zeros((1 + cfg.num_neighbors, cfg.num_crosswalks, cfg.num_map_points, 3))
     signals = ctx.map.signal_table(t)
-    agents = [(ctx.ego, int(ObjectType.VEHICLE))] + [(int(i), int(ctx.tracks.types[i])) for i in neighbors]
+    index = np.concatenate([[ctx.ego], neighbors]).astype(np.int64)
+    types = [int(ObjectType.VEHICLE)] + [int(ctx.tracks.types[i]) for i in neighbors]
+    # upstream searches around the poses as stored in its float32 agent arrays
+    poses = ctx.tracks.states[index, t, :3].astype(np.float32).astype(np.float64)
     ego_lanes = 0
-    for slot, (index, agent_type) in enumerate(agents):
-        # upstream searches around the pose as stored in its float32 agent arrays
-        pose = ctx.tracks.states[index, t, :3].astype(np.float32).astype(np.float64)
+    for slot, (pose, agent_type) in enumerate(zip(poses, types)):
         lanes[slot], count = agent_lanes(pose, agent_type, ctx.map, signals, cfg)
-        cws[slot] = agent_crosswalks(pose, ctx.map, cfg)
         ego_lanes = count if slot == 0 else ego_lanes
+    cws[: len(poses)] = agents_crosswalks(poses, ctx.map, cfg)
     return lanes, cws, ego_lanes
 
 
@@ -137,8 +138,8 @@ def _normalise(ego, neighbors, lanes, cws, ref_line, gt, pose, num_nbrs: int) ->
     arrays = {
         "ego": ego,
         "neighbors": neighbors,
-        "map_lanes": geo.normalise_polylines(lanes, center, angle),
-        "map_crosswalks": geo.normalise_polylines(cws, center, angle),
+        "map_lanes": geo.normalise_polylines(lanes, center, angle, np.float32),
+        "map_crosswalks": geo.normalise_polylines(cws, center, angle, np.float32),
         "ref_line": geo.normalise_ref_line(ref_line, center, angle),
         "gt_future_states": gt,
     }

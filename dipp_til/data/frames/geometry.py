@@ -9,6 +9,9 @@ which is how DIPP marks padding.
 from __future__ import annotations
 
 import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -91,6 +94,60 @@ def resample_indices(n: int, num: int) -> np.ndarray:
     return out
 
 
+GRID_CELL = 4.0  # m, cell side of `PointGrid`
+GRID_MAX_CELLS = 1 << 20  # cells per axis at most (the cell grows for larger extents)
+GRID_MAX_COLUMNS = 64  # a query spanning more cell columns takes every point
+GRID_SLACK = 1e-9  # relative widening of a query (rounding of the cell arithmetic is ~1e-16)
+
+
+@dataclass(frozen=True)
+class PointGrid:
+    """Points (P, 2) bucketed in square cells, for radius queries that look only at the cells around a
+    query square. `keys` (F,) sorted cell keys (x cell · ny + y cell), `order` (F,) the point of each
+    key. Points with a non-finite coordinate are left out: no finite radius reaches them."""
+
+    size: int
+    origin: tuple[float, float]
+    cell: float
+    shape: tuple[int, int]
+    keys: np.ndarray
+    order: np.ndarray
+
+    @classmethod
+    def build(cls, xy: np.ndarray, cell: float = GRID_CELL) -> PointGrid:
+        x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])  # columns: fast reductions
+        finite = np.flatnonzero(np.isfinite(x) & np.isfinite(y))
+        x, y = (x, y) if len(finite) == len(x) else (x[finite], y[finite])
+        ox, oy = (float(x.min()), float(y.min())) if len(x) else (0.0, 0.0)
+        sx, sy = (float(x.max()) - ox, float(y.max()) - oy) if len(x) else (0.0, 0.0)
+        cell = max(cell, sx / GRID_MAX_CELLS, sy / GRID_MAX_CELLS)
+        nx, ny = int(sx // cell) + 1, int(sy // cell) + 1
+        keys = np.minimum(np.floor((x - ox) / cell), nx - 1).astype(np.int64) * ny
+        keys += np.minimum(np.floor((y - oy) / cell), ny - 1).astype(np.int64)
+        order = np.argsort(keys)
+        return cls(len(xy), (ox, oy), cell, (nx, ny), keys[order], finite[order])
+
+    def candidates(self, xy: np.ndarray, radius: float) -> np.ndarray:
+        """Indices (in no particular order) of a superset of the points within the square |Δx|, |Δy| ≤
+        radius of xy (2+,): the cells the square touches, widened by far more than any rounding of the
+        cell arithmetic; every point when xy or radius is not finite."""
+        x, y, radius = float(xy[0]), float(xy[1]), float(radius)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(radius)):
+            return np.arange(self.size)
+        (ox, oy), (nx, ny), cell = self.origin, self.shape, self.cell
+        reach = radius + GRID_SLACK * (1.0 + abs(x) + abs(y) + abs(ox) + abs(oy) + radius)
+        x0, x1 = max(math.floor((x - reach - ox) / cell), 0), min(math.floor((x + reach - ox) / cell), nx - 1)
+        y0, y1 = max(math.floor((y - reach - oy) / cell), 0), min(math.floor((y + reach - oy) / cell), ny - 1)
+        if x0 > x1 or y0 > y1:
+            return np.zeros(0, dtype=np.int64)
+        if x1 - x0 >= GRID_MAX_COLUMNS:
+            return self.order
+        columns = np.arange(x0, x1 + 1) * ny
+        starts = np.searchsorted(self.keys, columns + y0, side="left").tolist()
+        ends = np.searchsorted(self.keys, columns + y1, side="right").tolist()
+        return np.concatenate([self.order[a:b] for a, b in zip(starts, ends)])
+
+
 def point_segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance (k,) from a point (2,) to segments a→b (k, 2)."""
     ab = b - a
@@ -101,28 +158,53 @@ def point_segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> n
     return np.linalg.norm(closest - point, axis=1)
 
 
-def _previous(vertices: np.ndarray) -> np.ndarray:
-    """Vertices shifted by one, vertex i → i − 1 (= np.roll(vertices, 1, axis=0), without its overhead)."""
-    return np.concatenate([vertices[-1:], vertices[:-1]])
+@dataclass(frozen=True)
+class Polygons:
+    """Closed polygons of ≥ 3 vertices each as one flat vertex list (for tests of many polygons at once):
+    vertices (V, 2); prev / next (V, 2) the vertex before / after each one in its own polygon (wrapping);
+    starts (C,) the index of each polygon's first vertex."""
+
+    vertices: np.ndarray
+    prev: np.ndarray
+    next: np.ndarray
+    starts: np.ndarray
+
+    @classmethod
+    def of(cls, polygons: Sequence[np.ndarray]) -> Polygons:
+        counts = np.array([len(p) for p in polygons], dtype=np.int64)
+        if (counts < 3).any():
+            raise ValueError("every polygon needs at least 3 vertices")
+        vertices = np.concatenate(polygons) if len(polygons) else np.zeros((0, 2))
+        starts = np.cumsum(counts) - counts
+        index = np.arange(len(vertices))
+        first, size = np.repeat(starts, counts), np.repeat(counts, counts)
+        prev = np.where(index == first, index + size - 1, index - 1)
+        nxt = np.where(index == first + size - 1, first, index + 1)
+        return cls(vertices, vertices[prev], vertices[nxt], starts)
+
+    def __len__(self) -> int:
+        return len(self.starts)
 
 
-def _next(vertices: np.ndarray) -> np.ndarray:
-    """Vertex i → i + 1, wrapping (= np.roll(vertices, -1, axis=0))."""
-    return np.concatenate([vertices[1:], vertices[:1]])
+def points_in_polygons(points: np.ndarray, polygons: Polygons) -> np.ndarray:
+    """Even-odd ray-casting test of points (P, 2) against every polygon: bool (P, C)."""
+    if len(points) == 0 or len(polygons) == 0:
+        return np.zeros((len(points), len(polygons)), dtype=bool)
+    xi, yi = polygons.vertices[:, 0], polygons.vertices[:, 1]
+    xj, yj = polygons.prev[:, 0], polygons.prev[:, 1]
+    px, py = points[:, 0:1], points[:, 1:2]
+    crosses = (yi > py) != (yj > py)
+    dy = np.where(yj - yi == 0, 1e-300, yj - yi)
+    x_cross = xi + (py - yi) * (xj - xi) / dy
+    hits = crosses & (px < x_cross)  # (P, V): the ray from each point crosses each edge
+    return np.add.reduceat(hits, polygons.starts, axis=1, dtype=np.intp) % 2 == 1  # odd crossing count
 
 
 def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """Even-odd ray-casting test: bool (P,) for points (P, 2) inside polygon (m, 2)."""
     if len(polygon) < 3 or len(points) == 0:
         return np.zeros(len(points), dtype=bool)
-    xi, yi = polygon[:, 0], polygon[:, 1]
-    prev = _previous(polygon)
-    xj, yj = prev[:, 0], prev[:, 1]
-    px, py = points[:, 0:1], points[:, 1:2]
-    crosses = (yi > py) != (yj > py)
-    dy = np.where(yj - yi == 0, 1e-300, yj - yi)
-    x_cross = xi + (py - yi) * (xj - xi) / dy
-    return (np.sum(crosses & (px < x_cross), axis=1) % 2) == 1  # odd crossing count
+    return points_in_polygons(points, Polygons.of([polygon]))[:, 0]
 
 
 def _orientation(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -146,13 +228,23 @@ def segments_intersect(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nd
     return (d1 * d2 <= 0) & (d3 * d4 <= 0) & ~((d1 == 0) & (d2 == 0))
 
 
+def polygons_intersect_all(p: Polygons, q: Polygons) -> np.ndarray:
+    """(len(p), len(q)) bool: the closed polygons share a point (a vertex of one inside the other, or
+    crossing edges), for every pair at once."""
+    if len(p) == 0 or len(q) == 0:
+        return np.zeros((len(p), len(q)), dtype=bool)
+    q_in_p = np.logical_or.reduceat(points_in_polygons(q.vertices, p), q.starts, axis=0)  # (Cq, Cp)
+    p_in_q = np.logical_or.reduceat(points_in_polygons(p.vertices, q), p.starts, axis=0)  # (Cp, Cq)
+    edges = segments_intersect(p.vertices, p.next, q.vertices, q.next)  # (Vp, Vq)
+    edges = np.logical_or.reduceat(np.logical_or.reduceat(edges, p.starts, axis=0), q.starts, axis=1)
+    return q_in_p.T | p_in_q | edges
+
+
 def polygons_intersect(p: np.ndarray, q: np.ndarray) -> bool:
     """True if the closed polygons p (n, 2) and q (m, 2) share any point (edge crossing or containment)."""
     if len(p) < 3 or len(q) < 3:
         return False
-    if points_in_polygon(q, p).any() or points_in_polygon(p, q).any():
-        return True
-    return bool(segments_intersect(p, _next(p), q, _next(q)).any())
+    return bool(polygons_intersect_all(Polygons.of([p]), Polygons.of([q]))[0, 0])
 
 
 def detection_fan(x: float, y: float, heading: float, length: float) -> np.ndarray:
@@ -189,9 +281,8 @@ def _masked_xy(xy: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
     return np.where(xy == 0, 0.0, out)
 
 
-def _masked_heading(h: np.ndarray, angle: float, mask_zero: bool = True) -> np.ndarray:
-    out = wrap_angle(h - angle)
-    return np.where(h == 0, 0.0, out) if mask_zero else out
+def _masked_heading(h: np.ndarray, angle: float) -> np.ndarray:
+    return np.where(h == 0, 0.0, wrap_angle(h - angle))
 
 
 def normalise_agents(states: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
@@ -204,21 +295,26 @@ def normalise_agents(states: np.ndarray, center: np.ndarray, angle: float) -> np
     return out
 
 
-def normalise_polylines(lines: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
-    """Map polylines (..., P, F) with F = 17 (lanes) or 3 (crosswalks) → ego frame (copy).
+def normalise_polylines(lines: np.ndarray, center: np.ndarray, angle: float, dtype=np.float64) -> np.ndarray:
+    """Map polylines (..., P, F) with F = 17 (lanes) or 3 (crosswalks) → ego frame (a new array of `dtype`;
+    the arithmetic is float64 either way).
 
     Only polylines whose first point has x ≠ 0 are transformed. Centre-line xy keep exact zeros and
     their heading is always shifted; boundary xy (cols 3–4, 6–7) and headings (5, 8) keep zeros.
     """
-    out = np.array(lines, dtype=np.float64)
-    present = out[..., 0, 0] != 0
-    sel = out[present]  # (K, P, F) polylines to transform
-    sel[..., 0:2] = _masked_xy(sel[..., 0:2], center, angle)
-    sel[..., 2] = _masked_heading(sel[..., 2], angle, mask_zero=False)
-    if out.shape[-1] > 3:
-        for col in (3, 6):
-            sel[..., col : col + 2] = _masked_xy(sel[..., col : col + 2], center, angle)
-            sel[..., col + 2] = _masked_heading(sel[..., col + 2], angle)
+    lines = np.asarray(lines, dtype=np.float64)
+    out = np.array(lines, dtype=dtype)
+    present = lines[..., 0, 0] != 0
+    sel = lines[present]  # (K, P, F) polylines to transform
+    xy_cols, h_cols = ((0, 3, 6), (2, 5, 8)) if lines.shape[-1] > 3 else ((0,), (2,))
+    xy = np.stack([sel[..., c : c + 2] for c in xy_cols])  # all x, y pairs at once (same values)
+    sel_xy = _masked_xy(xy, center, angle)
+    heading = sel[..., h_cols]
+    turned = wrap_angle(heading - angle)
+    turned[..., 1:] = np.where(heading[..., 1:] == 0, 0.0, turned[..., 1:])  # boundary headings keep zeros
+    for k, c in enumerate(xy_cols):
+        sel[..., c : c + 2] = sel_xy[k]
+    sel[..., h_cols] = turned
     out[present] = sel
     return out
 

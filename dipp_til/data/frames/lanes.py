@@ -47,6 +47,12 @@ class SearchBudget:
         return self.nodes <= 0 or self.sequences <= 0
 
 
+def run_starts(values: np.ndarray) -> np.ndarray:
+    """Indices where a run of equal values starts in a non-empty 1-D array (the first of each value when
+    sorted)."""
+    return np.flatnonzero(np.concatenate([[True], values[1:] != values[:-1]]))
+
+
 def find_current_lanes(pose: np.ndarray, agent_type: int, m: MapData, cfg: DataConfig) -> dict[int, int]:
     """Current lanes of an agent at pose (3,) [x, y, heading] → {lane id: start index} in map order."""
     if len(m.all_points) == 0:
@@ -54,15 +60,19 @@ def find_current_lanes(pose: np.ndarray, agent_type: int, m: MapData, cfg: DataC
     if agent_type == ObjectType.PEDESTRIAN:
         return _pedestrian_lanes(pose, m, cfg)
     r, tries = cfg.lane_search_radius, cfg.lane_search_max_tries
-    # the first try usually succeeds: look within its radius, then within the last try's
-    for reach_radius, last in ((r, 1), (r * tries, tries)):
-        reach, dist = m.points_near(pose, reach_radius)
+    # most searches end at the first tries: fetch the points within reach of tries 1, 2, 3–4, 5–8, …
+    first = 1
+    while first <= tries:
+        last = min(max(2 * first - 2, first), tries)
+        reach, dist = m.points_near(pose, r * last)
         ddir = heading_difference(pose[2], m.all_points[reach, 2])
-        for k in range(1, last + 1):
+        for k in range(first, last + 1):
             hits = reach[(dist <= r * k) & (ddir <= np.radians(cfg.lane_search_heading * k))]
-            if hits.size:
-                lanes, first = np.unique(m.point_lane[hits], return_index=True)
-                return {int(m.lane_ids[li]): int(m.point_index[hits[fi]]) for li, fi in zip(lanes, first)}
+            if hits.size:  # ascending, so lane-major: each lane's first hit starts it
+                lane = m.point_lane[hits]
+                at = run_starts(lane)
+                return dict(zip(m.lane_ids[lane[at]].tolist(), m.point_index[hits[at]].tolist()))
+        first = last + 1
     return {}
 
 
@@ -77,9 +87,9 @@ def _pedestrian_lanes(pose: np.ndarray, m: MapData, cfg: DataConfig) -> dict[int
             continue
         seg = m.segments[cand]
         d = point_segment_distance(pose[:2], m.all_points[seg, :2], m.all_points[seg + 1, :2])
-        lane_dist = np.full(len(m.lane_ids), np.inf)
-        np.minimum.at(lane_dist, m.point_lane[seg], d)
-        near = np.flatnonzero(lane_dist < radius)
+        lane = m.point_lane[seg]  # ascending: segments are lane-major
+        first = run_starts(lane)
+        near = lane[first][np.minimum.reduceat(d, first) < radius]  # each lane's nearest segment
         if near.size:
             return {int(m.lane_ids[i]): 0 for i in near}
     return {}

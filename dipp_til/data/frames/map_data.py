@@ -19,7 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dipp_til.data.frames.geometry import densify_polygon, many_with_headings, resample_indices, with_headings
+from dipp_til.data.frames.geometry import (
+    PointGrid,
+    densify_polygon,
+    many_with_headings,
+    resample_indices,
+    with_headings,
+)
 from dipp_til.data.frames.wire import polylines_xy
 from dipp_til.types import NUM_MAP_POINTS, LaneCol
 
@@ -63,7 +69,7 @@ class Lane:
 
 BRUTE_FORCE_PAIRS = 30_000  # lane points × boundary points below which the nearest search is brute force
 TIE_MARGIN = 1e-7  # relative distance gap below which two boundary points count as tied
-NEAR_MARGIN = 1e-6  # m, slack of k-d tree candidate queries (the exact distance test follows)
+NEAR_MARGIN = 1e-6  # m, slack of candidate queries (the exact distance test follows)
 
 
 def _nearest_rows(points: np.ndarray, line: np.ndarray) -> np.ndarray:
@@ -192,9 +198,9 @@ class MapData:
         self.crosswalk_boxes = np.array(boxes).reshape(-1, 4)
 
     @functools.cached_property
-    def point_tree(self) -> cKDTree:
-        """k-d tree over the x, y of `all_points` (built on first use)."""
-        return cKDTree(self.all_points[:, :2])
+    def point_grid(self) -> PointGrid:
+        """Grid over the x, y of `all_points` (built on first use, for `points_near`)."""
+        return PointGrid.build(self.all_points[:, :2])
 
     @functools.cached_property
     def lane_graph(self) -> tuple[dict[int, tuple[int, ...]], dict[int, int]]:
@@ -213,11 +219,8 @@ class MapData:
 
     def points_near(self, xy: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Lane points with hypot distance ≤ radius of xy (2+,): indices into `all_points` (ascending)
-        and their distances — exactly the brute-force selection (the tree only proposes candidates)."""
-        if len(self.all_points) == 0:
-            return np.zeros(0, dtype=np.int64), np.zeros(0)
-        cand = np.array(self.point_tree.query_ball_point(xy[:2], radius + NEAR_MARGIN), dtype=np.int64)
-        cand.sort()
+        and their distances — exactly the brute-force selection (the grid only proposes candidates)."""
+        cand = np.sort(self.point_grid.candidates(xy, radius + NEAR_MARGIN))
         d = np.hypot(self.all_points[cand, 0] - xy[0], self.all_points[cand, 1] - xy[1])
         keep = d <= radius
         return cand[keep], d[keep]

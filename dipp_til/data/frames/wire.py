@@ -142,8 +142,9 @@ def _general_chain(data: np.ndarray, tag: int, ends: np.ndarray, first_at: np.nd
     jump = np.append(np.where(linked, j, c), c)  # c: end of the chain
     reached = np.zeros(c + 1, dtype=bool)
     k = np.searchsorted(pos, first_at)
-    k = k[k < c]
-    reached[k[np.isin(pos[k], first_at)]] = True
+    hit = k < c
+    hit[hit] = pos[k[hit]] == first_at[hit]  # a first entry is a candidate (not one past its message)
+    reached[k[hit]] = True
     span = 1
     while span < longest:  # pointer doubling: chains of up to 2·span entries after each round
         reached[jump[reached]] = True
@@ -177,31 +178,28 @@ def _parse_payloads(data: np.ndarray, pos: np.ndarray, scalars: dict[int, int]):
     listed twice keeps its last value, as in protobuf). Bool values must be one byte 0 or 1."""
     clean = np.zeros(len(pos), dtype=bool)
     length = data[pos + 1].astype(np.int64)
-    groups, left = [], np.arange(len(pos))
+    pending = np.ones(len(pos), dtype=bool)  # entries not yet matched to a layout (nor given up)
+    groups = []
     for _ in range(64):  # distinct layouts; past that the rest goes to the protobuf API
-        if left.size == 0:
+        if not pending.any():
             break
-        first = pos[left[0]] + 2
-        layout = _layout(data[first : first + length[left[0]]].tobytes(), scalars)
+        head = int(np.argmax(pending))
+        first, size = pos[head] + 2, int(length[head])
+        layout = _layout(data[first : first + size].tobytes(), scalars)
+        pending[head] = False  # matched below, or not decodable here (its message goes to the API)
         if layout is None:
-            left = left[1:]  # not decodable here: its message goes to the protobuf API
             continue
-        cand = left[length[left] == length[left[0]]]
-        rows = (
-            sliding_window_view(data, int(length[left[0]]))[pos[cand] + 2]
-            if length[left[0]]
-            else (np.zeros((len(cand), 0), dtype=np.uint8))
-        )
+        cand = np.concatenate([[head], np.flatnonzero(pending & (length == size))])
+        rows = sliding_window_view(data, size)[pos[cand] + 2] if size else np.zeros((len(cand), 0), np.uint8)
         same = np.ones(len(cand), dtype=bool)
         for offset, byte, number in layout:
             same &= rows[:, offset] == byte
             if scalars[number] == WIRE_VARINT:
                 same &= rows[:, offset + 1] <= 1
-        matched = cand[same]
-        groups.append((matched, rows[same], {number: offset + 1 for offset, _, number in layout}))
+        matched, rows = (cand, rows) if same.all() else (cand[same], rows[same])
+        groups.append((matched, rows, {number: offset + 1 for offset, _, number in layout}))
         clean[matched] = True
-        done = matched if same[0] else np.append(matched, cand[0])  # an unmatched first entry: API
-        left = np.setdiff1d(left, done, assume_unique=True)
+        pending[matched] = False
     return groups, clean
 
 
@@ -223,8 +221,9 @@ def decode_entries(
     decoded = (good == counts_arr) & (np.bincount(owner, minlength=m) == counts_arr)
     keep = decoded[owner]
     new = np.cumsum(keep) - 1
-    groups = [(new[i[keep[i]]], rows[keep[i]], off) for i, rows, off in groups]
-    owner = owner[keep]
+    if not keep.all():
+        groups = [(new[i[keep[i]]], rows[keep[i]], off) for i, rows, off in groups]
+        owner = owner[keep]
     step = np.arange(len(owner)) - np.searchsorted(owner, np.arange(m))[owner]
     return Entries(owner, step, groups, decoded)
 

@@ -7,7 +7,17 @@ from dipp_til.config import DataConfig
 from dipp_til.data import schema
 from dipp_til.data.frames import map_data as md
 from dipp_til.data.frames.agents import Tracks, impute
-from dipp_til.data.frames.geometry import heading_difference, point_segment_distance, resample_indices
+from dipp_til.data.frames.geometry import (
+    PointGrid,
+    Polygons,
+    heading_difference,
+    point_segment_distance,
+    points_in_polygon,
+    points_in_polygons,
+    polygons_intersect_all,
+    resample_indices,
+    segments_intersect,
+)
 from dipp_til.data.frames.lanes import find_current_lanes
 from dipp_til.data.frames.route import WAYPOINT_NEAR, map_waypoint
 from tests.unit.data.frames.frame_scenes import grid_scenario
@@ -156,3 +166,60 @@ def test_points_near_equals_brute_force_at_the_radius(grid_map):
         idx, dist = grid_map.points_near(centre, radius)
         np.testing.assert_array_equal(idx, np.flatnonzero(d <= radius))
         np.testing.assert_array_equal(dist, d[idx])
+
+
+def test_point_grid_candidates_cover_the_square_and_skip_nonfinite():
+    rng = np.random.default_rng(4)
+    xy = np.concatenate([rng.uniform(-50, 250, (400, 2)), [[np.nan, 1.0], [2.0, np.inf], [1e7, -3.0]]])
+    grid = PointGrid.build(xy)
+    for _ in range(200):
+        centre, radius = rng.uniform(-80, 280, 2), float(rng.choice([0.0, rng.uniform(0, 40), 300.0]))
+        inside = np.flatnonzero(
+            (np.abs(xy[:, 0] - centre[0]) <= radius) & (np.abs(xy[:, 1] - centre[1]) <= radius)
+        )
+        cand = grid.candidates(centre, radius)
+        assert np.isin(inside, cand).all()
+        assert np.isfinite(xy[cand]).all()  # no finite radius reaches a non-finite point
+    np.testing.assert_array_equal(np.sort(grid.candidates(np.array([np.nan, 0.0]), 1.0)), np.arange(len(xy)))
+    assert grid.candidates(np.array([-1e6, 0.0]), 10.0).size == 0
+
+
+def _inside_reference(point, polygon):
+    """Even-odd rule, edge by edge (the loop the vectorised test replaces)."""
+    inside = False
+    for i in range(len(polygon)):
+        (xi, yi), (xj, yj) = polygon[i], polygon[i - 1]
+        if (yi > point[1]) != (yj > point[1]):
+            dy = yj - yi if yj - yi != 0 else 1e-300
+            inside ^= bool(point[0] < xi + (point[1] - yi) * (xj - xi) / dy)
+    return inside
+
+
+def _intersect_reference(p, q):
+    if any(_inside_reference(v, p) for v in q) or any(_inside_reference(v, q) for v in p):
+        return True
+    edges = segments_intersect(p, np.roll(p, -1, axis=0), q, np.roll(q, -1, axis=0))
+    return bool(edges.any())
+
+
+def test_polygon_tests_of_many_polygons_equal_pairwise_rule():
+    rng = np.random.default_rng(5)
+
+    def star(n):  # non-convex polygons of n vertices
+        angle = np.sort(rng.uniform(0, 2 * np.pi, n))
+        r = rng.uniform(0.5, 3.0, n)
+        return rng.uniform(-4, 4, 2) + np.column_stack([r * np.cos(angle), r * np.sin(angle)])
+
+    ps, qs = [star(int(n)) for n in rng.integers(3, 9, 12)], [star(int(n)) for n in rng.integers(3, 9, 9)]
+    qs.append(ps[0].copy())  # identical polygons: vertices on edges
+    got = polygons_intersect_all(Polygons.of(ps), Polygons.of(qs))
+    assert got.shape == (12, 10)
+    assert got.any() and not got.all()
+    for i, p in enumerate(ps):
+        for j, q in enumerate(qs):
+            assert got[i, j] == _intersect_reference(p, q), (i, j)
+    points = rng.uniform(-7, 7, (300, 2))
+    inside = points_in_polygons(points, Polygons.of(qs))
+    for j, q in enumerate(qs):
+        assert inside[:, j].tolist() == [_inside_reference(v, q) for v in points]
+        np.testing.assert_array_equal(points_in_polygon(points, q), inside[:, j])
