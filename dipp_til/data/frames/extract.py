@@ -28,7 +28,7 @@ from dipp_til.data.frames.agents import (
     select_neighbors,
 )
 from dipp_til.data.frames.crosswalks import agents_crosswalks
-from dipp_til.data.frames.lanes import agent_lanes
+from dipp_til.data.frames.lanes import frame_lanes
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.data.frames.route import Route, RouteError
 from dipp_til.types import FRAME_SHAPES, ObjectType
@@ -93,12 +93,9 @@ def _agent_maps(ctx: _Context, neighbors: np.ndarray, t: int, cfg: DataConfig) -
     types = [int(ObjectType.VEHICLE)] + [int(ctx.tracks.types[i]) for i in neighbors]
     # upstream searches around the poses as stored in its float32 agent arrays
     poses = ctx.tracks.states[index, t, :3].astype(np.float32).astype(np.float64)
-    ego_lanes = 0
-    for slot, (pose, agent_type) in enumerate(zip(poses, types)):
-        lanes[slot], count = agent_lanes(pose, agent_type, ctx.map, signals, cfg)
-        ego_lanes = count if slot == 0 else ego_lanes
+    counts = frame_lanes(poses, types, ctx.map, signals, cfg, lanes)
     cws[: len(poses)] = agents_crosswalks(poses, ctx.map, cfg)
-    return lanes, cws, ego_lanes
+    return lanes, cws, counts[0]
 
 
 def _frame(ctx: _Context, t: int, cfg: DataConfig) -> dict[str, np.ndarray] | str:

@@ -215,33 +215,91 @@ def lane_sequences(
     return remove_overlapping(seqs), starts
 
 
-def _sequence_rows(
-    seq: list[int], starts: dict[int, int], m: MapData, signals: dict, cfg: DataConfig
-) -> np.ndarray:
-    """Concatenated feature rows (≤ max_lane_points, 17) of one lane sequence with signal columns at t."""
+def _sequence_pieces(seq: list[int], starts: dict[int, int], m: MapData, cfg: DataConfig) -> list[tuple]:
+    """(lane id, first row, row count) of each lane of a sequence's concatenation (≤ max_lane_points rows:
+    each lane from its start index, the first ones whole, the last one cut)."""
     pieces, total = [], 0
     for lane_id in seq:
         if total >= cfg.max_lane_points:
             break
-        rows = m.lanes[lane_id].features[starts.get(lane_id, 0) :][: cfg.max_lane_points - total]
-        if lane_id in signals and len(rows):
-            state, sx, sy = signals[lane_id]
-            rows = rows.copy()
-            rows[:, LaneCol.TRAFFIC_LIGHT] = state
-            rows[:, LaneCol.STOP_POINT] = np.hypot(rows[:, 0] - sx, rows[:, 1] - sy) < cfg.stop_point_radius
-        pieces.append(rows)
-        total += len(rows)
-    return np.concatenate(pieces) if pieces else np.zeros((0, LANE_FEATURES))
+        first = starts.get(lane_id, 0)
+        take = max(min(len(m.lanes[lane_id].points) - first, cfg.max_lane_points - total), 0)
+        pieces.append((lane_id, first, take))
+        total += take
+    return pieces
+
+
+def _gather_rows(
+    sequences: list[list[tuple]], m: MapData, signals: dict, cfg: DataConfig, resample: bool
+) -> list[np.ndarray]:
+    """Feature rows with the signal columns at t of each sequence's pieces (`_sequence_pieces`): every row
+    (n, 17), or resampled to num_map_points rows (the linspace-index rule) — one gather for all."""
+    table = m.feature_table({lane_id for pieces in sequences for lane_id, _, _ in pieces})
+    sizes = [sum(take for _, _, take in pieces) for pieces in sequences]
+    if not any(sizes):
+        return [np.zeros((0, LANE_FEATURES)) for _ in sequences]
+    # per piece: its sequence, its first position in the concatenation and its table row minus that
+    seq_of, at, base, lane_of = [], [], [], []
+    for k, pieces in enumerate(sequences):
+        pos = 0
+        for lane_id, first, take in pieces:
+            if take:
+                seq_of.append(k)
+                at.append(pos)
+                base.append(m.lane_rows[lane_id] + first - pos)
+                lane_of.append(lane_id)
+                pos += take
+    positions = [
+        resample_indices(n, cfg.num_map_points) if resample else np.arange(n) for n in sizes
+    ]  # positions in each sequence's concatenation
+    which = np.repeat(np.arange(len(sequences)), [len(p) for p in positions])
+    flat = np.concatenate(positions)
+    span = cfg.max_lane_points + 1  # > any position: keys order pieces by sequence, then position
+    piece = np.searchsorted(np.array(seq_of) * span + np.array(at), which * span + flat, side="right") - 1
+    rows = table[np.array(base)[piece] + flat]
+    lit = [k for k, lane_id in enumerate(lane_of) if lane_id in signals]
+    if lit:
+        states = np.zeros((len(lane_of), 3))
+        states[lit] = [signals[lane_of[k]] for k in lit]
+        on = np.isin(piece, lit)
+        state, sx, sy = states[piece[on]].T
+        rows[on, LaneCol.TRAFFIC_LIGHT] = state
+        rows[on, LaneCol.STOP_POINT] = np.hypot(rows[on, 0] - sx, rows[on, 1] - sy) < cfg.stop_point_radius
+    return np.split(rows, np.cumsum([len(p) for p in positions])[:-1])
+
+
+def _sequence_rows(
+    seq: list[int], starts: dict[int, int], m: MapData, signals: dict, cfg: DataConfig
+) -> np.ndarray:
+    """Concatenated feature rows (≤ max_lane_points, 17) of one lane sequence with signal columns at t."""
+    return _gather_rows([_sequence_pieces(seq, starts, m, cfg)], m, signals, cfg, resample=False)[0]
+
+
+def frame_lanes(
+    poses: np.ndarray, agent_types: list[int], m: MapData, signals: dict, cfg: DataConfig, out: np.ndarray
+) -> list[int]:
+    """World-frame lane features of each agent (poses (A, 3)) into out (≥ A, num_lanes, num_map_points,
+    17) (zeros where a slot has no sequence); returns the number of sequences per agent."""
+    counts, sequences, slots = [], [], []
+    for agent, (pose, agent_type) in enumerate(zip(poses, agent_types)):
+        seqs, starts = lane_sequences(pose, agent_type, m, cfg)
+        counts.append(min(len(seqs), cfg.num_lanes))
+        for k, seq in enumerate(seqs[: cfg.num_lanes]):
+            pieces = _sequence_pieces(seq, starts, m, cfg)
+            if any(take for _, _, take in pieces):
+                sequences.append(pieces)
+                slots.append((agent, k))
+    if sequences:
+        rows = np.stack(_gather_rows(sequences, m, signals, cfg, resample=True))
+        agent, k = np.array(slots).T
+        out[agent, k] = rows
+    return counts
 
 
 def agent_lanes(
     pose: np.ndarray, agent_type: int, m: MapData, signals: dict, cfg: DataConfig
 ) -> tuple[np.ndarray, int]:
     """(num_lanes, num_map_points, 17) world-frame lane features of one agent and the number of sequences."""
-    out = np.zeros((cfg.num_lanes, cfg.num_map_points, LANE_FEATURES))
-    seqs, starts = lane_sequences(pose, agent_type, m, cfg)
-    for k, seq in enumerate(seqs[: cfg.num_lanes]):
-        rows = _sequence_rows(seq, starts, m, signals, cfg)
-        if len(rows):
-            out[k] = rows[resample_indices(len(rows), cfg.num_map_points)]
-    return out, min(len(seqs), cfg.num_lanes)
+    out = np.zeros((1, cfg.num_lanes, cfg.num_map_points, LANE_FEATURES))
+    count = frame_lanes(np.asarray(pose)[None], [agent_type], m, signals, cfg, out)[0]
+    return out[0], count

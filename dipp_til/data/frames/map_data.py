@@ -1,10 +1,11 @@
 """A scenario's map as numpy structures, built once per scenario (upstream DIPP data_process.py).
 
 `MapData.from_scenario` converts the protobuf map into: lanes by id (map order) with polyline points and
-headings, their static 17-column feature rows (all but the per-step traffic-light columns; built on
-first use, like road-line polylines), a flat concatenation of every lane point for vectorised searches
-(with a k-d tree), road lines/edges, crosswalks (polygons and their densified 100-point polylines),
-stop-sign lanes and per-step signal states.
+headings (links read on first use), a flat concatenation of every lane point for vectorised searches
+(with a grid) and the static 17-column feature rows of those points (all but the per-step
+traffic-light columns; each lane's built on first use, like road-line polylines), road lines/edges,
+crosswalks (polygons and their densified 100-point polylines), stop-sign lanes and per-step signal
+states.
 
 Robustness (not in upstream, which raises): lane graph links, neighbours and boundaries that name a
 missing feature are ignored; map features with no oneof set are skipped.
@@ -13,7 +14,7 @@ missing feature are ignored; map features with no oneof set are skipped.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Container, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,29 +43,62 @@ class Neighbor:
     self_end: int
 
 
-@dataclass
 class Lane:
-    """One lane centre. points: (n, 3) [x, y, heading]; features: (n, 17) static LaneCol rows.
+    """One lane centre: id, points (n, 3) [x, y, heading]. Its links (entry / exit lane ids, left / right
+    neighbours, all restricted to lanes of the map) and speed limit are read from the protobuf lane on
+    first use: a frame's searches visit only the lanes around its agents. Its static feature rows are
+    `MapData.lane_features`."""
 
-    `features` is built on first access (boundary look-ups are most of a map's cost, and a frame reads
-    the lanes of its agents' sequences only); `feature_source` builds it.
-    """
+    def __init__(self, lane_id: int, points: np.ndarray, raw, known: Container[int]) -> None:
+        self.id, self.points = lane_id, points
+        self._raw, self._known = raw, known
 
-    id: int
-    points: np.ndarray
-    feature_source: Callable[[], np.ndarray] = field(repr=False)
-    speed_limit: float  # m/s
-    entry: tuple[int, ...]
-    exit: tuple[int, ...]
-    left: list[Neighbor] = field(default_factory=list)
-    right: list[Neighbor] = field(default_factory=list)
-    _features: np.ndarray | None = field(default=None, init=False, repr=False)
+    def __repr__(self) -> str:
+        return f"Lane(id={self.id}, points={len(self.points)})"
 
-    @property
-    def features(self) -> np.ndarray:
-        if self._features is None:
-            self._features = self.feature_source()
-        return self._features
+    @functools.cached_property
+    def speed_limit(self) -> float:
+        """m/s"""
+        return self._raw.speed_limit_mph * MPH_TO_MS
+
+    @functools.cached_property
+    def entry(self) -> tuple[int, ...]:
+        return tuple([int(i) for i in self._raw.entry_lanes if i in self._known])
+
+    @functools.cached_property
+    def exit(self) -> tuple[int, ...]:
+        return tuple([int(i) for i in self._raw.exit_lanes if i in self._known])
+
+    @functools.cached_property
+    def left(self) -> list[Neighbor]:
+        return self._neighbors(self._raw.left_neighbors)
+
+    @functools.cached_property
+    def right(self) -> list[Neighbor]:
+        return self._neighbors(self._raw.right_neighbors)
+
+    def _neighbors(self, items) -> list[Neighbor]:
+        return [
+            Neighbor(int(nb.feature_id), nb.self_start_index, nb.self_end_index)
+            for nb in items
+            if nb.feature_id in self._known
+        ]
+
+
+class _Exits(Mapping):
+    """Lane id → exit lane ids, read from each lane on first use (`Lane.exit`)."""
+
+    def __init__(self, lanes: dict[int, Lane]) -> None:
+        self._lanes = lanes
+
+    def __getitem__(self, lane_id: int) -> tuple[int, ...]:
+        return self._lanes[lane_id].exit
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._lanes)
+
+    def __len__(self) -> int:
+        return len(self._lanes)
 
 
 BRUTE_FORCE_PAIRS = 30_000  # lane points × boundary points below which the nearest search is brute force
@@ -179,6 +213,8 @@ class MapData:
     crosswalk_boxes: np.ndarray = field(init=False)  # (C, 4) [xmin, ymin, xmax, ymax] of each polygon
     segments: np.ndarray = field(init=False)  # (S,) index into all_points of each lane segment's start
     segment_boxes: np.ndarray = field(init=False)  # (S, 4) [xmin, ymin, xmax, ymax] of each lane segment
+    _features: np.ndarray | None = field(default=None, init=False, repr=False)  # `feature_table`
+    _built: set[int] = field(default_factory=set, init=False, repr=False)  # lanes with their rows built
 
     def __post_init__(self) -> None:
         self.lane_ids = np.array(list(self.lanes), dtype=np.int64)
@@ -203,11 +239,34 @@ class MapData:
         return PointGrid.build(self.all_points[:, :2])
 
     @functools.cached_property
-    def lane_graph(self) -> tuple[dict[int, tuple[int, ...]], dict[int, int]]:
+    def lane_graph(self) -> tuple[Mapping[int, tuple[int, ...]], dict[int, int]]:
         """Exit lanes (map order) and point count of every lane id (for the lane-sequence search)."""
-        return {k: lane.exit for k, lane in self.lanes.items()}, {
-            k: len(lane.points) for k, lane in self.lanes.items()
-        }
+        return _Exits(self.lanes), {k: len(lane.points) for k, lane in self.lanes.items()}
+
+    @functools.cached_property
+    def lane_rows(self) -> dict[int, int]:
+        """Lane id → row of its first point in `all_points` (and in the feature table)."""
+        counts = [len(lane.points) for lane in self.lanes.values()]
+        return dict(zip(self.lanes, np.cumsum([0, *counts[:-1]]).tolist()))
+
+    def lane_features(self, lane_id: int) -> np.ndarray:
+        """Static (n, 17) LaneCol rows of a lane (a view of the feature table; see `feature_table`)."""
+        start = self.lane_rows[lane_id]
+        return self.feature_table([lane_id])[start : start + len(self.lanes[lane_id].points)]
+
+    def feature_table(self, lane_ids) -> np.ndarray:
+        """(P, 17) static LaneCol rows of every lane point (rows as `all_points`), with the rows of
+        `lane_ids` built: each lane's rows are built on first request (boundary look-ups are most of a
+        map's cost, and a frame reads the lanes of its agents' sequences only); other rows are zero."""
+        if self._features is None:
+            self._features = np.zeros((len(self.all_points), 17))
+            self._features[:, 0:3] = self.all_points
+        for lane_id in lane_ids:
+            if lane_id not in self._built:
+                self._built.add(lane_id)
+                start, lane = self.lane_rows[lane_id], self.lanes[lane_id]
+                _fill_lane_features(self._features[start : start + len(lane.points)], lane, self)
+        return self._features
 
     @functools.cached_property
     def max_segment_length(self) -> float:
@@ -243,10 +302,7 @@ class MapData:
         road_xy = polylines_xy(list(roads.values()), 2, "polyline")
         roads = RoadLines({k: (xy, int(r.type)) for (k, r), xy in zip(roads.items(), road_xy)})
         points = many_with_headings(polylines_xy(list(raw_lanes.values()), 8, "polyline"))
-        lanes = {
-            lid: _build_lane(lid, raw, pts, roads, stop_lanes, raw_lanes)
-            for (lid, raw), pts in zip(raw_lanes.items(), points)
-        }
+        lanes = {lid: Lane(lid, pts, raw, raw_lanes) for (lid, raw), pts in zip(raw_lanes.items(), points)}
         polylines = [densify_polygon(p) for p in polygons]
         cw = (
             np.stack([p[resample_indices(len(p), NUM_MAP_POINTS)] for p in polylines])
@@ -272,42 +328,13 @@ class MapData:
         return table
 
 
-def _lane_features(points: np.ndarray, raw, roads: Mapping, stop_sign: bool) -> np.ndarray:
-    """Static (n, 17) LaneCol rows of a lane: centre line, boundaries, speed limit, types, flags."""
-    feats = np.zeros((len(points), 17))
-    feats[:, 0:3] = points
-    _fill_boundaries(feats, raw.left_boundaries, roads, LaneCol.LEFT_X, LaneCol.LEFT_TYPE)
-    _fill_boundaries(feats, raw.right_boundaries, roads, LaneCol.RIGHT_X, LaneCol.RIGHT_TYPE)
-    feats[:, LaneCol.SPEED_LIMIT] = raw.speed_limit_mph * MPH_TO_MS
+def _fill_lane_features(feats: np.ndarray, lane: Lane, m: MapData) -> None:
+    """Static LaneCol rows (n, 17) of a lane in place (centre line already there): boundaries, speed
+    limit, types, flags."""
+    raw = lane._raw
+    _fill_boundaries(feats, raw.left_boundaries, m.roads, LaneCol.LEFT_X, LaneCol.LEFT_TYPE)
+    _fill_boundaries(feats, raw.right_boundaries, m.roads, LaneCol.RIGHT_X, LaneCol.RIGHT_TYPE)
+    feats[:, LaneCol.SPEED_LIMIT] = lane.speed_limit
     feats[:, LaneCol.LANE_TYPE] = raw.type
     feats[:, LaneCol.INTERPOLATING] = float(raw.interpolating)
-    feats[:, LaneCol.STOP_SIGN] = float(stop_sign)
-    return feats
-
-
-def _build_lane(
-    lane_id: int, raw, points: np.ndarray, roads: Mapping, stop_lanes: set[int], raw_lanes: dict
-) -> Lane:
-    speed = raw.speed_limit_mph * MPH_TO_MS
-    stop_sign = lane_id in stop_lanes
-
-    def links(ids) -> tuple[int, ...]:
-        return tuple(int(i) for i in ids if i in raw_lanes)
-
-    def neighbors(items) -> list[Neighbor]:
-        return [
-            Neighbor(int(nb.feature_id), nb.self_start_index, nb.self_end_index)
-            for nb in items
-            if nb.feature_id in raw_lanes
-        ]
-
-    return Lane(
-        lane_id,
-        points,
-        lambda: _lane_features(points, raw, roads, stop_sign),
-        speed,
-        links(raw.entry_lanes),
-        links(raw.exit_lanes),
-        neighbors(raw.left_neighbors),
-        neighbors(raw.right_neighbors),
-    )
+    feats[:, LaneCol.STOP_SIGN] = float(lane.id in m.stop_sign_lanes)

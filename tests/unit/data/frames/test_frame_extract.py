@@ -104,7 +104,7 @@ def test_skip_reasons_never_raise(monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(extract_mod, "agent_lanes", broken)
+    monkeypatch.setattr(extract_mod, "frame_lanes", broken)
     assert _frames(straight_scenario()) == ["error:RuntimeError"] * 3
     with pytest.raises(ValueError):
         next(scenario_frames(straight_scenario(), ego="nearest"))

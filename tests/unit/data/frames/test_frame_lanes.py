@@ -77,13 +77,13 @@ def test_remove_overlapping_sequences():
 def test_boundary_features_and_types():
     straight = straight_scenario()
     m = MapData.from_scenario(straight)
-    f = m.lanes[1].features
+    f = m.lane_features(1)
     np.testing.assert_allclose(f[20, LaneCol.LEFT_X : LaneCol.LEFT_HEADING + 1], [10.0, 1.75, 0.0])
     np.testing.assert_allclose(f[20, LaneCol.RIGHT_X : LaneCol.RIGHT_HEADING + 1], [10.0, -1.75, 0.0])
     assert f[0, LaneCol.LEFT_TYPE] == 6  # road-line type as given
     assert f[0, LaneCol.RIGHT_TYPE] == 1 + 8  # boundary type 0 → road-edge type + 8
     np.testing.assert_allclose(f[:, LaneCol.SPEED_LIMIT], 22.37 / 2.237)
-    assert (f[:, LaneCol.LANE_TYPE] == 2).all() and (m.lanes[2].features[:, LaneCol.LEFT_TYPE] == 0).all()
+    assert (f[:, LaneCol.LANE_TYPE] == 2).all() and (m.lane_features(2)[:, LaneCol.LEFT_TYPE] == 0).all()
 
 
 def test_traffic_light_columns_on_lane_and_entry():
