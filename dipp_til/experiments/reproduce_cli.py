@@ -1,7 +1,8 @@
 """`python -m dipp_til.experiments reproduce --out runs/reproduce [--quick | --full] [--estimate]`.
 
 Runs (or resumes) the reproduction study (`reproduce`); `--estimate` instead prints the time the
-default and full presets need, extrapolated from the times measured in --out (`estimate`).
+default and full presets need, extrapolated from the times measured in --out (`estimate`);
+`--export-cells DIR` / `--import-cells DIR` carry finished cells to another copy of the study (`transfer`).
 """
 
 from __future__ import annotations
@@ -45,6 +46,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--estimate", action="store_true", help="print the default / full time estimate and exit")
+    p.add_argument(
+        "--export-cells", type=Path, default=None, metavar="DIR",
+        help="write the finished cells of --out to the bundle folder DIR and exit (`transfer`)",
+    )  # fmt: skip
+    p.add_argument(
+        "--import-cells", type=Path, default=None, metavar="DIR",
+        help="first add the cells of the bundle DIR that --out has not recorded, then run (same --out path)",
+    )  # fmt: skip
     return p
 
 
@@ -88,6 +97,17 @@ def main(argv: list[str] | None = None) -> int:
             log.error("%s", exc)
             return 2
         return 0
+    if a.export_cells or a.import_cells:
+        from dipp_til.experiments import transfer
+
+        if a.export_cells:
+            n = transfer.export_cells(a.out / "cells", a.export_cells)
+            log.info("exported %d cells to %s", n, a.export_cells)
+            return 0
+        if not (a.import_cells / "cells.jsonl").is_file():
+            log.error("%s is not a cell bundle (no cells.jsonl)", a.import_cells)
+            return 2
+        transfer.import_cells(a.import_cells, a.out / "cells")
     summary = reproduce.run(preset, a.out, a.device, a.progress)
     for f in summary.get("findings", []):
         log.info("%s: %s", f["verdict"], f["claim"])

@@ -98,8 +98,13 @@ class Share:
     snapshot_steps: tuple[int, ...] = ()
 
 
+def cell_folder(cells_out: str | Path, key: str) -> Path:
+    """A cell's folder in a study's cell folder (`ExperimentSettings.out`)."""
+    return Path(cells_out) / "cells" / key.replace("/", "__")
+
+
 def cell_dir(s: ExperimentSettings, key: str) -> Path:
-    return Path(s.out) / "cells" / key.replace("/", "__")
+    return cell_folder(s.out, key)
 
 
 def _finetune(cell: Cell, s: ExperimentSettings, key: str, share: Share) -> tuple[list[str], str]:
@@ -170,7 +175,7 @@ def load_done(out: str | Path) -> dict[str, dict]:
     return done
 
 
-def _append_record(path: Path, record: dict) -> None:
+def append_record(path: Path, record: dict) -> None:
     """Append one JSON line, first ending a torn last line so the new record stays on a line of its own."""
     torn = path.is_file() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
     with path.open("a") as fh:
@@ -222,7 +227,7 @@ def run_cells(cells: Sequence[Cell], s: ExperimentSettings) -> dict[str, dict]:
              len(cells), todo, len(jobs), runs)  # fmt: skip
     with tqdm(total=todo, desc="cells", disable=not s.progress) as bar:
         for record in run_jobs(jobs, s):
-            _append_record(out / CELLS_FILE, record)
+            append_record(out / CELLS_FILE, record)
             done[record["key"]] = record
             bar.update()
     return {c.id: done[keys[c.id]] for c in cells}

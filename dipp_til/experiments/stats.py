@@ -37,6 +37,9 @@ COLUMN_SOURCES: dict[str, tuple[str, str]] = {
     "style_error_out": ("out", "style"),
 }
 assert tuple(COLUMN_SOURCES) == COLUMN_KEYS
+METRIC_KEYS = tuple(key for _, key in COLUMN_SOURCES.values() if key != "style")
+TEXT_COLUMNS = ("model", "domain", "user", "class")
+FRAME_COLUMNS = (*TEXT_COLUMNS, *FEATURE_KEYS, *METRIC_KEYS)  # what the intervals read of a frames.csv
 CHUNK = 64  # bootstrap replicates evaluated at once (memory: CHUNK × frames × 7 floats)
 
 
@@ -82,13 +85,12 @@ def _float(text: str) -> float:
 
 
 def _frames(rows: list[dict]) -> Frames:
-    metric_keys = [COLUMN_SOURCES[c][1] for c in COLUMN_KEYS if COLUMN_SOURCES[c][1] != "style"]
     return Frames(
         classes=np.array([r["class"] for r in rows], dtype=object),
         features=np.array([[_float(r[k]) for k in FEATURE_KEYS] for r in rows], dtype=np.float64).reshape(
             -1, len(FEATURE_KEYS)
         ),
-        metrics={k: np.array([_float(r.get(k, "")) for r in rows], dtype=np.float64) for k in metric_keys},
+        metrics={k: np.array([_float(r.get(k, "")) for r in rows], dtype=np.float64) for k in METRIC_KEYS},
     )
 
 

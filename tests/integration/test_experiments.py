@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -145,6 +146,20 @@ def test_reproduce_quick_writes_every_output(tmp_path, monkeypatch):
     monkeypatch.setattr(runner, "run_cell", fail)  # resumed: every stage and cell is done
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     assert main(["reproduce", "--quick", "--out", str(out), "--estimate"]) == 0
+
+    # finished cells carried through a bundle: exported, cell folder removed, imported, not run again,
+    # and the report computed from the imported records is the same, interval for interval
+    before = {name: (out / name).read_text() for name in ("table.csv", "results.json", "findings.md")}
+    bundle = tmp_path / "bundle"
+    assert main(["reproduce", "--quick", "--out", str(out), "--export-cells", str(bundle)]) == 0
+    exported = (bundle / "cells.jsonl").read_text().splitlines()
+    assert exported and len(list((bundle / "frames").glob("*.npz"))) == len(exported)
+    shutil.rmtree(out / "cells" / "cells")
+    (out / "cells" / "cells.jsonl").unlink()
+    argv = ["reproduce", "--quick", "--out", str(out), "--no-progress", "--import-cells", str(bundle)]
+    assert main(argv) == 0
+    assert {name: (out / name).read_text() for name in before} == before
+    assert main(["reproduce", "--quick", "--out", str(out), "--import-cells", str(tmp_path / "none")]) == 2
 
 
 def test_reproduce_rejects_bad_settings_before_running(tmp_path):
