@@ -214,9 +214,10 @@ def expert_cache(s: ExperimentSettings) -> None:
     expert_classes(s.finetune.train_set, cache_dir=s.out)
 
 
-def run(p: Preset, out: Path, device: str = "cpu", progress: bool = True) -> dict:
-    """All stages; returns the summary written to `{out}/summary.json`."""
-    from dipp_til.experiments import report
+def run(p: Preset, out: Path, device: str = "cpu", progress: bool = True, bundle: Path | None = None) -> dict:
+    """All stages; returns the summary written to `{out}/summary.json`. `bundle`: a `transfer` bundle
+    whose pretrained network and finished cells this run takes instead of computing them."""
+    from dipp_til.experiments import report, transfer
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "preset.json").write_text(json.dumps(p.to_dict(), indent=2))
@@ -233,12 +234,17 @@ def run(p: Preset, out: Path, device: str = "cpu", progress: bool = True) -> dic
     )
     sizes = check_sizes(p, frames)
     best_file = out / "pretrain" / "BEST"
+    if bundle is not None:
+        transfer.import_pretrained(bundle, out)
     st.run("pretrain", best_file.is_file, pretrain_early_stopping, p, frames, out)
     pretrained = Path(best_file.read_text().strip())
     st.run("users", (users / "user_expectations.json").is_file, make_users, p, frames, users)
     st.run("user_recovery", (out / "user_recovery.json").is_file, recovery, p, frames, users, scen, out)
     s = settings(p, out, pretrained, device, progress)
     st.run("expert_classes", Path(s.expert_cache).is_file, expert_cache, s)
+    if bundle is not None:
+        transfer.check_study(bundle, out)
+        transfer.import_cells(bundle, Path(s.out))
     cells = report.study_cells(p)
     records = st.run("cells", lambda: False, report.run_study_cells, cells, s)
     summary = st.run("report", lambda: False, report.write_report, p, s, cells, records, out)

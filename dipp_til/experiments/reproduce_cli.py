@@ -48,11 +48,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimate", action="store_true", help="print the default / full time estimate and exit")
     p.add_argument(
         "--export-cells", type=Path, default=None, metavar="DIR",
-        help="write the finished cells of --out to the bundle folder DIR and exit (`transfer`)",
+        help="write the finished cells and pretrained network of --out to the bundle DIR, exit (`transfer`)",
     )  # fmt: skip
     p.add_argument(
         "--import-cells", type=Path, default=None, metavar="DIR",
-        help="first add the cells of the bundle DIR that --out has not recorded, then run (same --out path)",
+        help="run, taking the pretrained network and finished cells of the bundle DIR (same --out path)",
     )  # fmt: skip
     return p
 
@@ -97,18 +97,21 @@ def main(argv: list[str] | None = None) -> int:
             log.error("%s", exc)
             return 2
         return 0
-    if a.export_cells or a.import_cells:
-        from dipp_til.experiments import transfer
+    if a.export_cells:
+        from dipp_til.experiments.transfer import export_study
 
-        if a.export_cells:
-            n = transfer.export_cells(a.out / "cells", a.export_cells)
-            log.info("exported %d cells to %s", n, a.export_cells)
-            return 0
-        if not (a.import_cells / "cells.jsonl").is_file():
-            log.error("%s is not a cell bundle (no cells.jsonl)", a.import_cells)
-            return 2
-        transfer.import_cells(a.import_cells, a.out / "cells")
-    summary = reproduce.run(preset, a.out, a.device, a.progress)
+        log.info("exported %d cells to %s", export_study(a.out, a.export_cells), a.export_cells)
+        return 0
+    if a.import_cells and not (a.import_cells / "study.json").is_file():
+        log.error("%s is not a study bundle (no study.json; made by --export-cells)", a.import_cells)
+        return 2
+    from dipp_til.experiments.transfer import BundleMismatch
+
+    try:
+        summary = reproduce.run(preset, a.out, a.device, a.progress, bundle=a.import_cells)
+    except BundleMismatch as exc:  # a bundle of another study
+        log.error("%s", exc)
+        return 2
     for f in summary.get("findings", []):
         log.info("%s: %s", f["verdict"], f["claim"])
     log.info("outputs in %s (findings.md, table.md, …); %.0f s", a.out, summary["total_wall_seconds"])

@@ -13,7 +13,7 @@ import torch
 from dipp_til.config import ModelConfig
 from dipp_til.data.frame_factory import write_turning_frames
 from dipp_til.data.users import build_users
-from dipp_til.experiments import grid, runner
+from dipp_til.experiments import grid, reproduce, runner
 from dipp_til.experiments.__main__ import main
 from dipp_til.learning.checkpoint import build_state, save_checkpoint
 from dipp_til.model import DIPPPredictor
@@ -147,8 +147,8 @@ def test_reproduce_quick_writes_every_output(tmp_path, monkeypatch):
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     assert main(["reproduce", "--quick", "--out", str(out), "--estimate"]) == 0
 
-    # finished cells carried through a bundle: exported, cell folder removed, imported, not run again,
-    # and the report computed from the imported records is the same, interval for interval
+    # finished work carried through a bundle: exported, pretraining and cells removed, imported, nothing
+    # run again, and the report computed from the imported records is the same, interval for interval
     before = {name: (out / name).read_text() for name in ("table.csv", "results.json", "findings.md")}
     bundle = tmp_path / "bundle"
     assert main(["reproduce", "--quick", "--out", str(out), "--export-cells", str(bundle)]) == 0
@@ -156,10 +156,16 @@ def test_reproduce_quick_writes_every_output(tmp_path, monkeypatch):
     assert exported and len(list((bundle / "frames").glob("*.npz"))) == len(exported)
     shutil.rmtree(out / "cells" / "cells")
     (out / "cells" / "cells.jsonl").unlink()
+    shutil.rmtree(out / "pretrain")
+    monkeypatch.setattr(reproduce, "pretrain_early_stopping", fail)
     argv = ["reproduce", "--quick", "--out", str(out), "--no-progress", "--import-cells", str(bundle)]
     assert main(argv) == 0
     assert {name: (out / name).read_text() for name in before} == before
-    assert main(["reproduce", "--quick", "--out", str(out), "--import-cells", str(tmp_path / "none")]) == 2
+    assert main([*argv[:-1], str(tmp_path / "none")]) == 2  # not a bundle
+    study = json.loads((bundle / "study.json").read_text())
+    study["users/user_expectations.json"] = "0" * 40  # a bundle of other users
+    (bundle / "study.json").write_text(json.dumps(study))
+    assert main(argv) == 2
 
 
 def test_reproduce_rejects_bad_settings_before_running(tmp_path):
