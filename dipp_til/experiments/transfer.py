@@ -92,7 +92,7 @@ def _write_frames_csv(npz: Path, dest: Path) -> int:
 
 def export_cells(cells_out: str | Path, dest: str | Path) -> int:
     """Write the finished cells of the study's cell folder `cells_out` (`{--out}/cells`) to the bundle
-    folder `dest` (replacing a bundle there); returns the number of cells exported."""
+    folder `dest` (files of the same names there are overwritten); returns the number of cells exported."""
     dest = Path(dest)
     (dest / BUNDLE_FRAMES).mkdir(parents=True, exist_ok=True)
     records = []
