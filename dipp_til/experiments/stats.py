@@ -80,17 +80,19 @@ class Unit:
     expectations: dict[str, np.ndarray]
 
 
-def _float(text: str) -> float:
+def record_value(text: str) -> float:
+    """A frames.csv value as a float; blank, "nan" and "None" are NaN (invalid)."""
     return float(text) if text not in ("", "nan", "None") else math.nan
 
 
 def _frames(rows: list[dict]) -> Frames:
+    features = [[record_value(r[k]) for k in FEATURE_KEYS] for r in rows]
     return Frames(
         classes=np.array([r["class"] for r in rows], dtype=object),
-        features=np.array([[_float(r[k]) for k in FEATURE_KEYS] for r in rows], dtype=np.float64).reshape(
-            -1, len(FEATURE_KEYS)
-        ),
-        metrics={k: np.array([_float(r.get(k, "")) for r in rows], dtype=np.float64) for k in METRIC_KEYS},
+        features=np.array(features, dtype=np.float64).reshape(-1, len(FEATURE_KEYS)),
+        metrics={
+            k: np.array([record_value(r.get(k, "")) for r in rows], dtype=np.float64) for k in METRIC_KEYS
+        },
     )
 
 

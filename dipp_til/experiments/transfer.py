@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from dipp_til.experiments.runner import CELLS_FILE, append_record, cell_folder, load_done
-from dipp_til.experiments.stats import FRAME_COLUMNS, TEXT_COLUMNS
+from dipp_til.experiments.stats import FRAME_COLUMNS, TEXT_COLUMNS, record_value
 
 log = logging.getLogger(__name__)
 BUNDLE_FRAMES = "frames"
@@ -55,8 +55,8 @@ def _file_name(key: str) -> str:
 
 
 def _column(values: list[str]) -> np.ndarray:
-    """Floats as float32 when every value survives the round trip exactly, else float64 ('' → NaN)."""
-    as64 = np.array([float(v) if v not in ("", "None") else np.nan for v in values], dtype=np.float64)
+    """Floats as float32 when every value survives the round trip exactly, else float64 (`record_value`)."""
+    as64 = np.array([record_value(v) for v in values], dtype=np.float64)
     as32 = as64.astype(np.float32)
     exact = np.array_equal(as32.astype(np.float64), as64, equal_nan=True)
     return as32 if exact else as64
