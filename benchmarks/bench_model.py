@@ -55,15 +55,19 @@ def _steps(model: torch.nn.Module, inputs):
     return forward, forward_backward
 
 
-def measure(config: ModelConfig, batch: int, repeats: int, seed: int = 0) -> dict[str, float]:
-    """Times in seconds for one config and batch size."""
+def measure(
+    config: ModelConfig, batch: int, repeats: int, seed: int = 0, blank_fraction: float = 0.0
+) -> dict[str, float]:
+    """Times in seconds for one config and batch size (blank_fraction: share of all-zero map elements)."""
     torch.manual_seed(seed)
     model = DIPPPredictor(config)
-    forward, forward_backward = _steps(
-        model, random_inputs(batch, seed=seed, num_neighbors=config.num_neighbors)
+    inputs = random_inputs(
+        batch, seed=seed, num_neighbors=config.num_neighbors, blank_fraction=blank_fraction
     )
+    forward, forward_backward = _steps(model, inputs)
     return {
         "batch": batch,
+        "blank_fraction": blank_fraction,
         "parameters": num_parameters(model),
         "forward_s": _median_time(forward, repeats),
         "forward_backward_s": _median_time(forward_backward, repeats),
@@ -71,9 +75,13 @@ def measure(config: ModelConfig, batch: int, repeats: int, seed: int = 0) -> dic
 
 
 def versus_literal_dipp(
-    config: ModelConfig, batch: int, repeats: int, seed: int = 0
+    config: ModelConfig, batch: int, repeats: int, seed: int = 0, blank_fraction: float = 0.0
 ) -> dict[str, float] | None:
-    """Ours / literal-DIPP time ratios with identical weights and inputs (None without the tests folder)."""
+    """Ours / literal-DIPP time ratios with identical weights and inputs (None without the tests folder).
+
+    The literal restatement attends over every point of every map element; ours skips the blank ones, so
+    its ratio falls as `blank_fraction` grows.
+    """
     if not REFERENCE.is_file():
         return None
     spec = importlib.util.spec_from_file_location("dipp_reference", REFERENCE)
@@ -82,7 +90,9 @@ def versus_literal_dipp(
     torch.manual_seed(seed)
     reference = module.ReferenceDIPP(config)
     ours = load_dipp_state_dict(DIPPPredictor(config), reference.state_dict())
-    inputs = random_inputs(batch, seed=seed, num_neighbors=config.num_neighbors)
+    inputs = random_inputs(
+        batch, seed=seed, num_neighbors=config.num_neighbors, blank_fraction=blank_fraction
+    )
     times: dict[str, list[float]] = {}
     pairs = {"ours": _steps(ours, inputs), "literal": _steps(reference, inputs)}
     for fns in pairs.values():
@@ -97,18 +107,30 @@ def versus_literal_dipp(
     med = {k: statistics.median(v) for k, v in times.items()}
     med["forward_ratio"] = med["ours_forward_s"] / med["literal_forward_s"]
     med["forward_backward_ratio"] = med["ours_forward_backward_s"] / med["literal_forward_backward_s"]
-    return {"batch": batch, **med}
+    return {"batch": batch, "blank_fraction": blank_fraction, **med}
+
+
+# Share of blank lanes / crosswalks in the reproduction study's synthetic frames (0.55 / 0.54).
+STUDY_BLANK_FRACTION = 0.55
 
 
 def run(quick: bool = False) -> dict:
-    """{"threads", "small", "default", "default_vs_literal_dipp"}; quick: the small config at B = 8 only."""
+    """{"threads", "small", "small_padded", "default", "default_padded", "default_vs_literal_dipp",
+    "default_padded_vs_literal_dipp"}; "padded": `STUDY_BLANK_FRACTION` of the map elements blank.
+    quick: the small config at B = 8 only, without and with blank elements."""
     result: dict = {"threads": torch.get_num_threads()}
+    padded = STUDY_BLANK_FRACTION
     if quick:
         result["small"] = measure(ModelConfig.small(), batch=8, repeats=2)
+        result["small_padded"] = measure(ModelConfig.small(), batch=8, repeats=2, blank_fraction=padded)
         return result
-    result["small"] = measure(ModelConfig.small(), batch=32, repeats=3)
-    result["default"] = measure(ModelConfig(), batch=32, repeats=3)
+    for name, config in (("small", ModelConfig.small()), ("default", ModelConfig())):
+        result[name] = measure(config, batch=32, repeats=3)
+        result[f"{name}_padded"] = measure(config, batch=32, repeats=3, blank_fraction=padded)
     result["default_vs_literal_dipp"] = versus_literal_dipp(ModelConfig(), batch=32, repeats=2)
+    result["default_padded_vs_literal_dipp"] = versus_literal_dipp(
+        ModelConfig(), batch=32, repeats=2, blank_fraction=padded
+    )
     return result
 
 

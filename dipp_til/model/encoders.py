@@ -8,6 +8,8 @@ so a DIPP `state_dict` maps onto them one to one (see `checkpoint_keys`).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 
@@ -131,6 +133,52 @@ class LaneEncoder(nn.Module):
         inputs = torch.cat([lanes[..., : LaneCol.SPEED_LIMIT + 1], self.attributes(lanes)], dim=-1)
         hidden = torch.relu(nn.functional.linear(inputs, weight, bias))
         return self.pointnet[3](self.pointnet[2](hidden))
+
+
+@dataclass(frozen=True)
+class MapPoints:
+    """Encoded points of a batch of map elements, the blank ones left out.
+
+    A blank element (every feature of every point exactly 0: DIPP's padding of a missing lane or
+    crosswalk, ≈ half of the lane slots of a frame) has the same encoding at every point, `blank`.
+    points: (n, P, E) encoded points of the n non-blank elements, in the flattened (B·A·K) element
+    order; rows: (n,) long, their positions in that order; blank: (E,) the encoding of an all-zero
+    point; shape: (B, A, K, P), the element layout.
+    """
+
+    points: torch.Tensor
+    rows: torch.Tensor
+    blank: torch.Tensor
+    shape: tuple[int, int, int, int]
+
+    @classmethod
+    def dense(cls, points: torch.Tensor) -> MapPoints:
+        """Every element kept: encoded points (B, A, K, P, E) as they are (tests, other callers)."""
+        b, a, k, p, e = points.shape
+        rows = torch.arange(b * a * k, device=points.device)
+        return cls(points.reshape(b * a * k, p, e), rows, points.new_zeros(e), (b, a, k, p))
+
+    def to_dense(self) -> torch.Tensor:
+        """(B, A, K, P, E): blank elements filled with `blank` at every point."""
+        b, a, k, p = self.shape
+        full = self.blank.expand(b * a * k, p, -1).index_copy(0, self.rows, self.points)
+        return full.view(b, a, k, p, -1)
+
+
+def encode_points(encoder: nn.Module, elements: torch.Tensor) -> MapPoints:
+    """Run a point encoder on the non-blank elements (B, A, K, P, F) and once on an all-zero point.
+
+    The same values as `encoder(elements)` (to float rounding) for a per-point encoder, with the blank
+    elements' P points encoded once in all. Gradients w.r.t. the parameters are those of the full
+    evaluation; the inputs of blank elements get none.
+    """
+    b, a, k, p, f = elements.shape
+    flat = elements.reshape(b * a * k, p, f)
+    rows = flat.ne(0).flatten(1).any(dim=1).nonzero(as_tuple=True)[0]
+    inputs = torch.cat([flat.index_select(0, rows).reshape(-1, f), flat.new_zeros(1, f)])
+    encoded = encoder(inputs)
+    points, blank = encoded[:-1].view(rows.numel(), p, encoded.shape[-1]), encoded[-1]
+    return MapPoints(points, rows, blank, (b, a, k, p))
 
 
 class CrosswalkEncoder(nn.Module):

@@ -4,7 +4,9 @@ Every DIPP cross attention has a single query token (one agent), so `SingleQuery
 evaluates multi-head attention in the form softmax((q Wₖₕᵀ) xⱼ) with the value projection applied
 after pooling, Σⱼ aⱼ (xⱼ Wᵥₕᵀ + bᵥₕ) = (Σⱼ aⱼ xⱼ) Wᵥₕᵀ + (Σⱼ aⱼ) bᵥₕ. That is the same function as
 `nn.MultiheadAttention` (same parameters, names and init, attention-weight dropout) without
-projecting the 100 points of every lane (≈25× fewer FLOPs per lane at the default sizes).
+projecting the 100 points of every lane (≈25× fewer FLOPs per lane at the default sizes). A blank
+(padding) map element's points all encode to the same vector, so its attention output is computed
+without its points (`forward_points`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import math
 
 import torch
 from torch import nn
+
+from dipp_til.model.encoders import MapPoints
 
 
 class SingleQueryAttention(nn.Module):
@@ -41,22 +45,55 @@ class SingleQueryAttention(nn.Module):
     def forward(
         self, query: torch.Tensor, keys: torch.Tensor, key_padding_mask: torch.Tensor | None = None
     ) -> torch.Tensor:
+        weights = self._weights(query, keys, key_padding_mask)
+        weights = nn.functional.dropout(weights, self.dropout, self.training)
+        return self.out_proj(self._values(weights, keys).reshape(query.shape[0], self.embed_dim))
+
+    def forward_points(self, query: torch.Tensor, points: MapPoints) -> torch.Tensor:
+        """`forward(query, points.to_dense() as (N, P, E))` without attending over blank elements' points.
+
+        query (N, E), one per element (N = B·A·K) → (N, E). A blank element's keys are all equal, so its
+        output does not depend on the query: the dropped-out weights' total times the value of `blank`.
+        Dropout draws one (N, heads, P) mask as `forward` does (the same random stream).
+        """
+        n, e, h = query.shape[0], self.embed_dim, self.num_heads
+        rows, keys, length = points.rows, points.points, points.shape[-1]
+        weights = self._weights(query.index_select(0, rows), keys, None)
+        mass = query.new_ones(n, h)  # Σⱼ aⱼ of a blank element's (equal) weights
+        if self.training and self.dropout > 0:
+            noise = nn.functional.dropout(query.new_ones(n, h, length), self.dropout, True)
+            weights = weights * noise.index_select(0, rows)
+            mass = (noise * (1.0 / length)).sum(-1)
+        _, _, w_v = self.in_proj_weight.chunk(3)
+        _, _, b_v = self.in_proj_bias.chunk(3)
+        blank_value = nn.functional.linear(points.blank, w_v, b_v).view(h, e // h)
+        values = (mass[..., None] * blank_value).index_copy(0, rows, self._values(weights, keys))
+        return self.out_proj(values.reshape(n, e))
+
+    def _weights(
+        self, query: torch.Tensor, keys: torch.Tensor, key_padding_mask: torch.Tensor | None
+    ) -> torch.Tensor:
+        """Attention weights (N, heads, L) before dropout."""
         n, e, h = query.shape[0], self.embed_dim, self.num_heads
         d = e // h
-        w_q, w_k, w_v = self.in_proj_weight.chunk(3)
-        b_q, b_k, b_v = self.in_proj_bias.chunk(3)
+        w_q, w_k, _ = self.in_proj_weight.chunk(3)
+        b_q, b_k, _ = self.in_proj_bias.chunk(3)
         q = nn.functional.linear(query, w_q, b_q).view(n, h, d) / math.sqrt(d)
         q_keys = torch.einsum("nhd,hde->nhe", q, w_k.view(h, d, e))  # query mapped into key-input space
         # q·b_k is the same for every key, so it cancels in the softmax; kept so b_k stays in the graph.
         logits = torch.bmm(q_keys, keys.transpose(1, 2)) + (q * b_k.view(h, d)).sum(-1, keepdim=True)
         if key_padding_mask is not None:
             logits = logits.masked_fill(key_padding_mask[:, None, :], float("-inf"))
-        weights = torch.softmax(logits, dim=-1)  # (N, h, L)
-        weights = nn.functional.dropout(weights, self.dropout, self.training)
+        return torch.softmax(logits, dim=-1)
+
+    def _values(self, weights: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
+        """Per-head values (N, heads, E / heads) of weights (N, heads, L) over keys (N, L, E)."""
+        e, h = self.embed_dim, self.num_heads
+        _, _, w_v = self.in_proj_weight.chunk(3)
+        _, _, b_v = self.in_proj_bias.chunk(3)
         pooled = torch.bmm(weights, keys)  # (N, h, E)
-        values = torch.einsum("nhe,hde->nhd", pooled, w_v.view(h, d, e))
-        values = values + weights.sum(-1, keepdim=True) * b_v.view(h, d)
-        return self.out_proj(values.reshape(n, e))
+        values = torch.einsum("nhe,hde->nhd", pooled, w_v.view(h, e // h, e))
+        return values + weights.sum(-1, keepdim=True) * b_v.view(h, e // h)
 
 
 def _norm_ffn(width: int, ffn: int, dropout: float) -> nn.Sequential:
@@ -78,6 +115,10 @@ class CrossTransformer(nn.Module):
     def forward(self, query: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
         return self.transformer(self.cross_attention(query, keys))
 
+    def forward_points(self, query: torch.Tensor, points: MapPoints) -> torch.Tensor:
+        """query (N, E), one per element of `points` (N = B·A·K) → (N, E); see `SingleQueryAttention`."""
+        return self.transformer(self.cross_attention.forward_points(query, points))
+
 
 class MultiModalTransformer(nn.Module):
     """One attention per mode of the agent over its map tokens: (N, E), (N, K, E), (N, K) → (N, M, E)."""
@@ -95,9 +136,9 @@ class MultiModalTransformer(nn.Module):
 class Agent2Map(nn.Module):
     """Agent-map interaction, weights shared over agents (all agents folded into the batch).
 
-    forward: agents (B, A, E), lanes (B, A, NL, P, E), crosswalks (B, A, NC, P, E),
-    map_mask (B, A, NL + NC) bool (True = padding) → map tokens (B, A, NL + NC, E) and
-    agent-map features (B, M, A, E).
+    forward: agents (B, A, E), lanes (B, A, NL, P, E), crosswalks (B, A, NC, P, E) (encoded points,
+    dense or as `MapPoints` with the blank elements left out), map_mask (B, A, NL + NC) bool
+    (True = padding) → map tokens (B, A, NL + NC, E) and agent-map features (B, M, A, E).
     """
 
     def __init__(self, width: int, heads: int, mode_heads: int, ffn: int, modes: int, dropout: float) -> None:
@@ -107,13 +148,22 @@ class Agent2Map(nn.Module):
         self.map_attention = MultiModalTransformer(width, mode_heads, ffn, modes, dropout)
 
     @staticmethod
-    def _attend(block: CrossTransformer, agents: torch.Tensor, elements: torch.Tensor) -> torch.Tensor:
-        b, a, k, p, e = elements.shape
+    def _attend(
+        block: CrossTransformer, agents: torch.Tensor, elements: MapPoints | torch.Tensor
+    ) -> torch.Tensor:
+        if isinstance(elements, torch.Tensor):
+            elements = MapPoints.dense(elements)
+        b, a, k, _ = elements.shape
+        e = agents.shape[-1]
         query = agents[:, :, None].expand(b, a, k, e).reshape(b * a * k, e)
-        return block(query, elements.reshape(b * a * k, p, e)).view(b, a, k, e)
+        return block.forward_points(query, elements).view(b, a, k, e)
 
     def forward(
-        self, agents: torch.Tensor, lanes: torch.Tensor, crosswalks: torch.Tensor, map_mask: torch.Tensor
+        self,
+        agents: torch.Tensor,
+        lanes: MapPoints | torch.Tensor,
+        crosswalks: MapPoints | torch.Tensor,
+        map_mask: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         b, a, e = agents.shape
         tokens = torch.cat(

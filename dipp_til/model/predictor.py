@@ -18,7 +18,7 @@ from torch import nn
 
 from dipp_til.config import DEFAULT_COST_TERMS, ModelConfig
 from dipp_til.model.decoders import AgentDecoder, AVDecoder, Score
-from dipp_til.model.encoders import AgentEncoder, CrosswalkEncoder, LaneEncoder, encode_actors
+from dipp_til.model.encoders import AgentEncoder, CrosswalkEncoder, LaneEncoder, encode_actors, encode_points
 from dipp_til.model.interaction import Agent2Agent, Agent2Map
 from dipp_til.planning.costs import CostTerm, get_term, head_layout
 from dipp_til.types import AgentCol, CrosswalkCol, LaneCol, PredictorOutput, ScenarioBatch
@@ -102,8 +102,8 @@ class DIPPPredictor(nn.Module):
         self._check_inputs(ego, neighbors, map_lanes, map_crosswalks)
         # 1. agents and map elements
         actors = encode_actors(self.vehicle_net, self.pedestrian_net, self.cyclist_net, ego, neighbors)
-        lanes = self.lane_net(map_lanes)
-        crosswalks = self.crosswalk_net(map_crosswalks)
+        lanes = encode_points(self.lane_net, map_lanes)  # blank (padding) elements encoded once
+        crosswalks = encode_points(self.crosswalk_net, map_crosswalks)
         # 2. agent-agent, then each agent with its own map (3 modes)
         agent_agent = self.agent_agent(actors, actor_mask(ego, neighbors))
         tokens, agent_map = self.agent_map(

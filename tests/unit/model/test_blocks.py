@@ -6,7 +6,9 @@ import pytest
 import torch
 from torch import nn
 
-from dipp_til.model.encoders import AgentEncoder, LaneEncoder, encode_actors, safe_index
+from dipp_til.config import ModelConfig
+from dipp_til.model import DIPPPredictor, actor_mask, map_mask
+from dipp_til.model.encoders import AgentEncoder, LaneEncoder, encode_actors, encode_points, safe_index
 from dipp_til.model.interaction import Agent2Map, SingleQueryAttention
 from dipp_til.types import AgentCol
 from tests.unit.model.model_fixtures import make_inputs
@@ -120,3 +122,80 @@ def test_agent2map_folds_agents_like_a_loop_over_agents():
         own = torch.stack(own, dim=1)
         torch.testing.assert_close(tokens[:, i], own)
         torch.testing.assert_close(agent_map[:, :, i], block.map_attention(q, own, mask[:, i]))
+
+
+def _with_blank_elements(batch: int = 2):
+    """Network inputs with blank (all-zero) lanes and crosswalks, incl. all of one agent's map."""
+    ego, neighbors, lanes, crosswalks = make_inputs(batch)
+    lanes[:, :, 3:] = 0.0
+    lanes[0, 4] = 0.0  # every lane of one agent: its element 0 (never masked) is blank
+    lanes[1, 2, 0, 10:] = 0.0  # a lane whose tail points are zero is not blank
+    crosswalks[:, :, 1:] = 0.0
+    crosswalks[1] = 0.0
+    return ego, neighbors, lanes, crosswalks
+
+
+def test_encode_points_leaves_out_blank_elements_only():
+    torch.manual_seed(0)
+    enc = LaneEncoder(width=32, hidden=48)
+    lanes = _with_blank_elements()[2]
+    points = encode_points(enc, lanes)
+    blank = (lanes == 0).flatten(-2).all(-1).reshape(-1)
+    assert points.rows.tolist() == (~blank).nonzero().flatten().tolist() and blank.sum() > 0
+    torch.testing.assert_close(points.to_dense(), enc(lanes), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_predictor_skipping_blank_elements_equals_the_dense_evaluation(train):
+    """Values and parameter gradients (float64, train mode: same seed, so the same dropout masks)."""
+    torch.manual_seed(0)
+    model = DIPPPredictor(ModelConfig.small()).double().train(train)
+    inputs = [t.double() for t in _with_blank_elements()]
+    ego, neighbors, lanes, crosswalks = inputs
+
+    def dense():  # the literal evaluation: every point of every element encoded and attended over
+        actors = encode_actors(model.vehicle_net, model.pedestrian_net, model.cyclist_net, ego, neighbors)
+        agent_agent = model.agent_agent(actors, actor_mask(ego, neighbors))
+        tokens, agent_map = model.agent_map(
+            agent_agent, model.lane_net(lanes), model.crosswalk_net(crosswalks), map_mask(lanes, crosswalks)
+        )
+        plans, weights = model.av_decoder(agent_map[:, :, 0], agent_agent[:, 0])
+        predictions = model.agent_decoder(agent_map[:, :, 1:], agent_agent[:, 1:], neighbors[:, :, -1])
+        return plans, predictions, model.score_head(tokens, agent_agent, agent_map), weights
+
+    def ours():
+        out = model(*inputs)
+        return out.plans, out.predictions, out.scores, out.cost_weights
+
+    results = []
+    for run in (ours, dense):
+        torch.manual_seed(1)
+        outputs = run()
+        model.zero_grad(set_to_none=True)
+        g = torch.Generator().manual_seed(2)
+        sum((t * torch.randn(t.shape, generator=g, dtype=t.dtype)).sum() for t in outputs).backward()
+        results.append((outputs, {n: p.grad.clone() for n, p in model.named_parameters()}))
+    (ours, our_grads), (ref, ref_grads) = results
+    for a, b in zip(ours, ref):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+    assert our_grads.keys() == ref_grads.keys()
+    for name, grad in our_grads.items():
+        torch.testing.assert_close(grad, ref_grads[name], rtol=1e-9, atol=1e-10, msg=name)
+
+
+def test_predictor_with_no_crosswalk_in_the_batch_still_reaches_every_parameter():
+    torch.manual_seed(0)
+    model = DIPPPredictor(ModelConfig.small()).train()
+    ego, neighbors, lanes, crosswalks = make_inputs(1)
+    out = model(ego, neighbors, lanes, torch.zeros_like(crosswalks))
+    (out.plans.sum() + out.predictions.sum() + out.scores.sum() + out.cost_weights.sum()).backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.isfinite().all()]
+    assert missing == []
+
+
+def test_random_inputs_blank_fraction_zeroes_whole_elements():
+    _, _, lanes, crosswalks = make_inputs(4, blank_fraction=0.5)
+    for elements in (lanes, crosswalks):
+        blank = (elements == 0).flatten(-2).all(-1)
+        assert 0.35 < blank.float().mean() < 0.65
+        assert (elements[~blank][:, 0, 0] != 0).all()  # the others keep their first point
