@@ -3,7 +3,10 @@ step) at N = 64 frames per class step, P = 0.5, TIL, the small network (`ModelCo
 structure: `nn` (network plan) and `nn_cf` (network + Theseus planner in the loop, training settings,
 network and cost weights updated). Median over a few steps after one warm-up step; includes loading the
 expert frames from disk. Data: `dipp_til.data.frame_factory.write_style_frames` (straight and turn frames).
-quick = N 16 and fewer steps.
+quick = N 16 and fewer steps. `--study DIR` times the same step on a reproduction study's frames, users and
+pretrained network instead (`python -m dipp_til.experiments reproduce --out DIR`; README benchmark footnote 5,
+where it is run once per code version: `PYTHONPATH=<worktree> python -m benchmarks.bench_finetune --study DIR
+--threads 1`, from outside the checkout so that the worktree's package is the one imported).
 """
 
 from __future__ import annotations
@@ -47,6 +50,12 @@ def _workspace(root: Path) -> dict[str, Path]:
     return {"train": root / "train", "users": root / "users", "pre": root / "pre.pth"}
 
 
+def study_workspace(study: Path) -> dict[str, Path]:
+    """The paths `_time_structure` reads, from a reproduction study folder (its best pretrained epoch)."""
+    best = Path((study / "pretrain" / "BEST").read_text().strip())
+    return {"train": study / "frames" / "train", "users": study / "users", "pre": best}
+
+
 def _time_structure(ws: dict[str, Path], structure: str, batch: int, steps: int, out: Path) -> dict[str, Any]:
     from dipp_til.config import FinetuneConfig
     from dipp_til.learning.finetune import FineTuner, load_inputs
@@ -82,23 +91,31 @@ def _time_structure(ws: dict[str, Path], structure: str, batch: int, steps: int,
     return {"step_s_median": statistics.median(times), "step_s_all": times, "class_steps_ok": ok}
 
 
-def run(quick: bool = False) -> dict[str, Any]:
+def run(quick: bool = False, study: Path | None = None) -> dict[str, Any]:
     batch, steps = (16, 2) if quick else (64, 3)
     result: dict[str, Any] = {
         "batch_size": batch,
         "proportion": 0.5,
-        "model": "small",
+        "model": "small" if study is None else f"the pretrained network of {study}",
         "method": "til",
         "threads": torch.get_num_threads(),
     }
     with tempfile.TemporaryDirectory() as tmp:
-        ws = _workspace(Path(tmp))
+        ws = _workspace(Path(tmp)) if study is None else study_workspace(study)
         for structure in ("nn", "nn_cf"):
             result[structure] = _time_structure(ws, structure, batch, steps, Path(tmp) / structure)
     return result
 
 
 if __name__ == "__main__":
+    import argparse
     import json
 
-    print(json.dumps(run(quick=True), indent=2))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--study", type=Path, help="a reproduction study folder (default: synthetic frames)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--full", action="store_true", help="N = 64, 3 timed steps (default: quick sizes)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(json.dumps(run(quick=not args.full, study=args.study), indent=2))
