@@ -39,7 +39,7 @@ class Preset(ConfigBase):
     model_config: str = "small"  # small | default (DIPP's 7.7 M parameters)
     pretrain_batch: int = 32
     pretrain_lr: float = 1e-3
-    max_epochs: int = 8
+    max_epochs: int = 30
     patience: int = 2  # epochs without a better validation plan ADE before stopping
     steps_per_epoch: int = 0  # optimiser steps per pretraining epoch (0 = all)
     dataset_size: int = 10000  # test frames sampled for k-means
