@@ -121,7 +121,7 @@ def early_stop(history: list[dict], patience: int) -> tuple[int, bool]:
     return int(best["epoch"]), int(history[-1]["epoch"]) - int(best["epoch"]) >= patience
 
 
-def pretrain_early_stopping(p: Preset, frames: Path, out: Path) -> Path:
+def pretrain_early_stopping(p: Preset, frames: Path, out: Path, progress: bool = True) -> Path:
     """Pretrain one epoch per call of `learning.pretrain` (resuming from the last epoch) until early
     stopping or `max_epochs`; returns the best epoch's checkpoint (also written to pretrain/BEST)."""
     from dipp_til.learning.pretrain import pretrain
@@ -139,7 +139,7 @@ def pretrain_early_stopping(p: Preset, frames: Path, out: Path) -> Path:
         if stop or last >= p.max_epochs:
             break
         t, c = time.perf_counter(), time.process_time()  # no worker processes here
-        pretrain(train_config(p, frames, out, last + 1), resume=ckpts.get(last))
+        pretrain(train_config(p, frames, out, last + 1), resume=ckpts.get(last), progress=progress)
         _append_json(
             run_dir / "epoch_times.jsonl",
             {"epoch": last + 1, "wall": time.perf_counter() - t, "cpu": time.process_time() - c},
@@ -236,7 +236,7 @@ def run(p: Preset, out: Path, device: str = "cpu", progress: bool = True, bundle
     best_file = out / "pretrain" / "BEST"
     if bundle is not None:
         transfer.import_pretrained(bundle, out)
-    st.run("pretrain", best_file.is_file, pretrain_early_stopping, p, frames, out)
+    st.run("pretrain", best_file.is_file, pretrain_early_stopping, p, frames, out, progress)
     pretrained = Path(best_file.read_text().strip())
     st.run("users", (users / "user_expectations.json").is_file, make_users, p, frames, users)
     st.run("user_recovery", (out / "user_recovery.json").is_file, recovery, p, frames, users, scen, out)

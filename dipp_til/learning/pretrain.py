@@ -113,8 +113,9 @@ class NoUsableFramesError(RuntimeError):
 class Pretrainer:
     """State of one pretraining run (model, planner, optimiser, scheduler, loaders, outputs)."""
 
-    def __init__(self, config: TrainConfig, info: DistInfo) -> None:
+    def __init__(self, config: TrainConfig, info: DistInfo, progress: bool = True) -> None:
         self.config, self.info = config, info
+        self.progress = progress and info.is_main  # tqdm bars (rank 0 only)
         self.run_dir = Path(config.log_dir) / config.name
         seed_everything(config.seed)
         # Stage 1 plans with the network alone, stage 2 (--use_planning) with the planner in the loop.
@@ -172,7 +173,7 @@ class Pretrainer:
         limit = self.config.max_steps_per_epoch if train else 0
         desc = f"epoch {epoch + 1} {'train' if train else 'valid'}{' +planner' if planning else ''}"
         model, cost_weight = (self.model if train else self.net), self.config.plan_cost_weight
-        for i, batch in enumerate(tqdm(loader, desc=desc, disable=not self.info.is_main, leave=False)):
+        for i, batch in enumerate(tqdm(loader, desc=desc, disable=not self.progress, leave=False)):
             if limit and i >= limit:
                 break
             batch = batch.to(self.info.device)
@@ -273,8 +274,9 @@ def _attach_log_file(run_dir: Path) -> logging.Handler:
     return handler
 
 
-def pretrain(config: TrainConfig, resume: str | Path | None = None) -> dict[str, Any]:
-    """Run DIPP pretraining (single process, or one DDP rank under torchrun). See module docstring."""
+def pretrain(config: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict[str, Any]:
+    """Run DIPP pretraining (single process, or one DDP rank under torchrun). See module docstring.
+    `progress=False` turns the per-epoch tqdm bars off (the epoch log lines stay)."""
     info = setup_distributed(config.device)
     handler = None
     try:
@@ -283,7 +285,7 @@ def pretrain(config: TrainConfig, resume: str | Path | None = None) -> dict[str,
             if saved != config.model:
                 log.info("resume: using the checkpoint's model config %s", saved)
                 config = config.replace(model=saved)
-        trainer = Pretrainer(config, info)
+        trainer = Pretrainer(config, info, progress)
         if info.is_main:
             trainer.run_dir.mkdir(parents=True, exist_ok=True)
             handler = _attach_log_file(trainer.run_dir)

@@ -214,3 +214,23 @@ def test_bad_cli_values_exit_2_and_write_nothing(four_frames, tmp_path, bad):
         train_pretrain.main(argv)
     assert exc.value.code == 2
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("progress", [True, False])
+def test_progress_false_turns_the_epoch_bars_off(four_frames, tmp_path, capsys, progress):
+    config = TrainConfig(
+        name="bars",
+        log_dir=str(tmp_path),
+        train_set=str(four_frames),
+        valid_set=str(four_frames),
+        seed=3,
+        num_workers=0,
+        batch_size=4,
+        pretrain_epochs=1,
+        train_epochs=1,
+        model=ModelConfig.small(),
+    )
+    result = pretrain.pretrain(config, progress=progress)
+    err = capsys.readouterr().err
+    assert len(result["history"]) == 1  # the epoch ran and was logged either way
+    assert ("epoch 1 train" in err) == progress, err[-500:]
