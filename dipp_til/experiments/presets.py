@@ -40,7 +40,7 @@ class Preset(ConfigBase):
     pretrain_batch: int = 32
     pretrain_lr: float = 1e-3
     max_epochs: int = 30
-    patience: int = 2  # epochs without a better validation plan ADE before stopping
+    patience: int = 4  # epochs without a better validation plan ADE before stopping (= one lr step)
     steps_per_epoch: int = 0  # optimiser steps per pretraining epoch (0 = all)
     dataset_size: int = 10000  # test frames sampled for k-means
     frames_per_user: int = 64
