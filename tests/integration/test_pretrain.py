@@ -138,15 +138,19 @@ def test_resume_reproduces_an_uninterrupted_run(tiny_frames, four_frames, tmp_pa
             assert float(b[key]) == pytest.approx(float(a[key]), rel=1e-5, abs=1e-6), key
 
 
+def _four_frame_config(name: str, log_dir: Path, frames: Path, **overrides) -> TrainConfig:
+    """Small network, batch 4, training and validating on the same four frames."""
+    base = dict(seed=3, num_workers=0, batch_size=4, model=ModelConfig.small())
+    return TrainConfig(
+        name=name, log_dir=str(log_dir), train_set=str(frames), valid_set=str(frames), **{**base, **overrides}
+    )
+
+
 def test_validation_plan_error_decreases_on_a_repeated_set(four_frames, tmp_path):
-    config = TrainConfig(
-        name="learn",
-        log_dir=str(tmp_path),
-        train_set=str(four_frames),
-        valid_set=str(four_frames),
-        seed=3,
-        num_workers=0,
-        batch_size=4,
+    config = _four_frame_config(
+        "learn",
+        tmp_path,
+        four_frames,
         learning_rate=3e-4,
         pretrain_epochs=3,
         train_epochs=5,
@@ -218,18 +222,7 @@ def test_bad_cli_values_exit_2_and_write_nothing(four_frames, tmp_path, bad):
 
 @pytest.mark.parametrize("progress", [True, False])
 def test_progress_false_turns_the_epoch_bars_off(four_frames, tmp_path, capsys, progress):
-    config = TrainConfig(
-        name="bars",
-        log_dir=str(tmp_path),
-        train_set=str(four_frames),
-        valid_set=str(four_frames),
-        seed=3,
-        num_workers=0,
-        batch_size=4,
-        pretrain_epochs=1,
-        train_epochs=1,
-        model=ModelConfig.small(),
-    )
+    config = _four_frame_config("bars", tmp_path, four_frames, pretrain_epochs=1, train_epochs=1)
     result = pretrain.pretrain(config, progress=progress)
     err = capsys.readouterr().err
     assert len(result["history"]) == 1  # the epoch ran and was logged either way
