@@ -6,7 +6,7 @@ expert frames from disk. Data: `dipp_til.data.frame_factory.write_style_frames` 
 quick = N 16 and fewer steps. `--study DIR` times the same step on a reproduction study's frames, users and
 pretrained network instead (`python -m dipp_til.experiments reproduce --out DIR`; README benchmark footnote 5,
 where it is run once per code version: `PYTHONPATH=<worktree> python -m benchmarks.bench_finetune --study DIR
---threads 1`, from outside the checkout so that the worktree's package is the one imported).
+--threads 1 --full`, from outside the checkout so that the worktree's package is the one imported).
 """
 
 from __future__ import annotations
