@@ -212,7 +212,7 @@ class Pretrainer:
             log.info(
                 "epoch %d: %s (skipped steps so far: %d)",
                 epoch + 1,
-                ", ".join(f"{k}={v:.4f}" for k, v in row.items() if k != "epoch"),
+                ", ".join(f"{k}={v:{'.3g' if k == 'lr' else '.4f'}}" for k, v in row.items() if k != "epoch"),
                 self.train.runner.skipped,
             )
             if self.info.is_main:

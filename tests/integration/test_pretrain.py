@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import shutil
 from pathlib import Path
@@ -221,9 +222,13 @@ def test_bad_cli_values_exit_2_and_write_nothing(four_frames, tmp_path, bad):
 
 
 @pytest.mark.parametrize("progress", [True, False])
-def test_progress_false_turns_the_epoch_bars_off(four_frames, tmp_path, capsys, progress):
-    config = _four_frame_config("bars", tmp_path, four_frames, pretrain_epochs=1, train_epochs=1)
-    result = pretrain.pretrain(config, progress=progress)
+def test_progress_false_turns_the_epoch_bars_off(four_frames, tmp_path, capsys, caplog, progress):
+    config = _four_frame_config(
+        "bars", tmp_path, four_frames, pretrain_epochs=1, train_epochs=1, learning_rate=2e-5
+    )
+    with caplog.at_level(logging.INFO, logger="dipp_til.learning.pretrain"):
+        result = pretrain.pretrain(config, progress=progress)
     err = capsys.readouterr().err
     assert len(result["history"]) == 1  # the epoch ran and was logged either way
+    assert "lr=2e-05," in caplog.text  # three significant digits: small rates are not printed as 0.0000
     assert ("epoch 1 train" in err) == progress, err[-500:]
