@@ -134,9 +134,10 @@ def evaluate_model(
     expectations: dict,
     render_dir: Path | None = None,
     skipped: dict[str, str] | None = None,
+    progress: bool = True,
 ) -> tuple[list[dict], int]:
     """Records of one model over both domains, and the number of stationary frames left out.
-    skipped: updated with the test frames skipped as bad ({path: reason})."""
+    skipped: updated with the test frames skipped as bad ({path: reason}); progress: the test bar."""
     users = [model.user] if model.user is not None else sorted({u for u, _ in expectations})
     records, stationary = [], 0
     for u in users if cfg.users else []:
@@ -146,7 +147,7 @@ def evaluate_model(
             stationary += res.stationary
     drawn = position = 0
     loader = test_batches(cfg)
-    for batch in tqdm(loader, desc=f"test {model.name}", leave=False):
+    for batch in tqdm(loader, desc=f"test {model.name}", leave=False, disable=not progress):
         rows, res = batch_records(
             model, batch, cfg.classify_by, "out", model.user or 0, expectations, position
         )
@@ -249,8 +250,9 @@ def check_cost_terms(cfg: OpenLoopConfig) -> None:
             preset_weights(terms, cfg.cost_weights)
 
 
-def run_open_loop(cfg: OpenLoopConfig) -> dict:
-    """Evaluate every checkpoint of `cfg`; write the outputs; return the JSON summary."""
+def run_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict:
+    """Evaluate every checkpoint of `cfg`; write the outputs; return the JSON summary (progress: the
+    per-model test bars)."""
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     expectations = load_expectations(cfg.users)
@@ -267,7 +269,7 @@ def run_open_loop(cfg: OpenLoopConfig) -> dict:
     render_dir = out / "scenes" if cfg.render else None
     records, stationary, bad_frames = [], 0, {}
     for model in models:
-        rows, skipped = evaluate_model(model, cfg, expectations, render_dir, bad_frames)
+        rows, skipped = evaluate_model(model, cfg, expectations, render_dir, bad_frames, progress)
         records += rows
         stationary += skipped
     write_records(out / "frames.csv", records)

@@ -135,7 +135,9 @@ def run_cell(cell: Cell, s: ExperimentSettings, key: str | None = None, share: S
     else:
         checkpoints = [s.finetune.pretrained]
     clock.lap("finetune")
-    report = run_open_loop(eval_config(cell, s, tuple(checkpoints), str(cell_dir(s, key) / "eval")))
+    report = run_open_loop(
+        eval_config(cell, s, tuple(checkpoints), str(cell_dir(s, key) / "eval")), progress=s.progress
+    )
     clock.lap("evaluate")
     row = dict(report["row"], user=cell.user, x=cell.x)
     return {

@@ -187,3 +187,16 @@ def test_bad_arguments_exit_2_and_write_nothing(setup, tmp_path):
             open_loop_test.main([*argv, "--out", str(tmp_path / "o")])
         assert exc.value.code == 2
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("progress", [True, False])
+def test_progress_false_turns_the_test_bar_off(setup, tmp_path, capsys, progress):
+    from dipp_til.evaluation.open_loop import OpenLoopConfig, run_open_loop
+
+    root, pre = setup
+    cfg = OpenLoopConfig(
+        checkpoints=(str(pre),), test_set=str(root / "test"), out=str(tmp_path / "bar"), structure="nn"
+    )
+    report = run_open_loop(cfg, progress=progress)
+    assert report["summary"]["out"]["frames"] == 8  # evaluated either way
+    assert ("test " in capsys.readouterr().err) == progress
