@@ -164,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save_path", required=True, help="output folder for {scenario_id}_{t}.npz frames")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (one per file)")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=False)
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="the files bar")
     p.add_argument("--strict", action=argparse.BooleanOptionalAction, default=False,
                    help="exit non-zero if any record was corrupt or any scenario failed")  # fmt: skip
     p.add_argument("--ego", choices=("sdc", "auto"), default="sdc",
@@ -237,10 +238,10 @@ def _run_pool(tasks: list[FileTask], workers: int, done) -> None:
                 done(FileSummary(task.path, task.split, errors=[f"worker process died: {exc}"]))
 
 
-def run_tasks(tasks: list[FileTask], workers: int) -> list[FileSummary]:
+def run_tasks(tasks: list[FileTask], workers: int, progress: bool = True) -> list[FileSummary]:
     """Process files with `workers` processes (in-process when one worker or one file), sorted by path."""
     results: list[FileSummary] = []
-    bar = tqdm(total=len(tasks), unit="file", desc="process")
+    bar = tqdm(total=len(tasks), unit="file", desc="process", disable=not progress)
     written = 0
 
     def done(s: FileSummary) -> None:
@@ -272,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
         pio.remove_stale_temps(Path(out_dir))
     pio.write_json(save / pio.SETTINGS, run_settings(args))
     start = time.perf_counter()
-    summaries = run_tasks(tasks, args.workers)
+    summaries = run_tasks(tasks, args.workers, args.progress)
     report = pio.aggregate(summaries, vars(args), time.perf_counter() - start)
     name = "process_summary.json" if args.num_shards == 1 else (
         f"process_summary.shard{args.shard:05d}-of-{args.num_shards:05d}.json")  # fmt: skip

@@ -116,3 +116,13 @@ def test_resume_after_interruption(corrupt_run: dict) -> None:
     for name, arrays in complete.items():
         again = load_frame(out / name)
         assert all(np.array_equal(arrays[k], again[k]) for k in arrays)
+
+
+@pytest.mark.parametrize("progress", [True, False])
+def test_no_progress_turns_the_files_bar_off(corrupt_run: dict, capsys, progress: bool) -> None:
+    out = corrupt_run["root"] / f"bar{progress}"
+    shutil.copytree(corrupt_run["out"], out)
+    flag = "--progress" if progress else "--no-progress"
+    rc, rep = _main(corrupt_run["inputs"], out, "--ego", "auto", "--resume", flag)
+    assert rc == 0 and rep["files_resumed"] == 2
+    assert ("process: 100%" in capsys.readouterr().err) == progress
