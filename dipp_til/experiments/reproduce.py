@@ -38,7 +38,9 @@ def cpu_seconds() -> float:
 
 
 class Stages:
-    """Timed stages, skipped when done; times (wall and process CPU seconds) kept in `timings.json`."""
+    """Timed stages, skipped when done; times (wall and process CPU seconds) kept in `timings.json`.
+    A stage run again after it finished (its output removed) adds to its times; `runs` counts them.
+    A killed stage records nothing (pretraining's epochs and the cells keep their own times)."""
 
     def __init__(self, out: Path) -> None:
         self.path = out / "timings.json"
@@ -51,10 +53,12 @@ class Stages:
         log.info("stage %s …", name)
         t, c = time.perf_counter(), cpu_seconds()
         result = fn(*args)
+        before = self.times.get(name, {})
         self.times[name] = {
-            "wall": round(time.perf_counter() - t, 1),
-            "cpu": round(cpu_seconds() - c, 1),
+            "wall": round(before.get("wall", 0.0) + time.perf_counter() - t, 1),
+            "cpu": round(before.get("cpu", 0.0) + cpu_seconds() - c, 1),
             "load_average": round(os.getloadavg()[0], 1),  # > cores: a shared machine (wall overstated)
+            "runs": before.get("runs", 1 if before else 0) + 1,
         }
         self.path.write_text(json.dumps(self.times, indent=2))
         log.info("stage %s: %s", name, self.times[name])
@@ -71,6 +75,7 @@ def process(p: Preset, scen: Path, frames: Path, test_fraction: float) -> None:
     from dipp_til.data.process import main as process_main
 
     argv = ["--load_path", str(scen), "--save_path", str(frames), "--workers", str(p.workers), "--resume"]
+    argv.append("--no-progress")  # as synthesise: the stage log lines report it
     if process_main(argv + ["--test_fraction", str(test_fraction)] * (test_fraction > 0)) != 0:
         raise RuntimeError(f"processing {scen} failed")
     (frames / "DONE").write_text("ok\n")

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
 from dipp_til.experiments.presets import DEFAULT, FULL, QUICK, Preset
 from dipp_til.experiments.report import study_cells
-from dipp_til.experiments.reproduce import early_stop
+from dipp_til.experiments.reproduce import Stages, early_stop
 
 
 def _h(*ades):
@@ -21,6 +22,20 @@ def test_early_stop_patience():
     assert early_stop(_h(3.0, 2.0, 2.5, 2.4, 2.1), 3) == (2, True)
     assert early_stop(_h(3.0, 2.0, 1.9), 1) == (3, False)
     assert early_stop(_h(math.nan, 2.0, math.nan), 1) == (2, True)  # NaN never best
+
+
+def test_stages_skip_done_and_add_up_a_rerun(tmp_path):
+    calls = []
+    st = Stages(tmp_path)
+    assert st.run("a", lambda: False, calls.append, 1) is None and calls == [1]
+    first = st.times["a"]
+    assert first["runs"] == 1 and first["wall"] >= 0
+    Stages(tmp_path).run("a", lambda: True, calls.append, 2)  # done: skipped, times kept
+    assert calls == [1] and Stages(tmp_path).times["a"] == first
+    again = Stages(tmp_path)  # output removed: run again, its time added to the first run's
+    again.run("a", lambda: False, lambda: time.sleep(0.05))
+    assert again.times["a"]["runs"] == 2
+    assert Stages(tmp_path).times["a"]["wall"] >= first["wall"] + 0.04
 
 
 def test_presets_cover_the_findings():
