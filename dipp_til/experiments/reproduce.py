@@ -216,7 +216,7 @@ def expert_cache(s: ExperimentSettings) -> None:
     from dipp_til.learning.finetune_data import expert_classes
 
     Path(s.out).mkdir(parents=True, exist_ok=True)
-    expert_classes(s.finetune.train_set, cache_dir=s.out)
+    expert_classes(s.finetune.train_set, cache_dir=s.out, progress=s.progress)
 
 
 def run(p: Preset, out: Path, device: str = "cpu", progress: bool = True, bundle: Path | None = None) -> dict:

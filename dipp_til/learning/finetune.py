@@ -307,7 +307,7 @@ def run_finetuning(
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg.to_json(out / "config.json")
-    experts = expert_classes(cfg.train_set, cache_dir=out)
+    experts = expert_classes(cfg.train_set, cache_dir=out, progress=progress)
     written = []
     for u in inputs.users:
         for r in range(cfg.repeats):

@@ -59,9 +59,10 @@ def classify_frames(
 
 
 def expert_classes(
-    train_set: str | os.PathLike, cache_dir: str | os.PathLike | None = None
+    train_set: str | os.PathLike, cache_dir: str | os.PathLike | None = None, progress: bool = True
 ) -> tuple[list[Path], np.ndarray]:
-    """(files, classes) of the training split, reusing `cache_dir/expert_classes.json` when it matches."""
+    """(files, classes) of the training split, reusing `cache_dir/expert_classes.json` when it matches
+    (progress: the classification bar)."""
     files = list_frames(train_set)
     listed = [p.name for p in files]
     cache = Path(cache_dir) / CLASS_CACHE if cache_dir else None
@@ -74,7 +75,7 @@ def expert_classes(
             kept = [Path(train_set) / n for n in data["files"]]
             return kept, np.asarray(data["classes"], dtype=np.int64)
     skipped: dict[str, str] = {}
-    classes = classify_frames(files, skipped=skipped)
+    classes = classify_frames(files, progress, skipped=skipped)
     if skipped:
         log.warning("%d of %d expert frames skipped as unusable", len(skipped), len(files))
         files = [p for p in files if str(p) not in skipped]

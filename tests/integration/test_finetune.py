@@ -286,3 +286,12 @@ def test_interrupted_run_resumes_per_step_and_finished_users_are_reused(ws, tmp_
     assert final.stat().st_mtime_ns == stamp  # same settings, same inputs: reused
     cfg = FinetuneConfig(pretrained=str(ws["pre"]), train_set=str(ws["train"]), users=str(ws["users"]))
     assert not finetune_resume.finished(final, cfg, 1, 0)  # other settings: not reused
+
+
+@pytest.mark.parametrize("progress", [True, False])
+def test_expert_classes_progress_flag(ws, tmp_path, capsys, progress):
+    files, classes = expert_classes(ws["train"], cache_dir=tmp_path, progress=progress)
+    assert len(files) == len(classes) > 0 and (tmp_path / "expert_classes.json").is_file()
+    assert ("classify experts" in capsys.readouterr().err) == progress
+    again = expert_classes(ws["train"], cache_dir=tmp_path, progress=True)  # cached: no bar, same classes
+    assert "classify experts" not in capsys.readouterr().err and again[1].tolist() == classes.tolist()
