@@ -74,8 +74,9 @@ def synthesise(p: Preset, out: Path, scenarios: int, seed: int) -> None:
 def process(p: Preset, scen: Path, frames: Path, test_fraction: float) -> None:
     from dipp_til.data.process import main as process_main
 
-    argv = ["--load_path", str(scen), "--save_path", str(frames), "--workers", str(p.workers), "--resume"]
-    argv.append("--no-progress")  # as synthesise: the stage log lines report it
+    # no bar, as synthesise: the stage log lines report it
+    argv = ["--load_path", str(scen), "--save_path", str(frames), "--workers", str(p.workers)]
+    argv += ["--resume", "--no-progress"]
     if process_main(argv + ["--test_fraction", str(test_fraction)] * (test_fraction > 0)) != 0:
         raise RuntimeError(f"processing {scen} failed")
     (frames / "DONE").write_text("ok\n")
