@@ -9,7 +9,8 @@ by settings and sharing one fine-tuning run per group of cells that differ only 
 does) cost repeats × the group's largest step count × (seconds per fine-tuning step of their structure)
 + evaluated frames × (seconds per evaluated frame of their structure), with the evaluated share of the
 capped test frames as measured (documented single-thread CPU costs, `DOCUMENTED`, where nothing was
-measured yet); `cells_jobs` spreads them over the preset's `jobs` single-thread workers. CPU seconds
+measured yet); `cells_jobs` spreads them over the preset's `jobs` single-thread workers and `total_jobs`
+is the total with them spread so. CPU seconds
 are reported next to wall seconds: on a shared machine the wall time overstates what an idle one needs.
 """
 
@@ -93,9 +94,13 @@ def cell_seconds(p: Preset, times: dict, clock: str) -> float:
 
 
 def estimate(p: Preset, measured: Preset, out: Path) -> dict:
-    """{clock: {stage: hours, "total": hours}} for preset p from the times measured in `out` (run with
-    `measured`); "cpu" also gets "cells_jobs": the cells' time on `p.jobs` single-thread workers (the longest
-    runs first: at least the longest run), i.e. an idle machine's wall time with as many free cores."""
+    """{clock: {stage: hours, "total": hours, "cells_jobs": hours, "total_jobs": hours}} for preset p from
+    the times measured in `out` (run with `measured`). "cells" and "total" have the cells run one after
+    the other; "cells_jobs" spreads them over `p.jobs` single-thread workers (the longest runs first: at
+    least the longest run) and "total_jobs" is the total with them spread so, i.e. the run's time with
+    `--jobs p.jobs`. Wall seconds per cell measured with that many jobs sharing the machine make "wall"'s
+    "total_jobs" the expected wall time of such a run; "cpu"'s is an idle machine's with as many free
+    cores."""
     stages = json.loads((out / "timings.json").read_text()) if (out / "timings.json").is_file() else {}
     epochs = _jsonl(out / "pretrain" / "epoch_times.jsonl")
     records = load_done(out / "cells") if (out / "cells" / CELLS_FILE).is_file() else {}
@@ -114,8 +119,8 @@ def estimate(p: Preset, measured: Preset, out: Path) -> dict:
         runs = run_seconds(p, times, clock)
         parts = {"data": data, "pretrain": epoch * n_epochs, "users": fixed, "cells": sum(runs)}
         parts["total"] = sum(parts.values())
-        if clock == "cpu":
-            parts["cells_jobs"] = max(sum(runs) / p.jobs, max(runs, default=0.0))
+        parts["cells_jobs"] = max(sum(runs) / p.jobs, max(runs, default=0.0))
+        parts["total_jobs"] = parts["total"] - parts["cells"] + parts["cells_jobs"]
         result[clock] = {k: round(v / 3600, 2) for k, v in parts.items()}
     plan = cell_plan(p)
     result["basis"] = {

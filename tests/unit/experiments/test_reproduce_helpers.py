@@ -89,3 +89,22 @@ def test_estimate_without_a_study_is_an_error(tmp_path):
     from dipp_til.experiments.reproduce_cli import main
 
     assert main(["--out", str(tmp_path / "none"), "--estimate"]) == 2
+
+
+def test_estimate_total_with_jobs_spreads_only_the_cells(tmp_path):
+    import json
+
+    from dipp_til.experiments.estimate import estimate, run_seconds
+
+    stages = {s: {"wall": 100.0, "cpu": 180.0} for s in ("synthesise", "synthesise_valid", "process",
+                                                        "process_valid", "pretrain", "users")}  # fmt: skip
+    (tmp_path / "timings.json").write_text(json.dumps(stages))
+    (tmp_path / "pretrain").mkdir()
+    epochs = [{"wall": 3600.0, "cpu": 7200.0}] * 2
+    (tmp_path / "pretrain" / "epoch_times.jsonl").write_text("\n".join(json.dumps(e) for e in epochs))
+    est = estimate(DEFAULT, DEFAULT, tmp_path)["cpu"]  # no cell measured: the documented CPU costs
+    runs = run_seconds(DEFAULT, {}, "cpu")
+    assert est["pretrain"] == 4.0 and est["data"] == 0.2 and est["users"] == 0.05
+    assert abs(est["cells"] - sum(runs) / 3600) < 0.01
+    assert abs(est["cells_jobs"] - max(sum(runs) / DEFAULT.jobs, max(runs)) / 3600) < 0.01
+    assert abs(est["total_jobs"] - (4.25 + est["cells_jobs"])) < 0.02 < est["total"] - est["total_jobs"]
