@@ -114,7 +114,8 @@ def estimate(p: Preset, measured: Preset, out: Path) -> dict:
             measured.scenarios * (1 - measured.test_fraction) + measured.valid_scenarios
         )
         same_data = (p.scenarios, p.valid_scenarios) == (measured.scenarios, measured.valid_scenarios)
-        n_epochs = len(epochs) if "pretrain" in stages and same_data else p.max_epochs
+        finished = "wall" in stages.get("pretrain", {})  # an "unfinished" entry only: stopped part way
+        n_epochs = len(epochs) if finished and same_data else p.max_epochs
         fixed = sum(stages.get(s, {}).get(clock, 0.0) for s in FIXED_STAGES)
         runs = run_seconds(p, times, clock)
         parts = {"data": data, "pretrain": epoch * n_epochs, "users": fixed, "cells": sum(runs)}
@@ -125,7 +126,7 @@ def estimate(p: Preset, measured: Preset, out: Path) -> dict:
     plan = cell_plan(p)
     result["basis"] = {
         "pretrain_epochs": len(epochs),
-        "pretrain_finished": "pretrain" in stages,
+        "pretrain_finished": "wall" in stages.get("pretrain", {}),
         "cells_measured": len(records),
         "per_structure": times,
         "documented_fallback": DOCUMENTED,

@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import resource
+import threading
 import time
 from pathlib import Path
 
@@ -37,14 +38,29 @@ def cpu_seconds() -> float:
     return time.process_time() + child.ru_utime + child.ru_stime
 
 
-class Stages:
-    """Timed stages, skipped when done; times (wall and process CPU seconds) kept in `timings.json`.
-    A stage run again after it finished (its output removed) adds to its times; `runs` counts them.
-    A killed stage records nothing (pretraining's epochs and the cells keep their own times)."""
+HEARTBEAT_S = 60.0  # how often a running stage writes the time it has taken so far
 
-    def __init__(self, out: Path) -> None:
+
+class Stages:
+    """Timed stages, skipped when done; times (wall and CPU seconds, `cpu_seconds`) kept in `timings.json`.
+    A stage run again after it finished (its output removed) adds to its times; `runs` counts them.
+    A running stage writes its time so far under "unfinished" every `heartbeat_s` seconds and when it
+    raises, so one that is stopped part way (killed, an error, the machine lost) leaves that time, up to its
+    last heartbeat; the run that finishes it adds the unfinished time to its own and counts the invocations
+    it took over in "interrupted". The CPU seconds of an unfinished part miss its worker processes that had
+    not been reaped yet (a pool's workers are reaped when it closes)."""
+
+    def __init__(self, out: Path, heartbeat_s: float = HEARTBEAT_S) -> None:
         self.path = out / "timings.json"
         self.times: dict = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        self.heartbeat_s = heartbeat_s
+        self._lock = threading.Lock()
+
+    def _write(self) -> None:
+        with self._lock:  # the heartbeat thread and the stage's own end both write
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            tmp.write_text(json.dumps(self.times, indent=2))
+            os.replace(tmp, self.path)
 
     def run(self, name: str, done, fn, *args):
         if done():
@@ -52,15 +68,48 @@ class Stages:
             return None
         log.info("stage %s …", name)
         t, c = time.perf_counter(), cpu_seconds()
-        result = fn(*args)
-        before = self.times.get(name, {})
+        before = dict(self.times.get(name, {}))
+        carried = before.pop("unfinished", {"wall": 0.0, "cpu": 0.0, "invocations": 0})
+
+        def so_far() -> dict:
+            return {
+                "wall": round(carried["wall"] + time.perf_counter() - t, 1),
+                "cpu": round(carried["cpu"] + cpu_seconds() - c, 1),
+                "invocations": carried["invocations"] + 1,
+            }
+
+        def mark() -> None:
+            self.times[name] = {**before, "unfinished": so_far()}
+            self._write()
+
+        stop = threading.Event()
+
+        def beat() -> None:
+            while not stop.wait(self.heartbeat_s):
+                mark()
+
+        heart = threading.Thread(target=beat, name=f"stage-{name}-heartbeat", daemon=True)
+        heart.start()
+        try:
+            result = fn(*args)
+        except BaseException:
+            stop.set()
+            heart.join()
+            mark()
+            raise
+        stop.set()
+        heart.join()
+        now = so_far()
         self.times[name] = {
-            "wall": round(before.get("wall", 0.0) + time.perf_counter() - t, 1),
-            "cpu": round(before.get("cpu", 0.0) + cpu_seconds() - c, 1),
+            "wall": round(before.get("wall", 0.0) + now["wall"], 1),
+            "cpu": round(before.get("cpu", 0.0) + now["cpu"], 1),
             "load_average": round(os.getloadavg()[0], 1),  # > cores: a shared machine (wall overstated)
-            "runs": before.get("runs", 1 if before else 0) + 1,
+            "runs": before.get("runs", 1 if "wall" in before else 0) + 1,
         }
-        self.path.write_text(json.dumps(self.times, indent=2))
+        interrupted = before.get("interrupted", 0) + carried["invocations"]
+        if interrupted:
+            self.times[name]["interrupted"] = interrupted
+        self._write()
         log.info("stage %s: %s", name, self.times[name])
         return result
 

@@ -38,6 +38,42 @@ def test_stages_skip_done_and_add_up_a_rerun(tmp_path):
     assert Stages(tmp_path).times["a"]["wall"] >= first["wall"] + 0.04
 
 
+def test_a_stage_stopped_part_way_leaves_its_time_for_the_run_that_finishes_it(tmp_path):
+    import json
+
+    path = tmp_path / "timings.json"
+
+    def boom():
+        time.sleep(0.05)
+        raise RuntimeError("stopped")
+
+    with pytest.raises(RuntimeError):
+        Stages(tmp_path, heartbeat_s=60).run("a", lambda: False, boom)  # an error: its time is written
+    left = json.loads(path.read_text())["a"]
+    assert set(left) == {"unfinished"} and left["unfinished"]["invocations"] == 1
+    assert left["unfinished"]["wall"] >= 0.05
+
+    seen = []
+
+    def watch():  # what a killed process would leave: the heartbeat's entry, written while it runs
+        deadline = time.perf_counter() + 10
+        while time.perf_counter() < deadline and not seen:
+            entry = json.loads(path.read_text()).get("b", {})
+            if "unfinished" in entry:
+                seen.append(entry["unfinished"])
+            time.sleep(0.01)
+
+    Stages(tmp_path, heartbeat_s=0.02).run("b", lambda: False, watch)
+    assert seen and seen[0]["invocations"] == 1 and seen[0]["wall"] >= 0
+    assert "unfinished" not in json.loads(path.read_text())["b"]
+
+    st = Stages(tmp_path)  # the next invocation finishes "a" and adds the unfinished part
+    st.run("a", lambda: False, lambda: time.sleep(0.06))
+    a = Stages(tmp_path).times["a"]
+    assert "unfinished" not in a and a["runs"] == 1 and a["interrupted"] == 1
+    assert a["wall"] >= 0.15  # 0.1 s unfinished (rounded) + 0.06 s
+
+
 def test_presets_cover_the_findings():
     cells = study_cells(DEFAULT)
     labels = {(c.experiment, c.structure, c.label) for c in cells}
