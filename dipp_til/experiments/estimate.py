@@ -10,8 +10,8 @@ does) cost repeats × the group's largest step count × (seconds per fine-tuning
 + evaluated frames × (seconds per evaluated frame of their structure), with the evaluated share of the
 capped test frames as measured (documented single-thread CPU costs, `DOCUMENTED`, where nothing was
 measured yet); `cells_jobs` spreads them over the preset's `jobs` single-thread workers and `total_jobs`
-is the total with them spread so. CPU seconds
-are reported next to wall seconds: on a shared machine the wall time overstates what an idle one needs.
+is the total with them spread so. CPU seconds are reported next to wall seconds: on a shared machine the
+wall time overstates what an idle one needs.
 """
 
 from __future__ import annotations
@@ -105,6 +105,7 @@ def estimate(p: Preset, measured: Preset, out: Path) -> dict:
     epochs = _jsonl(out / "pretrain" / "epoch_times.jsonl")
     records = load_done(out / "cells") if (out / "cells" / CELLS_FILE).is_file() else {}
     times = cell_times({r["key"]: r for r in records.values()})
+    pretrained = "wall" in stages.get("pretrain", {})  # finished; an entry of only "unfinished" was stopped
     result = {}
     for clock in ("wall", "cpu"):
         scale = p.scenarios / measured.scenarios
@@ -114,8 +115,7 @@ def estimate(p: Preset, measured: Preset, out: Path) -> dict:
             measured.scenarios * (1 - measured.test_fraction) + measured.valid_scenarios
         )
         same_data = (p.scenarios, p.valid_scenarios) == (measured.scenarios, measured.valid_scenarios)
-        finished = "wall" in stages.get("pretrain", {})  # an "unfinished" entry only: stopped part way
-        n_epochs = len(epochs) if finished and same_data else p.max_epochs
+        n_epochs = len(epochs) if pretrained and same_data else p.max_epochs
         fixed = sum(stages.get(s, {}).get(clock, 0.0) for s in FIXED_STAGES)
         runs = run_seconds(p, times, clock)
         parts = {"data": data, "pretrain": epoch * n_epochs, "users": fixed, "cells": sum(runs)}
@@ -126,7 +126,7 @@ def estimate(p: Preset, measured: Preset, out: Path) -> dict:
     plan = cell_plan(p)
     result["basis"] = {
         "pretrain_epochs": len(epochs),
-        "pretrain_finished": "wall" in stages.get("pretrain", {}),
+        "pretrain_finished": pretrained,
         "cells_measured": len(records),
         "per_structure": times,
         "documented_fallback": DOCUMENTED,

@@ -90,15 +90,15 @@ class Stages:
 
         heart = threading.Thread(target=beat, name=f"stage-{name}-heartbeat", daemon=True)
         heart.start()
+        finished = False
         try:
             result = fn(*args)
-        except BaseException:
+            finished = True
+        finally:
             stop.set()
             heart.join()
-            mark()
-            raise
-        stop.set()
-        heart.join()
+            if not finished:  # an error: leave the time so far for the run that finishes the stage
+                mark()
         now = so_far()
         self.times[name] = {
             "wall": round(before.get("wall", 0.0) + now["wall"], 1),
