@@ -14,7 +14,7 @@ from dipp_til.data.frames.lanes import (
 )
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.types import LaneCol
-from tests.unit.data.frames.frame_scenes import add_lane, line, straight_scenario
+from tests.unit.data.frames.frame_scenes import add_lane, add_road, line, straight_scenario
 
 CFG = DataConfig()
 
@@ -84,6 +84,37 @@ def test_boundary_features_and_types():
     assert f[0, LaneCol.RIGHT_TYPE] == 1 + 8  # boundary type 0 → road-edge type + 8
     np.testing.assert_allclose(f[:, LaneCol.SPEED_LIMIT], 22.37 / 2.237)
     assert (f[:, LaneCol.LANE_TYPE] == 2).all() and (m.lane_features(2)[:, LaneCol.LEFT_TYPE] == 0).all()
+
+
+def _shared_boundaries() -> schema.Scenario:
+    """Lanes 1 (y=0) and 2 (y=4) both bounded by road 10 (y=2); lane 1's second left segment overlaps
+    its first (points 5–9) and names road 11 (y=-3) with boundary type 0; lane 2 names a missing road."""
+    sc = schema.Scenario()
+    l1, l2 = add_lane(sc, 1, line(0, 9.5, 0)), add_lane(sc, 2, line(0, 9.5, 4))
+    add_road(sc, 10, line(0, 9.5, 2))
+    add_road(sc, 11, line(0, 9.5, -3), "road_edge", 2)
+    l1.left_boundaries.add(boundary_feature_id=10, lane_start_index=0, lane_end_index=9, boundary_type=6)
+    l1.left_boundaries.add(boundary_feature_id=11, lane_start_index=5, lane_end_index=99, boundary_type=0)
+    l2.right_boundaries.add(boundary_feature_id=10, lane_start_index=2, lane_end_index=19, boundary_type=7)
+    l2.right_boundaries.add(boundary_feature_id=99, lane_start_index=0, lane_end_index=19, boundary_type=5)
+    return sc
+
+
+def test_boundary_rows_of_lanes_built_together_equal_each_built_alone():
+    together = MapData.from_scenario(_shared_boundaries())
+    table = together.feature_table([2, 1])  # one search per road for both lanes
+    for lane_id in (1, 2):
+        alone = MapData.from_scenario(_shared_boundaries()).lane_features(lane_id)
+        start = together.lane_rows[lane_id]
+        np.testing.assert_array_equal(table[start : start + 20], alone)
+    f1, f2 = together.lane_features(1), together.lane_features(2)
+    np.testing.assert_allclose(f1[:5, LaneCol.LEFT_Y], 2.0)  # first segment, road 10
+    np.testing.assert_allclose(f1[5:, LaneCol.LEFT_Y], -3.0)  # the later segment wins where both cover
+    assert (f1[:5, LaneCol.LEFT_TYPE] == 6).all() and (f1[5:, LaneCol.LEFT_TYPE] == 2 + 8).all()
+    np.testing.assert_allclose(f1[:, LaneCol.LEFT_X], f1[:, 0])  # nearest point straight across
+    assert (f2[:2, LaneCol.RIGHT_TYPE] == 0).all() and (f2[2:, LaneCol.RIGHT_TYPE] == 7).all()
+    np.testing.assert_allclose(f2[2:, LaneCol.RIGHT_Y], 2.0)
+    assert (f2[:2, LaneCol.RIGHT_X : LaneCol.RIGHT_HEADING + 1] == 0).all()  # uncovered rows stay zero
 
 
 def test_traffic_light_columns_on_lane_and_entry():
