@@ -176,50 +176,24 @@ class RoadLines(Mapping):
         return len(self._raw)
 
 
-def _boundary_requests(lane: Lane, start: int, roads: Mapping) -> list[tuple[int, int, int, int, int, int]]:
-    """A lane's boundary writes in proto order (left, then right): (first row, end row, xy column, type
-    column, boundary feature id, type), rows of the feature table (lane rows from `start`).
+def _fill_boundaries(feats: np.ndarray, boundaries, roads: Mapping, xy_col: int, type_col: int) -> None:
+    """Write nearest boundary points and boundary types into lane feature rows (in place).
 
-    A boundary segment [lane_start_index, lane_end_index] covers those point indices; applied in this
-    order the last covering one wins. Type: boundary_type, or the referenced feature's type + 8 when
-    boundary_type is 0 (road edges). Segments naming a missing or empty feature are skipped.
+    A boundary segment [lane_start_index, lane_end_index] covers those point indices; boundaries are
+    applied in proto order so the last covering one wins. Type: boundary_type, or the referenced
+    feature's type + 8 when boundary_type is 0 (road edges).
     """
-    n, raw, out = len(lane.points), lane._raw, []
-    for boundaries, xy_col, type_col in (
-        (raw.left_boundaries, LaneCol.LEFT_X, LaneCol.LEFT_TYPE),
-        (raw.right_boundaries, LaneCol.RIGHT_X, LaneCol.RIGHT_TYPE),
-    ):
-        for seg in boundaries:
-            road_id = seg.boundary_feature_id
-            road = roads.get(road_id)
-            if road is None or len(road[0]) == 0:
-                continue
-            lo, hi = max(seg.lane_start_index, 0), min(seg.lane_end_index, n - 1)
-            if lo > hi:
-                continue
-            btype = seg.boundary_type if seg.boundary_type != 0 else road[1] + ROAD_EDGE_TYPE_OFFSET
-            out.append((start + lo, start + hi + 1, xy_col, type_col, road_id, btype))
-    return out
-
-
-def _fill_boundaries(table: np.ndarray, requests: list[tuple], roads: Mapping) -> None:
-    """Apply boundary writes (`_boundary_requests`) to feature rows in place: the nearest boundary point
-    to each centre point, and the type. One nearest-point search per boundary feature for all the rows
-    that reference it (each row's answer is its own argmin, so grouping does not change it); the writes
-    then go in request order, so the last covering segment wins as before."""
-    by_road: dict[int, list[int]] = {}
-    for k, request in enumerate(requests):
-        by_road.setdefault(request[4], []).append(k)
-    nearest: list[np.ndarray | None] = [None] * len(requests)
-    for road_id, ks in by_road.items():
-        spans = [(requests[k][0], requests[k][1]) for k in ks]
-        rows = np.concatenate([np.arange(a, b) for a, b in spans]) if len(ks) > 1 else np.arange(*spans[0])
-        found = _nearest_rows(table[rows, :2], roads[road_id][0])
-        for k, piece in zip(ks, np.split(found, np.cumsum([b - a for a, b in spans])[:-1])):
-            nearest[k] = piece
-    for (a, b, xy_col, type_col, _, btype), rows in zip(requests, nearest):
-        table[a:b, xy_col : xy_col + 3] = rows
-        table[a:b, type_col] = btype
+    n = feats.shape[0]
+    for seg in boundaries:
+        road = roads.get(seg.boundary_feature_id)
+        if road is None or len(road[0]) == 0:
+            continue
+        lo, hi = max(seg.lane_start_index, 0), min(seg.lane_end_index, n - 1)
+        if lo > hi:
+            continue
+        btype = seg.boundary_type if seg.boundary_type != 0 else road[1] + ROAD_EDGE_TYPE_OFFSET
+        feats[lo : hi + 1, xy_col : xy_col + 3] = _nearest_rows(feats[lo : hi + 1, :2], road[0])
+        feats[lo : hi + 1, type_col] = btype
 
 
 @dataclass
@@ -287,10 +261,11 @@ class MapData:
         if self._features is None:
             self._features = np.zeros((len(self.all_points), 17))
             self._features[:, 0:3] = self.all_points
-        missing = [lane_id for lane_id in dict.fromkeys(lane_ids) if lane_id not in self._built]
-        if missing:
-            self._built.update(missing)
-            _fill_lane_features(self._features, [self.lanes[lane_id] for lane_id in missing], self)
+        for lane_id in lane_ids:
+            if lane_id not in self._built:
+                self._built.add(lane_id)
+                start, lane = self.lane_rows[lane_id], self.lanes[lane_id]
+                _fill_lane_features(self._features[start : start + len(lane.points)], lane, self)
         return self._features
 
     @functools.cached_property
@@ -353,17 +328,13 @@ class MapData:
         return table
 
 
-def _fill_lane_features(table: np.ndarray, lanes: list[Lane], m: MapData) -> None:
-    """Static LaneCol rows of `lanes` in the (P, 17) feature table, in place (centre lines already
-    there): boundaries (all the lanes' boundary searches together), speed limit, types, flags."""
-    requests = []
-    for lane in lanes:
-        start, raw = m.lane_rows[lane.id], lane._raw
-        requests += _boundary_requests(lane, start, m.roads)
-        feats = table[start : start + len(lane.points)]
-        feats[:, LaneCol.SPEED_LIMIT] = lane.speed_limit
-        feats[:, LaneCol.LANE_TYPE] = raw.type
-        feats[:, LaneCol.INTERPOLATING] = float(raw.interpolating)
-        feats[:, LaneCol.STOP_SIGN] = float(lane.id in m.stop_sign_lanes)
-    if requests:
-        _fill_boundaries(table, requests, m.roads)
+def _fill_lane_features(feats: np.ndarray, lane: Lane, m: MapData) -> None:
+    """Static LaneCol rows (n, 17) of a lane in place (centre line already there): boundaries, speed
+    limit, types, flags."""
+    raw = lane._raw
+    _fill_boundaries(feats, raw.left_boundaries, m.roads, LaneCol.LEFT_X, LaneCol.LEFT_TYPE)
+    _fill_boundaries(feats, raw.right_boundaries, m.roads, LaneCol.RIGHT_X, LaneCol.RIGHT_TYPE)
+    feats[:, LaneCol.SPEED_LIMIT] = lane.speed_limit
+    feats[:, LaneCol.LANE_TYPE] = raw.type
+    feats[:, LaneCol.INTERPOLATING] = float(raw.interpolating)
+    feats[:, LaneCol.STOP_SIGN] = float(lane.id in m.stop_sign_lanes)

@@ -102,7 +102,7 @@ def _shared_boundaries() -> schema.Scenario:
 
 def test_boundary_rows_of_lanes_built_together_equal_each_built_alone():
     together = MapData.from_scenario(_shared_boundaries())
-    table = together.feature_table([2, 1])  # one search per road for both lanes
+    table = together.feature_table([2, 1])  # both lanes built by one request
     for lane_id in (1, 2):
         alone = MapData.from_scenario(_shared_boundaries()).lane_features(lane_id)
         start = together.lane_rows[lane_id]
