@@ -106,7 +106,7 @@ def test_boundary_rows_of_lanes_built_together_equal_each_built_alone():
     for lane_id in (1, 2):
         alone = MapData.from_scenario(_shared_boundaries()).lane_features(lane_id)
         start = together.lane_rows[lane_id]
-        np.testing.assert_array_equal(table[start : start + 20], alone)
+        np.testing.assert_array_equal(table[start : start + len(together.lanes[lane_id].points)], alone)
     f1, f2 = together.lane_features(1), together.lane_features(2)
     np.testing.assert_allclose(f1[:5, LaneCol.LEFT_Y], 2.0)  # first segment, road 10
     np.testing.assert_allclose(f1[5:, LaneCol.LEFT_Y], -3.0)  # the later segment wins where both cover
