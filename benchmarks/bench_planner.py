@@ -4,7 +4,9 @@ Variants (`PlannerConfig.jacobians`), all measured in one run on the same inputs
 - "autodiff": the reference ("before"), one `th.AutoDiffCostFunction` per term;
 - "analytic": the issue-7 path (the previous default), one hand-written cost function per term;
 - "fused": the issue-16 path ("after", the default), one cost function built from the term list with
-  the normal equations assembled from the shared rollout's Jacobian factors and batched weights.
+  the normal equations assembled from the shared rollout's Jacobian factors and batched weights;
+- "compiled": "fused" with `PlannerConfig.compile` (its per-point kernels through `torch.compile`). Its
+  compilation happens in the untimed warm-up call, reported as `compiled_first_call_s`.
 
 For each batch size (1, 32, 128) and mode: train = forward + backward (2 GN iterations, unrolled),
 test = solve (50 iterations, no grad). Reports min wall / CPU seconds over interleaved repeats, each
@@ -29,17 +31,21 @@ from dipp_til.planning.scenes import random_scene
 log = logging.getLogger(__name__)
 DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0)
 REFERENCE = "autodiff"
-VARIANTS = ("autodiff", "analytic", "fused")
+VARIANTS = ("autodiff", "analytic", "fused", "compiled")
 GOALS = {"train": 0.15, "test": 0.08}
 
 
 def _timed(fns: dict[str, Callable[[], torch.Tensor]], repeats: int, warmup: bool = True):
     """Interleaved timing (one warm-up each if asked, then `repeats` alternating rounds).
 
-    Returns (min wall s, min CPU s of this process, last result) per name; minima are the robust
-    statistic on a shared machine, interleaving keeps the variants under the same load.
+    Returns (min wall s, min CPU s of this process, last result, warm-up wall s) per name; minima are the
+    robust statistic on a shared machine, interleaving keeps the variants under the same load.
     """
-    results = {name: fn() for name, fn in fns.items()} if warmup else {}
+    results, first = {}, {}
+    for name, fn in fns.items() if warmup else ():
+        w0 = time.perf_counter()
+        results[name] = fn()
+        first[name] = time.perf_counter() - w0
     wall: dict[str, list[float]] = {name: [] for name in fns}
     cpu: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
@@ -48,7 +54,14 @@ def _timed(fns: dict[str, Callable[[], torch.Tensor]], repeats: int, warmup: boo
             results[name] = fn()
             wall[name].append(time.perf_counter() - w0)
             cpu[name].append(time.process_time() - c0)
-    return {n: min(v) for n, v in wall.items()}, {n: min(v) for n, v in cpu.items()}, results
+    return {n: min(v) for n, v in wall.items()}, {n: min(v) for n, v in cpu.items()}, results, first
+
+
+def planner_config(variant: str) -> PlannerConfig:
+    """The `PlannerConfig` of a variant name."""
+    if variant == "compiled":
+        return PlannerConfig(jacobians="fused", compile=True)
+    return PlannerConfig(jacobians=variant)
 
 
 def train_step(planner: MotionPlanner, scene: dict[str, torch.Tensor], weights: torch.Tensor):
@@ -84,14 +97,14 @@ def _case(mode: str, batch: int, variants: Sequence[str], repeats: int, warmup: 
     scene = bench_scene(batch, seed)
     weights = torch.tensor([DEFAULT_WEIGHTS])
     make = train_step if mode == "train" else solve_call
-    fns = {
-        v: make(MotionPlanner(config=PlannerConfig(jacobians=v), mode=mode), scene, weights) for v in variants
-    }
+    fns = {v: make(MotionPlanner(config=planner_config(v), mode=mode), scene, weights) for v in variants}
     load_before = os.getloadavg()[0]
-    wall, cpu, solutions = _timed(fns, repeats, warmup)
+    wall, cpu, solutions, first = _timed(fns, repeats, warmup)
     case: dict = {"mode": mode, "batch": batch, "load_avg_1min": [load_before, os.getloadavg()[0]]}
     for v in variants:
         case[f"{v}_s"], case[f"{v}_cpu_s"] = wall[v], cpu[v]
+        if v in first:
+            case[f"{v}_first_call_s"] = first[v]
         if v != REFERENCE and REFERENCE in variants:
             case[f"{v}_ratio"] = wall[v] / wall[REFERENCE]
             case[f"{v}_cpu_ratio"] = cpu[v] / cpu[REFERENCE]
@@ -104,6 +117,7 @@ LABELS = {
     "autodiff": "before: autodiff (reference)",
     "analytic": "analytic (previous)",
     "fused": "after: fused",
+    "compiled": "after: fused, compiled",
 }
 
 
@@ -143,7 +157,6 @@ def run(
         ]
     finally:
         torch.set_num_threads(old_threads)
-    fused = [c for c in cases if "fused_ratio" in c]
     return {
         "quick": quick,
         "threads": threads or old_threads,
@@ -152,8 +165,17 @@ def run(
         "goals": GOALS,
         "cases": cases,
         "table": table(cases, variants),
-        "goal_met": bool(fused) and all(c["fused_ratio"] <= GOALS[c["mode"]] for c in fused),
-        "goal_met_cpu": bool(fused) and all(c["fused_cpu_ratio"] <= GOALS[c["mode"]] for c in fused),
+        "goal_met": _goal_met(cases, variants, "ratio"),
+        "goal_met_cpu": _goal_met(cases, variants, "cpu_ratio"),
+    }
+
+
+def _goal_met(cases: Sequence[dict], variants: Sequence[str], ratio: str) -> dict[str, bool]:
+    """Per variant measured against the reference: whether every case meets its mode's goal."""
+    return {
+        v: all(c[f"{v}_{ratio}"] <= GOALS[c["mode"]] for c in cases)
+        for v in variants
+        if cases and all(f"{v}_{ratio}" in c for c in cases)
     }
 
 

@@ -5,7 +5,8 @@
 profiler, then the top functions by own time (cProfile `tottime`) and by cumulative time among the
 planner's own and Theseus' functions, each as a share of the profiled total. Train = forward + backward
 (2 GN iterations, unrolled: the backward shows as `run_backward`), test = solve (50 iterations).
-Same scenes, weights and calls as `bench_planner`.
+Same scenes, weights and calls as `bench_planner` (its variant names; "compiled" compiles in the
+warm-up call).
 """
 
 from __future__ import annotations
@@ -18,8 +19,14 @@ from collections.abc import Sequence
 
 import torch
 
-from benchmarks.bench_planner import DEFAULT_WEIGHTS, bench_scene, solve_call, train_step
-from dipp_til.config import PlannerConfig
+from benchmarks.bench_planner import (
+    DEFAULT_WEIGHTS,
+    VARIANTS,
+    bench_scene,
+    planner_config,
+    solve_call,
+    train_step,
+)
 from dipp_til.planning import MotionPlanner
 
 OWN = ("dipp_til", "theseus")
@@ -37,7 +44,7 @@ def _label(key: tuple) -> str:
 def profile_case(variant: str, mode: str, batch: int, calls: int, top: int) -> str:
     scene = bench_scene(batch)
     make = train_step if mode == "train" else solve_call
-    planner = MotionPlanner(config=PlannerConfig(jacobians=variant), mode=mode)
+    planner = MotionPlanner(config=planner_config(variant), mode=mode)
     fn = make(planner, scene, torch.tensor([DEFAULT_WEIGHTS]))
     fn()  # warm-up
     start = time.process_time()
@@ -63,7 +70,7 @@ def profile_case(variant: str, mode: str, batch: int, calls: int, top: int) -> s
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--variant", default="fused", choices=("fused", "analytic", "autodiff"))
+    parser.add_argument("--variant", default="fused", choices=VARIANTS)
     parser.add_argument("--batches", type=int, nargs="*", default=[1, 32, 128])
     parser.add_argument("--modes", nargs="*", default=["train", "test"])
     parser.add_argument("--top", type=int, default=12)

@@ -133,6 +133,11 @@ class PlannerConfig(ConfigBase):
         "fused: one cost function from the term list, fused normal equations; analytic: one "
         "hand-written cost function per term; autodiff: all AutoDiff (the reference)",
     )
+    compile: bool = option(
+        False,
+        "fused only: run its two per-point tensor kernels through torch.compile (inductor; on a CPU it "
+        "needs a C++ compiler, and each planner, mode and input shape compiles on first use)",
+    )
     cost_terms: tuple[str, ...] = option(
         DEFAULT_COST_TERMS,
         "planner cost terms in weight order, comma-separated (registered names); must match a "
@@ -151,6 +156,8 @@ class PlannerConfig(ConfigBase):
             positive(name, getattr(self, name))
         positive("train_iterations", self.train_iterations)
         positive("test_iterations", self.test_iterations)
+        if self.compile and self.jacobians != Jacobians.FUSED:
+            raise ValueError(f"compile applies to jacobians='fused' only, got {self.jacobians!r}")
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,21 @@ without building J: constant Gram matrices for the linear control terms (Σ_k w_
 the rollout terms rows from the shared `RolloutRows` factors; terms without an analytic Jacobian get
 rows from `torch.func.jacrev` of their residual. `fused_solver.py` feeds these to Theseus' dense
 solvers.
+
+`compile_kernels` (`PlannerConfig.compile`) runs the two per-point tensor kernels, the residuals with
+their rollout gradients (`_point_parts`) and the rollout terms' normal equations, through `torch.compile`:
+the same operations in fewer, fused calls, which pays where per-operation overhead dominates (B = 1, and
+forward + backward). The pruned nearest-row search stays eager between two graphs; at B = 1 the kernel
+searches densely instead (the same rows, cheaper there). Everything else (caches, Theseus) is unchanged.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import contextlib
+import functools
+import re
+import warnings
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import torch
@@ -24,12 +34,18 @@ from dipp_til.planning.fast_costs import PreparedCache
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
 from dipp_til.planning.nearest import BlockedSearch
 from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
+from dipp_til.planning.reference import nearest_index
 from dipp_til.planning.rollout_rows import RolloutRows
 from dipp_til.types import FUTURE_LEN
 from dipp_til.warning_filters import theseus_import_quiet
 
 with theseus_import_quiet():
     import theseus as th
+
+
+# Compiled kernels search the nearest ref-line rows densely inside the graph up to this batch size and
+# call the pruned search eagerly between two graphs above it (the faster of the two on either side).
+DENSE_BATCH = 1
 
 
 class TermWeights(th.CostWeight):
@@ -109,6 +125,7 @@ class FusedTermsCost(th.CostFunction):
         aux_vars: Mapping[str, th.Variable],
         weight: TermWeights,
         name: str = "terms",
+        compile_kernels: bool = False,
     ):
         super().__init__(weight, name=name)
         self.terms = list(terms)
@@ -140,6 +157,11 @@ class FusedTermsCost(th.CostFunction):
         self._key: tuple | None = None
         self.evaluations = 0  # points evaluated (rollout, residuals, search) since construction
         self._blocked: tuple[tuple, BlockedSearch] | None = None
+        # The two pure tensor kernels of a point, eager or through `torch.compile` (`compile_kernels`).
+        self.compile_kernels = compile_kernels
+        self._search_index = torch.compiler.disable(_search_index) if compile_kernels else _search_index
+        kernels = (self._point_parts, _rollout_normal_equations)
+        self._point_kernel, self._rollout_kernel = map(_compiled, kernels) if compile_kernels else kernels
 
     def _setup_nearest(self) -> None:
         """One search for the union of the rollout terms' `nearest_steps`; each term reads its columns."""
@@ -190,33 +212,16 @@ class FusedTermsCost(th.CostFunction):
         return self._point
 
     def _compute(self, u: torch.Tensor, aux: dict[str, torch.Tensor]) -> _Point:
-        parts: list[torch.Tensor | None] = [None] * len(self.terms)
-        batch = u.shape[0]
-        if self._lin_matrix is not None:
-            lin = u @ self._lin_matrix.T
-            for k, r in zip(self._linear, lin.split([self.terms[k].error_dim for k in self._linear], 1)):
-                parts[k] = r
-        controls = u.view(batch, -1, 2)
-        ego = aux[CURRENT_STATE][..., 0, :] if CURRENT_STATE in aux else None
-        steps, grads = [], []
-        rollout = None
-        if self._rollout:
-            rollout = RolloutRows(controls, ego)  # type: ignore[arg-type]
-            traj = rollout.trajectory
-            index = None
-            if self._union_steps.numel():
-                points = traj[:, _on(self._union_steps, u), :2].detach()
-                index = self._search(aux[REF_LINE]).index(points)
-            for k in self._rollout:
-                term = self.terms[k]
-                term_aux = {n: aux[n] for n in term.aux_names}
-                term_aux = {**term_aux, **self._prepared[k].get(term, term_aux)}  # type: ignore[arg-type]
-                if k in self._nearest_cols:
-                    term_aux[NEAREST_INDEX] = index[:, _on(self._nearest_cols[k], u)]  # type: ignore[index]
-                r, s, g = term.traj_residual_grad(traj, term_aux)  # type: ignore[attr-defined]
-                parts[k] = r
-                steps.append(s)
-                grads.append(g)
+        prepared = {}
+        for k in self._rollout:  # constants of the solve (cached), outside the kernel
+            term_aux = {n: aux[n] for n in self.terms[k].aux_names}
+            prepared[k] = self._prepared[k].get(self.terms[k], term_aux)  # type: ignore[arg-type]
+        search = None  # compiled at small batches: the kernel searches densely (the same rows, faster there)
+        dense = self.compile_kernels and u.shape[0] <= DENSE_BATCH
+        if self._rollout and self._union_steps.numel() and not dense:
+            search = self._search(aux[REF_LINE])
+        parts, rollout, steps, grads = self._point_kernel(u, aux, prepared, search)
+        controls = u.view(u.shape[0], -1, 2)
         autodiff_aux = []
         for k in self._autodiff:
             term_aux = {n: aux[n] for n in self.terms[k].aux_names}
@@ -227,12 +232,50 @@ class FusedTermsCost(th.CostFunction):
             controls=u,
             grad=torch.is_grad_enabled(),
             rollout=rollout,
-            residual=torch.cat(parts, dim=1),  # type: ignore[arg-type]
-            nonlinear_residual=torch.cat(nonlinear, dim=1) if nonlinear else None,  # type: ignore[arg-type]
-            steps=torch.cat(steps) if steps else None,
-            grads=torch.cat(grads, dim=1) if grads else None,
+            residual=torch.cat([parts[k] for k in range(len(self.terms))], dim=1),
+            nonlinear_residual=torch.cat(nonlinear, dim=1) if nonlinear else None,
+            steps=steps,
+            grads=grads,
             autodiff_aux=autodiff_aux,
         )
+
+    def _point_parts(
+        self,
+        u: torch.Tensor,
+        aux: dict[str, torch.Tensor],
+        prepared: dict[int, dict[str, torch.Tensor]],
+        search: BlockedSearch | None,
+    ) -> tuple[dict[int, torch.Tensor], RolloutRows | None, torch.Tensor | None, torch.Tensor | None]:
+        """Residuals of the linear and analytic rollout terms at u (by term index), the rollout, and the
+        rollout rows' steps (E_r,) and gradients (B, E_r, 5). Tensor code but for the pruned nearest-row
+        `search`, which runs eagerly (compiled, the kernel is two graphs around it); without one, the rows
+        come from the dense search (the same rows)."""
+        parts: dict[int, torch.Tensor] = {}
+        if self._lin_matrix is not None:
+            lin = u @ self._lin_matrix.T
+            for k, r in zip(self._linear, lin.split([self.terms[k].error_dim for k in self._linear], 1)):
+                parts[k] = r
+        if not self._rollout:
+            return parts, None, None, None
+        ego = aux[CURRENT_STATE][..., 0, :] if CURRENT_STATE in aux else None
+        rollout = RolloutRows(u.view(u.shape[0], -1, 2), ego)  # type: ignore[arg-type]
+        traj = rollout.trajectory
+        index = None
+        if self._union_steps.numel():
+            points = traj[:, _on(self._union_steps, u), :2].detach()
+            ref = aux[REF_LINE].detach()
+            index = nearest_index(points, ref) if search is None else self._search_index(search, points)
+        steps, grads = [], []
+        for k in self._rollout:
+            term = self.terms[k]
+            term_aux = {**{n: aux[n] for n in term.aux_names}, **prepared[k]}
+            if k in self._nearest_cols:
+                term_aux[NEAREST_INDEX] = index[:, _on(self._nearest_cols[k], u)]  # type: ignore[index]
+            r, s, g = term.traj_residual_grad(traj, term_aux)  # type: ignore[attr-defined]
+            parts[k] = r
+            steps.append(s)
+            grads.append(g)
+        return parts, rollout, torch.cat(steps), torch.cat(grads, dim=1)
 
     def _rows(self, point: _Point) -> torch.Tensor:
         """Jacobian rows (B, E_nl, 2T) of the rollout and autodiff terms, in row order."""
@@ -287,7 +330,8 @@ class FusedTermsCost(th.CostFunction):
             if point.steps is not None:  # rollout terms: from the factors, without the rows
                 with torch.set_grad_enabled(point.grad):
                     parts.append(
-                        point.rollout.normal_equations(  # type: ignore[union-attr]
+                        self._rollout_kernel(
+                            point.rollout,
                             point.steps,
                             point.grads,
                             w[:, :split],
@@ -327,8 +371,53 @@ class FusedTermsCost(th.CostFunction):
     def _copy_impl(self, new_name: str | None = None) -> FusedTermsCost:
         aux = {n: getattr(self, f"aux_{i}").copy() for i, n in enumerate(self._aux_names)}
         return FusedTermsCost(
-            self.terms, self.controls.copy(), aux, self.weight.copy(), name=new_name or self.name
+            self.terms,
+            self.controls.copy(),
+            aux,
+            self.weight.copy(),
+            name=new_name or self.name,
+            compile_kernels=self.compile_kernels,
         )
+
+
+def _search_index(search: BlockedSearch, points: torch.Tensor) -> torch.Tensor:
+    return search.index(points)
+
+
+def _rollout_normal_equations(
+    rollout: RolloutRows, steps: torch.Tensor, grads: torch.Tensor, w: torch.Tensor, residual: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    return rollout.normal_equations(steps, grads, w, residual)
+
+
+# Warnings of the first (compiling) call: Dynamo traces our `functools.lru_cache` constant builders
+# instead of reading the cache (the same constants), and inductor imports a deprecated torch.jit helper.
+_COMPILE_WARNINGS = (
+    ("Dynamo detected a call to a `functools.lru_cache`-wrapped function", UserWarning),
+    ("`torch.jit.script_method` is deprecated", DeprecationWarning),
+)
+
+
+def _compiled(fn):
+    """`fn` through `torch.compile` (inductor; on the CPU it needs a C++ compiler). It compiles on the
+    first call per planner instance, grad mode and input shapes (tens of seconds on a CPU)."""
+    with _compile_warnings_ignored():
+        compiled = torch.compile(fn)
+
+    @functools.wraps(fn)
+    def call(*args):
+        with _compile_warnings_ignored():
+            return compiled(*args)
+
+    return call
+
+
+@contextlib.contextmanager
+def _compile_warnings_ignored() -> Iterator[None]:
+    with warnings.catch_warnings():
+        for message, category in _COMPILE_WARNINGS:
+            warnings.filterwarnings("ignore", message=re.escape(message), category=category)
+        yield
 
 
 def _kind(term: CostTerm) -> str:
@@ -362,7 +451,10 @@ def _autodiff_rows(term: CostTerm, u: torch.Tensor, aux: dict[str, torch.Tensor]
 
 
 def build_fused_objective(
-    terms: Sequence[CostTerm], dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu"
+    terms: Sequence[CostTerm],
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str = "cpu",
+    compile_kernels: bool = False,
 ) -> BuiltObjective:
     """An objective with one `FusedTermsCost` over `terms` (same variable and weight names as per-term)."""
     check_terms(terms)
@@ -370,7 +462,8 @@ def build_fused_objective(
     used = [n for n in AUX_NAMES if any(n in t.aux_names for t in terms)]
     aux = {n: th.Variable(torch.zeros(1, *AUX_SHAPES[n], dtype=dtype), name=n) for n in used}
     weights = [th.Variable(torch.ones(1, 1, dtype=dtype), name=weight_name(t)) for t in terms]
-    cost = FusedTermsCost(terms, controls, aux, TermWeights(weights, [t.error_dim for t in terms]))
+    weight = TermWeights(weights, [t.error_dim for t in terms])
+    cost = FusedTermsCost(terms, controls, aux, weight, compile_kernels=compile_kernels)
     objective = th.Objective(dtype=dtype)
     objective.add(cost)
     objective.to(device=device, dtype=dtype)

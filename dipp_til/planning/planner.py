@@ -103,7 +103,7 @@ class MotionPlanner(nn.Module):
         if key not in self._built:
             cfg = self.config
             if cfg.jacobians == "fused":
-                built = build_fused_objective(self.terms, dtype, device)
+                built = build_fused_objective(self.terms, dtype, device, cfg.compile)
             else:
                 built = build_objective(self.terms, cfg.jacobians, cfg.autograd_mode, dtype, device)
             train = self.mode == "train"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 import torch
 
@@ -214,3 +216,44 @@ def test_pruned_neighbor_frenet_equals_the_dense_search():
     args = (scene["predictions"], scene["ref_line"], KEY_STEPS)
     for dense, pruned in zip(neighbor_frenet(*args), neighbor_frenet(*args, pruned=True)):
         assert torch.equal(dense, pruned)
+
+
+def _have_cxx_compiler() -> bool:
+    """torch.compile's CPU backend (inductor) builds its kernels with a C++ compiler."""
+    return any(shutil.which(c) for c in ("g++", "c++", "clang++"))
+
+
+@pytest.mark.skipif(not _have_cxx_compiler(), reason="torch.compile on the CPU needs a C++ compiler")
+def test_compiled_kernels_equal_the_eager_fused_path():
+    """`PlannerConfig.compile`: solutions and gradients equal the eager fused path's (float32). Train at
+    B = 1 (the dense search inside the kernel), test at B = 3 (the pruned search between two graphs)."""
+    from torch._dynamo.utils import counters
+
+    scene = {k: v.float() for k, v in random_scene(1, 6).items()}
+    scene["controls"] = scene["controls"] * 0.5
+    graphs = counters["stats"]["unique_graphs"]
+    compiled, g_compiled = _solve(PlannerConfig(compile=True), scene)
+    assert counters["stats"]["unique_graphs"] > graphs  # the kernels ran compiled, not eagerly
+    eager, g_eager = _solve(PlannerConfig(), scene)
+    torch.testing.assert_close(compiled.controls, eager.controls, rtol=0, atol=1e-4)
+    _assert_grads_close(g_compiled, g_eager, 1e-3)
+
+    scene = {k: v.float() for k, v in random_scene(3, 7).items()}
+    scene["controls"] = scene["controls"] * 0.5
+    with torch.no_grad():
+        outs = [
+            MotionPlanner(config=cfg, mode="test")(
+                scene["controls"],
+                scene["predictions"],
+                scene["ref_line"],
+                scene["current_state"],
+                WEIGHTS.float(),
+            )
+            for cfg in (PlannerConfig(compile=True), PlannerConfig())
+        ]
+    torch.testing.assert_close(outs[0].controls, outs[1].controls, rtol=0, atol=1e-4)
+
+
+def test_compile_is_an_option_of_the_fused_path_only():
+    with pytest.raises(ValueError, match="compile"):
+        PlannerConfig(jacobians="analytic", compile=True)
