@@ -211,9 +211,11 @@ def write_records(path: Path, records: Sequence[dict]) -> None:
 
 
 def planner_config(cfg: OpenLoopConfig) -> PlannerConfig:
-    """Test-mode planner settings (`planner_iterations` Gauss-Newton iterations); the term list is each
-    checkpoint's (`models.load_eval_model`)."""
-    return PlannerConfig(cost_module=cfg.cost_module, test_iterations=cfg.planner_iterations)
+    """Test-mode planner settings (`planner_iterations` Gauss-Newton iterations, `planner_compile`); the
+    term list is each checkpoint's (`models.load_eval_model`). Also the closed-loop test's."""
+    return PlannerConfig(
+        cost_module=cfg.cost_module, test_iterations=cfg.planner_iterations, compile=cfg.planner_compile
+    )
 
 
 def missing_classes(records: Sequence[dict], out_domain: bool = True) -> list[str]:

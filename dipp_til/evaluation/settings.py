@@ -36,6 +36,9 @@ class OpenLoopConfig(ConfigBase):
     planner_iterations: int = option(
         50, "test-mode Gauss-Newton iterations (upstream 50; fewer for quick runs)"
     )
+    planner_compile: bool = option(
+        False, "run the planner's per-point kernels through torch.compile (PlannerConfig.compile)"
+    )
     eval_users: tuple[int, ...] = option((), "users a model without a user is compared with (default all)")
     cost_terms: tuple[str, ...] = option(
         (), "planner cost terms, comma-separated (default each checkpoint's own; must match it)"

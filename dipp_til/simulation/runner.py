@@ -57,6 +57,9 @@ class ClosedLoopConfig(ConfigBase):
     device: str = option("cpu", "torch device")
     batch_scenarios: int = option(4, "scenarios simulated per network call")
     planner_iterations: int = option(50, "test-mode Gauss-Newton iterations (upstream 50)")
+    planner_compile: bool = option(
+        False, "run the planner's per-point kernels through torch.compile (PlannerConfig.compile)"
+    )
     horizon: int = option(150, "simulated steps (DIPP: 150 = 15 s)")
     cost_terms: tuple[str, ...] = option(
         (), "planner cost terms, comma-separated (default each checkpoint's own; must match it)"
