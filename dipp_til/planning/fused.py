@@ -14,8 +14,9 @@ solvers.
 `compile_kernels` (`PlannerConfig.compile`) runs the two per-point tensor kernels, the residuals with
 their rollout gradients (`_point_parts`) and the rollout terms' normal equations, through `torch.compile`:
 the same operations in fewer, fused calls, which pays where per-operation overhead dominates (B = 1, and
-forward + backward). The pruned nearest-row search stays eager between two graphs; at B = 1 the kernel
-searches densely instead (the same rows, cheaper there). Everything else (caches, Theseus) is unchanged.
+forward + backward). The pruned nearest-row search stays eager between two graphs; for few points
+(`nearest.dense_is_faster`, eager or compiled) the kernel searches densely instead (the same rows).
+Everything else (caches, Theseus) is unchanged.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import torch
 from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.fast_costs import PreparedCache
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
-from dipp_til.planning.nearest import BlockedSearch
+from dipp_til.planning.nearest import BlockedSearch, dense_is_faster
 from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
 from dipp_til.planning.reference import nearest_index
 from dipp_til.planning.rollout_rows import RolloutRows
@@ -41,11 +42,6 @@ from dipp_til.warning_filters import theseus_import_quiet
 
 with theseus_import_quiet():
     import theseus as th
-
-
-# Compiled kernels search the nearest ref-line rows densely inside the graph up to this batch size and
-# call the pruned search eagerly between two graphs above it (the faster of the two on either side).
-DENSE_BATCH = 1
 
 
 class TermWeights(th.CostWeight):
@@ -216,9 +212,8 @@ class FusedTermsCost(th.CostFunction):
         for k in self._rollout:  # constants of the solve (cached), outside the kernel
             term_aux = {n: aux[n] for n in self.terms[k].aux_names}
             prepared[k] = self._prepared[k].get(self.terms[k], term_aux)  # type: ignore[arg-type]
-        search = None  # compiled at small batches: the kernel searches densely (the same rows, faster there)
-        dense = self.compile_kernels and u.shape[0] <= DENSE_BATCH
-        if self._rollout and self._union_steps.numel() and not dense:
+        search = None  # few points: the kernel searches densely (the same rows, faster there)
+        if self._rollout and not dense_is_faster(u.shape[0] * self._union_steps.numel()):
             search = self._search(aux[REF_LINE])
         parts, rollout, steps, grads = self._point_kernel(u, aux, prepared, search)
         controls = u.view(u.shape[0], -1, 2)

@@ -22,6 +22,15 @@ from dipp_til.planning.reference import nearest_index
 from dipp_til.types import RefCol
 
 MARGIN = 1e-2  # m, slack on the pruning bound against rounding
+# Up to this many points in all (batch × points per ref line) the dense search is the faster of the two
+# (1 CPU thread, 1200-row ref lines: 0.53 vs 1.02 ms for 100 points at B = 1, 2.1 vs 1.2 ms for 200 at
+# B = 2); both give the same rows, so callers pick by `dense_is_faster`.
+DENSE_POINTS = 100
+
+
+def dense_is_faster(points: int) -> bool:
+    """Whether `reference.nearest_index` beats the pruned search for this many points in all."""
+    return points <= DENSE_POINTS
 
 
 def _sq_dist(points: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

@@ -12,7 +12,7 @@ import torch
 
 from dipp_til.planning.costs.base import EXT_CHANNELS, NEAREST_INDEX, Aux, RolloutTerm
 from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
-from dipp_til.planning.nearest import BlockedSearch
+from dipp_til.planning.nearest import BlockedSearch, dense_is_faster
 from dipp_til.planning.reference import ego_index, frenet
 from dipp_til.types import AgentCol, StateCol
 
@@ -29,14 +29,16 @@ def neighbor_frenet(
     """Detached Frenet (s, l) of the neighbours at `steps`: each (B, N, S). Independent of the ego.
 
     pruned: find the nearest rows by the exact pruned `nearest.BlockedSearch` (same index as the dense
-    search; the fast paths' `prepare`), where neighbours and ref lines have the same batch size."""
+    search; the fast paths' `prepare`), where neighbours and ref lines have the same batch size and the
+    points are too many for the dense search to be faster."""
     idx = torch.as_tensor(steps, device=neighbors_xy.device)
     nbr = neighbors_xy[..., idx, :2].detach()
     ref = ref_line.detach()
     ego_row = ego_index(ref) if ego_row is None else ego_row
     expanded = ref[..., None, :, :].expand(*nbr.shape[:-2], *ref.shape[-2:])
     index = None
-    if pruned and nbr.ndim == 4 and ref.ndim == 3 and nbr.shape[0] == ref.shape[0]:
+    same_batch = nbr.ndim == 4 and ref.ndim == 3 and nbr.shape[0] == ref.shape[0]
+    if pruned and same_batch and not dense_is_faster(nbr.shape[:-1].numel()):
         index = BlockedSearch(ref).index(nbr.flatten(1, 2)).view(nbr.shape[:-1])
     return frenet(nbr, expanded, ego_row[..., None].expand(nbr.shape[:-2]), index)
 
