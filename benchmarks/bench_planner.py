@@ -36,13 +36,15 @@ GOALS = {"train": 0.15, "test": 0.08}
 
 
 def _timed(fns: dict[str, Callable[[], torch.Tensor]], repeats: int, warmup: bool = True):
-    """Interleaved timing (one warm-up each if asked, then `repeats` alternating rounds).
+    """Interleaved timing (a warm-up each if asked, always for "compiled"), then `repeats` alternating rounds.
 
     Returns (min wall s, min CPU s of this process, last result, warm-up wall s) per name; minima are the
     robust statistic on a shared machine, interleaving keeps the variants under the same load.
     """
     results, first = {}, {}
-    for name, fn in fns.items() if warmup else ():
+    for name, fn in fns.items():
+        if not warmup and name != "compiled":  # compilation is never timed
+            continue
         w0 = time.perf_counter()
         results[name] = fn()
         first[name] = time.perf_counter() - w0
