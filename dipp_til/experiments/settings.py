@@ -18,6 +18,7 @@ import shlex
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 from dipp_til.config import ConfigBase, FinetuneConfig
 from dipp_til.evaluation.open_loop import OpenLoopConfig
@@ -128,6 +129,22 @@ def _file_digest(path: str) -> str:
     return h.hexdigest()
 
 
+# Fine-tuning settings added after finished studies' keys were fixed, with their defaults: left out of a
+# key while at the default, so the cells computed before they existed are still found.
+_LATER_DEFAULTS: dict[str, dict[str, Any]] = {"planner": {"compile": False}}
+
+
+def _without_later_defaults(cfg: dict) -> dict:
+    out = dict(cfg)
+    for section, defaults in _LATER_DEFAULTS.items():
+        sub = dict(out[section])
+        for name, default in defaults.items():
+            if sub.get(name, default) == default:
+                sub.pop(name, None)
+        out[section] = sub
+    return out
+
+
 def cell_settings(cell: Cell, s: ExperimentSettings) -> dict:
     """Every setting that changes the cell's result: inputs, evaluation sizes and, for a training cell,
     its effective fine-tuning config (run folder and progress bar left out)."""
@@ -146,7 +163,7 @@ def cell_settings(cell: Cell, s: ExperimentSettings) -> dict:
         "structure": cell.options["structure"],
     }
     if cell.trains:
-        cfg = finetune_config(cell, s, Path("")).to_dict()
+        cfg = _without_later_defaults(finetune_config(cell, s, Path("")).to_dict())
         skip = ("out", "pretrained", "users", "snapshot_steps")  # snapshots do not change the result
         out["finetune"] = {k: v for k, v in sorted(cfg.items()) if k not in skip}
     else:

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from dipp_til import demo
+from dipp_til.config import PlannerConfig
 from dipp_til.evaluation.tables import DEMO_ROW_LABELS
 from dipp_til.experiments import presets, report, reproduce
 from dipp_til.experiments.grid import build_cells
@@ -65,3 +66,12 @@ def test_template_values_are_validated():
         ExperimentSettings().tuned(evaluation={"planner_iterations": 0})
     with pytest.raises(ValueError, match="one user folder"):
         ExperimentSettings().tuned({"users": "a"}, {"users": "b"})
+
+
+def test_a_compiled_planner_is_another_cell_and_the_default_keeps_the_key():
+    """`PlannerConfig.compile` (added after 89f0bf6) changes a training cell's key only when it is on."""
+    s = ExperimentSettings()
+    (til,) = [c for c in build_cells("table", 1, 5, ("NN: NN / TIL",)) if c.trains]
+    default = cell_key(til, s)
+    assert cell_key(til, s.tuned({"planner": PlannerConfig(compile=False)})) == default
+    assert cell_key(til, s.tuned({"planner": PlannerConfig(compile=True)})) != default

@@ -14,7 +14,7 @@ from dipp_til.planning.costs.safety import KEY_STEPS, neighbor_frenet
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
 from dipp_til.planning.jacobians import rollout_jacobian
 from dipp_til.planning.kinematics import bicycle_rollout
-from dipp_til.planning.nearest import BlockedSearch
+from dipp_til.planning.nearest import BlockedSearch, dense_is_faster
 from dipp_til.planning.objective import CONTROLS, build_objective, weight_name
 from dipp_til.planning.reference import nearest_index, pairwise_sq_dist
 from dipp_til.planning.rollout_rows import RolloutRows
@@ -226,9 +226,13 @@ def _have_cxx_compiler() -> bool:
 @pytest.mark.skipif(not _have_cxx_compiler(), reason="torch.compile on the CPU needs a C++ compiler")
 def test_compiled_kernels_equal_the_eager_fused_path():
     """`PlannerConfig.compile`: solutions and gradients equal the eager fused path's (float32). Train at
-    B = 1 (the dense search inside the kernel), test at B = 3 (the pruned search between two graphs)."""
+    B = 1 (29 points: the dense search inside the kernel), test at B = 4 (116 points: the pruned search
+    between two graphs, `nearest.dense_is_faster`)."""
     from torch._dynamo.utils import counters
 
+    (cost,) = build_fused_objective(default_terms()).objective.cost_functions.values()
+    points = cost._union_steps.numel()  # rollout points searched per scene
+    assert dense_is_faster(points) and not dense_is_faster(4 * points)
     scene = {k: v.float() for k, v in random_scene(1, 6).items()}
     scene["controls"] = scene["controls"] * 0.5
     graphs = counters["stats"]["unique_graphs"]
@@ -238,7 +242,7 @@ def test_compiled_kernels_equal_the_eager_fused_path():
     torch.testing.assert_close(compiled.controls, eager.controls, rtol=0, atol=1e-4)
     _assert_grads_close(g_compiled, g_eager, 1e-3)
 
-    scene = {k: v.float() for k, v in random_scene(3, 7).items()}
+    scene = {k: v.float() for k, v in random_scene(4, 7).items()}
     scene["controls"] = scene["controls"] * 0.5
     with torch.no_grad():
         outs = [
