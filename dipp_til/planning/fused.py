@@ -156,7 +156,7 @@ class FusedTermsCost(th.CostFunction):
         # The two pure tensor kernels of a point, eager or through `torch.compile` (`compile_kernels`).
         self.compile_kernels = compile_kernels
         self._search_index = torch.compiler.disable(_search_index) if compile_kernels else _search_index
-        kernels = (self._point_parts, _rollout_normal_equations)
+        kernels = (self._point_parts, RolloutRows.normal_equations)
         self._point_kernel, self._rollout_kernel = map(_compiled, kernels) if compile_kernels else kernels
 
     def _setup_nearest(self) -> None:
@@ -377,12 +377,6 @@ class FusedTermsCost(th.CostFunction):
 
 def _search_index(search: BlockedSearch, points: torch.Tensor) -> torch.Tensor:
     return search.index(points)
-
-
-def _rollout_normal_equations(
-    rollout: RolloutRows, steps: torch.Tensor, grads: torch.Tensor, w: torch.Tensor, residual: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    return rollout.normal_equations(steps, grads, w, residual)
 
 
 # Warnings of the first (compiling) call: Dynamo traces our `functools.lru_cache` constant builders
