@@ -307,8 +307,12 @@ class FusedTermsCost(th.CostFunction):
                 blocks[k] = r
         return [torch.cat(blocks, dim=1)], point.residual  # type: ignore[arg-type]
 
-    def normal_equations(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(AᵀA (B, 2T, 2T), Aᵀb (B, 2T, 1)) of the weighted linearisation, b = −weighted error."""
+    def normal_equations(self, lower_only: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """(AᵀA (B, 2T, 2T), Aᵀb (B, 2T, 1)) of the weighted linearisation, b = −weighted error.
+
+        `lower_only`: a consumer that reads only AᵀA's lower triangle and is not differentiated (Theseus'
+        Cholesky solver in a solve without autograd) may get AᵀA with an unspecified upper triangle where
+        the point was evaluated without autograd; otherwise AᵀA is the full symmetric matrix."""
         point = self._evaluate()
         u = point.controls
         weights = self.weight.stacked()  # type: ignore[attr-defined]
@@ -316,7 +320,8 @@ class FusedTermsCost(th.CostFunction):
         if self._gram is not None:
             w2 = weights[:, self._linear].square()
             ata = (w2 @ self._gram.flatten(1)).view(-1, *self._gram.shape[1:])
-            atb = -(ata @ u[..., None])
+            # AᵀA u for the linear terms (AᵀA symmetric): one matrix product when shared by the batch.
+            atb = -(u @ ata[0])[..., None] if ata.shape[0] == 1 else -(ata @ u[..., None])
         if self._nl_row_term is not None:
             w = self.weight.rows(weights, self._nl_row_term)  # type: ignore[attr-defined]
             split = 0 if point.steps is None else point.steps.numel()
@@ -331,6 +336,7 @@ class FusedTermsCost(th.CostFunction):
                             point.grads,
                             w[:, :split],
                             residual[:, :split],  # type: ignore[index]
+                            lower_only and not point.grad,
                         )
                     )
             if self._autodiff:

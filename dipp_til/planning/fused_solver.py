@@ -22,17 +22,21 @@ with theseus_import_quiet():
 
 
 class FusedLinearization(DenseLinearization):
-    def __init__(self, objective: th.Objective, ordering=None, **kwargs):
+    """`lower_only`: AᵀA may have an unspecified upper triangle where nothing differentiates through it
+    (`FusedTermsCost.normal_equations`); only for a solver that reads the lower triangle alone."""
+
+    def __init__(self, objective: th.Objective, ordering=None, lower_only: bool = False, **kwargs):
         super().__init__(objective, ordering, **kwargs)
         costs = list(objective.cost_functions.values())
         single = len(costs) == 1 and isinstance(costs[0], FusedTermsCost) and len(self.var_dims) == 1
         self._fused: FusedTermsCost | None = costs[0] if single else None  # type: ignore[assignment]
+        self.lower_only = lower_only
 
     def _linearize_hessian_impl(self, _detach_hessian: bool = False) -> None:
         if self._fused is None:
             super()._linearize_hessian_impl(_detach_hessian)
             return
-        ata, atb = self._fused.normal_equations()
+        ata, atb = self._fused.normal_equations(lower_only=self.lower_only)
         self.A = self.b = None  # type: ignore[assignment]  # built only if `Av` asks
         self._AtA = ata.detach() if _detach_hessian else ata
         self._Atb = atb
@@ -44,6 +48,8 @@ class FusedLinearization(DenseLinearization):
 
 
 class _FusedSolverMixin:
+    reads_lower_triangle = False  # the factorisation reads AᵀA's lower triangle only
+
     def __init__(
         self,
         objective: th.Objective,
@@ -52,7 +58,10 @@ class _FusedSolverMixin:
         check_singular: bool = False,
     ):
         super().__init__(objective, DenseLinearization, linearization_kwargs, check_singular)  # type: ignore[call-arg]
-        self.linearization = FusedLinearization(objective, **(linearization_kwargs or {}))
+        # The singularity check factorises the full matrix (LU), so it needs both triangles.
+        lower_only = self.reads_lower_triangle and not check_singular
+        kwargs = linearization_kwargs or {}
+        self.linearization = FusedLinearization(objective, lower_only=lower_only, **kwargs)
 
 
 class FusedLUSolver(_FusedSolverMixin, th.LUDenseSolver):
@@ -60,7 +69,10 @@ class FusedLUSolver(_FusedSolverMixin, th.LUDenseSolver):
 
 
 class FusedCholeskySolver(_FusedSolverMixin, th.CholeskyDenseSolver):
-    """`th.CholeskyDenseSolver` on a `FusedLinearization`."""
+    """`th.CholeskyDenseSolver` on a `FusedLinearization`; where nothing is differentiated, AᵀA's upper
+    triangle is not filled in (`torch.linalg.cholesky` reads the lower one)."""
+
+    reads_lower_triangle = True
 
 
 _DENSE = {"lu": th.LUDenseSolver, "cholesky": th.CholeskyDenseSolver}

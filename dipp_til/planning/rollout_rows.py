@@ -17,11 +17,20 @@ C = Σ v cos θ, Q = Σ v sin θ·D, Q' = Σ v cos θ·D, M = Σ m^v and r = dt/
     Cd[t] rows  x: [−dt·S_t, dt, 0]   y: [dt·C_t, 0, −dt]   θ: [1, 0, 0]   v, s: 0
 
 (each follows from the formulas in `jacobians.py` by splitting Σ_{j=k}^{t} into prefix-sum differences).
-So the rows a set of residuals needs, g_e·∂[x, y, θ, v, s]_{t_e}/∂u, cost O(E·T) instead of the O(T²)
-full Jacobian, and `normal_equations` gives JᵀJ and Jᵀr of weighted rows without forming them. The
-object also holds the rollout itself (`trajectory`, the same operations as `kinematics.bicycle_rollout`,
-so the same values), so the fused planner evaluates the rollout once per point; the factors are
-computed on first use. Pure tensor code, differentiable (unrolled backward).
+
+For a residual with gradient g = [gx, gy, gθ, gv, gs] w.r.t. the channels at its step t, collecting the
+factors of k gives the row g·∂[x, y, θ, v, s]_t/∂u as five coefficients times five fixed rows:
+
+    row = Σ_j q_j·basis_j,   q = [h_0(t)·g, h_1(t)·g, gx, gy, gs]
+    h_0(t) = [dt(P_t − rQ_t), dt(P'_t + rQ'_t), r·D_t, m^v_t, dt·M_t],   h_1(t) = [−dt·S_t, dt·C_t, 1, 0, 0]
+    basis on a_k: dt·m^a_k·[1, −r·D_{k-1}, dt·βa_2[k], dt·βa_3[k], −dt·M_{k-1}]
+    basis on δ_k: dt·dw_k·[0, 1, dt·S_{k-1}, −dt·C_{k-1}, 0]
+
+(masked to k ≤ t). So the rows a set of E residuals needs cost O(E·T) instead of the O(T²) full
+Jacobian, and `normal_equations` gives JᵀJ and Jᵀr of weighted rows from 5 × 5 suffix sums without
+forming them. The object also holds the rollout itself (`trajectory`, the same operations as
+`kinematics.bicycle_rollout`, so the same values), so the fused planner evaluates the rollout once per
+point; the factors are computed on first use. Pure tensor code, differentiable (unrolled backward).
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import torch
 from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE, wrap_angle
 
 _R = DT / WHEELBASE
+_Q = 5  # coefficients per row
 
 
 def _in_range(u: torch.Tensor, bound: float) -> torch.Tensor:
@@ -46,31 +56,9 @@ def _causal_mask(horizon: int, dtype: torch.dtype, device: torch.device) -> torc
 
 
 @functools.lru_cache(maxsize=8)
-def _upper_mask(horizon: int, device: torch.device) -> torch.Tensor:
-    """(2T, 2T) bool constant: [t(k) ≤ t(l)] for the interleaved columns k (rows) and l."""
-    return _causal_mask(horizon, torch.float32, device).repeat_interleave(2, dim=0).T.contiguous().bool()
-
-
-@functools.lru_cache(maxsize=8)
-def _coef_map(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """(40, 8) constant W with coef_e[j] = Σ_{c,i} g_e[c]·f_t[i]·W[8c + i, j].
-
-    g = [gx, gy, gθ, gv, gs]; f_t = [1, x_t, y_t, d_t, m^v_t, M_t, S_t, C_t] (the factors of t); coef =
-    [dt(gx x + gy y + gs M) + r gθ d + gv m^v, r(dt(gx S − gy C) − gθ), dt gx, dt gy, −dt gs,
-     dt(gy C − gx S) + gθ, dt gx, −dt gy]."""
-    w = torch.zeros(5, 8, 8, dtype=torch.float64)
-    gx, gy, gth, gv, gs = range(5)
-    one, x_t, y_t, d_t, mv_t, m_t, s_t, c_t = range(8)
-    entries = [
-        (gx, x_t, 0, DT), (gy, y_t, 0, DT), (gs, m_t, 0, DT), (gth, d_t, 0, _R), (gv, mv_t, 0, 1.0),
-        (gx, s_t, 1, _R * DT), (gy, c_t, 1, -_R * DT), (gth, one, 1, -_R),
-        (gx, one, 2, DT), (gy, one, 3, DT), (gs, one, 4, -DT),
-        (gy, c_t, 5, DT), (gx, s_t, 5, -DT), (gth, one, 5, 1.0),
-        (gx, one, 6, DT), (gy, one, 7, -DT),
-    ]  # fmt: skip
-    for c, i, j, value in entries:
-        w[c, i, j] = value
-    return w.view(40, 8).to(dtype=dtype, device=device)
+def _upper_mask(size: int, device: torch.device) -> torch.Tensor:
+    """(size, size) bool constant: the strict upper triangle [k < l]."""
+    return torch.ones(size, size, dtype=torch.bool, device=device).triu(1)
 
 
 class RolloutRows:
@@ -100,7 +88,7 @@ class RolloutRows:
         self._factors: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def factors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(factors of t (B, T, 7), basis (B, 8, 2T)), computed once."""
+        """(coefficient maps (B, T, 5, 5): q = map_t·g, basis (B, 5, 2T)), computed once."""
         if self._factors is None:
             self._factors = self._compute_factors()
         return self._factors
@@ -112,8 +100,16 @@ class RolloutRows:
         d_sum = torch.cumsum(tan * mv, dim=-1)
         sums = torch.cumsum(torch.stack([cos * mv, sin * mv, vs, vc, mv, vs * d_sum, vc * d_sum], 1), dim=-1)
         p, p2, s, c, m, q, q2 = sums.unbind(1)
-        # Factors of t (gathered at the residuals' steps), with a leading 1: (B, T, 8).
-        factors_t = torch.stack([torch.ones_like(p), p - _R * q, p2 + _R * q2, d_sum, mv, m, s, c], dim=-1)
+        zeros, ones = torch.zeros_like(p), torch.ones_like(p)
+        # Rows h_0(t), h_1(t), then the unit rows that pick gx, gy, gs: (B, T, 5, 5).
+        maps = torch.stack(
+            [DT * (p - _R * q), DT * (p2 + _R * q2), _R * d_sum, mv, DT * m]
+            + [-DT * s, DT * c, ones, zeros, zeros]
+            + [ones, zeros, zeros, zeros, zeros]
+            + [zeros, ones, zeros, zeros, zeros]
+            + [zeros, zeros, zeros, zeros, ones],
+            -1,
+        ).unflatten(-1, (_Q, 5))
         # Factors of k: Z_{k-1} (Z_{-1} = 0) of [D, P, P', S, C, M, Q, Q'] by one pad.
         shifted = torch.nn.functional.pad(torch.cat([d_sum[:, None], sums], 1)[..., :-1], (1, 0))
         d1, p1, p21, s1, c1, m1, q1, q21 = shifted.unbind(1)
@@ -121,22 +117,15 @@ class RolloutRows:
         ky = -p21 - _R * (q21 - d1 * c1)
         scale_a = DT * _in_range(self._a_raw, MAX_ACCELERATION)
         scale_d = DT * v * (1.0 + tan * tan) * _in_range(self._d_raw, MAX_STEERING) / WHEELBASE
-        ones = torch.ones_like(d1)
-        basis_a = torch.stack([ones, d1, kx, ky, m1], 1) * scale_a[:, None]  # (B, 5, T)
-        basis_d = torch.stack([ones, s1, c1], 1) * scale_d[:, None]  # (B, 3, T)
-        # Interleaved columns: a_k in column 2k (rows 0-4), δ_k in column 2k+1 (rows 5-7), zeros elsewhere.
-        basis = torch.stack(
-            [torch.nn.functional.pad(basis_a, (0, 0, 0, 3)), torch.nn.functional.pad(basis_d, (0, 0, 5, 0))],
-            -1,
-        )
-        return factors_t, basis.flatten(-2)
+        on_a = torch.stack([ones, -_R * d1, DT * kx, DT * ky, -DT * m1], 1) * scale_a[:, None]  # (B, 5, T)
+        on_d = torch.stack([zeros, ones, DT * s1, -DT * c1, zeros], 1) * scale_d[:, None]  # (B, 5, T)
+        # Interleaved columns: a_k in column 2k, δ_k in column 2k+1.
+        return maps, torch.stack([on_a, on_d], -1).flatten(-2)
 
     def _coef(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
-        """(B, E, 8): row e = coef_e · basis (before the causal mask), bilinear in the residual's gradient
-        g_e (5) and the factors of t at its step (8): one product with the constant `_coef_map`."""
-        pt = self.factors()[0][:, steps]  # (B, E, 8)
-        outer = (grads[..., :, None] * pt[..., None, :]).flatten(-2)  # (B, E, 40)
-        return outer @ _coef_map(pt.dtype, pt.device)
+        """(B, E, 5): q_e = [h_0(t_e)·g_e, h_1(t_e)·g_e, gx, gy, gs], the coefficients of row e."""
+        maps = self.factors()[0].index_select(1, steps)  # (B, E, 5, 5)
+        return torch.matmul(maps, grads[..., None])[..., 0]
 
     def rows(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
         """steps (E,) long, grads (B, E, 5) d residual / d [x, y, θ, v, s] at that step → rows (B, E, 2T)."""
@@ -148,28 +137,33 @@ class RolloutRows:
         )
 
     def normal_equations(
-        self, steps: torch.Tensor, grads: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor
+        self,
+        steps: torch.Tensor,
+        grads: torch.Tensor,
+        weights: torch.Tensor,
+        residual: torch.Tensor,
+        lower_only: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """JᵀJ (B, 2T, 2T) and −Jᵀr (B, 2T, 1) of the weighted rows w_e·row_e and residuals w_e·r_e.
 
-        Without the rows: row e is coef_e·basis on the columns of steps ≤ t_e, so with the suffix sums
-        M_t = Σ_{e: t_e ≥ t} c_e c_eᵀ and q_t = Σ_{e: t_e ≥ t} c_e ρ_e (c_e = w_e coef_e, ρ_e = w_e r_e, one
-        constant (T, E) matrix product) JᵀJ[k, l] = basis_kᵀ M_{t(l)} basis_l for t(k) ≤ t(l) (the rest
-        by symmetry) and Jᵀr[k] = basis_k · q_{t(k)}: O(E·64 + T·E·64 + (2T)²·8) instead of O(E·(2T)²).
-        weights (1|B, E), residual (B, E)."""
-        coef = self._coef(steps, grads) * weights[..., None]  # (B, E, 8)
+        Without the rows: row e is q_e·basis on the columns of steps ≤ t_e, so with the suffix sums
+        M_t = Σ_{e: t_e ≥ t} c_e c_eᵀ and p_t = Σ_{e: t_e ≥ t} c_e ρ_e (c_e = w_e q_e, ρ_e = w_e r_e; one
+        constant (T, E) matrix product) JᵀJ[k, l] = basis_kᵀ M_{t(k)}
+        basis_l for t(k) ≥ t(l) (the rest by symmetry) and Jᵀr[k] = basis_k · p_{t(k)}:
+        O(E·30 + T·E·30 + (2T)²·5) instead of O(E·(2T)²). weights (1|B, E), residual (B, E).
+        `lower_only`: JᵀJ's upper triangle is left unspecified (for a consumer that reads only the lower
+        one, such as a Cholesky factorisation that is not differentiated)."""
+        coef = self._coef(steps, grads) * weights[..., None]  # (B, E, 5)
         basis = self.factors()[1]
         batch, horizon = coef.shape[0], basis.shape[-1] // 2
+        ext = torch.cat([coef, (weights * residual)[..., None]], -1)  # (B, E, 6): [c_e, ρ_e]
+        per_row = (coef[..., :, None] * ext[..., None, :]).flatten(2)  # (B, E, 30): c_e [c_e, ρ_e]ᵀ
         suffix = (steps >= torch.arange(horizon, device=steps.device)[:, None]).to(coef.dtype)  # (T, E)
-        # One product for both suffix sums: [c_e c_eᵀ (64), c_e ρ_e (8)] per row e.
-        per_row = torch.cat(
-            [(coef[..., :, None] * coef[..., None, :]).flatten(2), coef * (weights * residual)[..., None]], -1
-        )
-        sums = (suffix @ per_row).repeat_interleave(2, dim=1)  # (B, 2T, 72): at t(l) for each column l
-        basis_t = basis.expand(batch, -1, -1).transpose(1, 2)  # (B, 2T, 8)
-        m = sums[..., :64].view(batch, 2 * horizon, 8, 8)
-        z = (m * basis_t[..., None, :]).sum(dim=-1)  # (B, 2T, 8): M_{t(l)} basis_l (no tiny matmuls)
-        y = basis_t @ z.transpose(1, 2)  # (B, 2T, 2T): basis_kᵀ M_{t(l)} basis_l
-        ata = torch.where(_upper_mask(horizon, y.device), y, y.transpose(1, 2))
-        atb = -(basis_t * sums[..., 64:]).sum(dim=-1, keepdim=True)
-        return ata, atb
+        sums = (suffix @ per_row).view(batch, horizon, _Q, _Q + 1)  # (B, T, 5, 6): [M_t, p_t]
+        pairs = basis.expand(batch, -1, -1).transpose(1, 2).unflatten(1, (horizon, 2))  # (B, T, 2, 5)
+        z = torch.einsum("btij,btkj->btki", sums[..., :_Q], pairs).flatten(1, 2)  # (B, 2T, 5): M_t(k) basis_k
+        atb = -torch.einsum("btkj,btj->btk", pairs, sums[..., _Q]).reshape(batch, 2 * horizon, 1)
+        low = z @ basis  # (B, 2T, 2T): basis_kᵀ M_{t(k)} basis_l, right where t(k) ≥ t(l)
+        if lower_only:
+            return low, atb
+        return torch.where(_upper_mask(2 * horizon, low.device), low.transpose(1, 2), low), atb

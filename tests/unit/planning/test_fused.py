@@ -210,6 +210,48 @@ def test_rollout_rows_normal_equations_equal_the_rows():
     )
 
 
+def test_cholesky_reads_only_the_lower_triangle():
+    """The assumption behind `lower_only`: torch's Cholesky factorisation ignores the upper triangle."""
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(3, 12, 12, generator=gen, dtype=F64)
+    spd = a @ a.transpose(1, 2) + torch.eye(12, dtype=F64)
+    garbage = spd.tril() + 100.0 * torch.randn(3, 12, 12, generator=gen, dtype=F64).triu(1)
+    assert torch.equal(torch.linalg.cholesky(spd), torch.linalg.cholesky(garbage))
+
+
+def test_lower_only_normal_equations_and_the_cholesky_solve():
+    """`lower_only` leaves AᵀA's lower triangle and Aᵀb as they are; the test-mode Cholesky solve uses it
+    and gives the same solution as with the full matrix; with autograd the matrix stays full."""
+    scene = random_scene(3, 5)
+    gen = torch.Generator().manual_seed(5)
+    steps = torch.randint(0, 50, (70,), generator=gen)
+    grads = torch.randn(3, 70, 5, generator=gen, dtype=F64)
+    weights = torch.rand(1, 70, generator=gen, dtype=F64) * 10
+    residual = torch.randn(3, 70, generator=gen, dtype=F64)
+    rollout = RolloutRows(scene["controls"] * 2.0, scene["current_state"][:, 0])
+    full, atb = rollout.normal_equations(steps, grads, weights, residual)
+    low, atb_low = rollout.normal_equations(steps, grads, weights, residual, lower_only=True)
+    assert torch.equal(low.tril(), full.tril()) and torch.equal(atb_low, atb)
+    assert not torch.equal(low, full)  # the upper triangle really is left out
+
+    scene["controls"] = scene["controls"] * 0.5
+    args = (scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], WEIGHTS)
+    planner = MotionPlanner(config=PlannerConfig(jacobians="fused", test_iterations=5), mode="test")
+    linearization = planner._layer(F64, torch.device("cpu"))[1].optimizer.linear_solver.linearization
+    assert linearization.lower_only
+    with torch.no_grad():
+        lower = planner(*args).controls
+        assert not torch.equal(linearization.AtA, linearization.AtA.transpose(1, 2))
+        linearization.lower_only = False
+        reference = planner(*args).controls
+        assert torch.equal(linearization.AtA, linearization.AtA.transpose(1, 2))
+    torch.testing.assert_close(lower, reference, rtol=1e-10, atol=1e-10)
+    linearization.lower_only = True
+    with torch.enable_grad():  # differentiated: the full matrix
+        planner(scene["controls"].clone().requires_grad_(True), *args[1:])
+    assert torch.equal(linearization.AtA, linearization.AtA.transpose(1, 2))
+
+
 def test_pruned_neighbor_frenet_equals_the_dense_search():
     scene = random_scene(6, 3)
     scene["predictions"][1, 2] += 60.0  # far from the line: the dense fallback
