@@ -326,22 +326,21 @@ class FusedTermsCost(th.CostFunction):
             w = self.weight.rows(weights, self._nl_row_term)  # type: ignore[attr-defined]
             split = 0 if point.steps is None else point.steps.numel()
             residual = point.nonlinear_residual
-            parts = []
             if point.steps is not None:  # rollout terms: from the factors, without the rows
                 with torch.set_grad_enabled(point.grad):
-                    parts.append(
-                        self._rollout_kernel(
-                            point.rollout,
-                            point.steps,
-                            point.grads,
-                            w[:, :split],
-                            residual[:, :split],  # type: ignore[index]
-                            lower_only and not point.grad,
-                        )
+                    gram, rhs = self._rollout_kernel(
+                        point.rollout,
+                        point.steps,
+                        point.grads,
+                        w[:, :split],
+                        residual[:, :split],  # type: ignore[index]
+                        lower_only and not point.grad,
+                        ata,  # the linear terms' Gram matrix, added in the same product
                     )
+                ata = gram
+                atb = rhs if atb is None else atb + rhs
             if self._autodiff:
-                parts.append(self._autodiff_normal_equations(point, w[:, split:], residual[:, split:]))  # type: ignore[index]
-            for gram, rhs in parts:
+                gram, rhs = self._autodiff_normal_equations(point, w[:, split:], residual[:, split:])  # type: ignore[index]
                 ata = gram if ata is None else ata + gram
                 atb = rhs if atb is None else atb + rhs
         return ata.expand(u.shape[0], -1, -1), atb.expand(u.shape[0], -1, -1)  # type: ignore[union-attr]

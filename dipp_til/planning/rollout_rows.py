@@ -143,16 +143,17 @@ class RolloutRows:
         weights: torch.Tensor,
         residual: torch.Tensor,
         lower_only: bool = False,
+        base: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """JᵀJ (B, 2T, 2T) and −Jᵀr (B, 2T, 1) of the weighted rows w_e·row_e and residuals w_e·r_e.
 
         Without the rows: row e is q_e·basis on the columns of steps ≤ t_e, so with the suffix sums
         M_t = Σ_{e: t_e ≥ t} c_e c_eᵀ and p_t = Σ_{e: t_e ≥ t} c_e ρ_e (c_e = w_e q_e, ρ_e = w_e r_e; one
-        constant (T, E) matrix product) JᵀJ[k, l] = basis_kᵀ M_{t(k)}
-        basis_l for t(k) ≥ t(l) (the rest by symmetry) and Jᵀr[k] = basis_k · p_{t(k)}:
-        O(E·30 + T·E·30 + (2T)²·5) instead of O(E·(2T)²). weights (1|B, E), residual (B, E).
-        `lower_only`: JᵀJ's upper triangle is left unspecified (for a consumer that reads only the lower
-        one, such as a Cholesky factorisation that is not differentiated)."""
+        constant (T, E) matrix product) JᵀJ[k, l] = basis_kᵀ M_{t(k)} basis_l for t(k) ≥ t(l) (the rest
+        by symmetry) and Jᵀr[k] = basis_k · p_{t(k)}: O(E·30 + T·E·30 + (2T)²·5) instead of O(E·(2T)²).
+        weights (1|B, E), residual (B, E). `base` (1|B, 2T, 2T), symmetric: added to JᵀJ (in the same
+        product). `lower_only`: JᵀJ's upper triangle is left unspecified (for a consumer that reads only
+        the lower one, such as a Cholesky factorisation that is not differentiated)."""
         coef = self._coef(steps, grads) * weights[..., None]  # (B, E, 5)
         basis = self.factors()[1]
         batch, horizon = coef.shape[0], basis.shape[-1] // 2
@@ -160,10 +161,13 @@ class RolloutRows:
         per_row = (coef[..., :, None] * ext[..., None, :]).flatten(2)  # (B, E, 30): c_e [c_e, ρ_e]ᵀ
         suffix = (steps >= torch.arange(horizon, device=steps.device)[:, None]).to(coef.dtype)  # (T, E)
         sums = (suffix @ per_row).view(batch, horizon, _Q, _Q + 1)  # (B, T, 5, 6): [M_t, p_t]
-        pairs = basis.expand(batch, -1, -1).transpose(1, 2).unflatten(1, (horizon, 2))  # (B, T, 2, 5)
-        z = torch.einsum("btij,btkj->btki", sums[..., :_Q], pairs).flatten(1, 2)  # (B, 2T, 5): M_t(k) basis_k
-        atb = -torch.einsum("btkj,btj->btk", pairs, sums[..., _Q]).reshape(batch, 2 * horizon, 1)
-        low = z @ basis  # (B, 2T, 2T): basis_kᵀ M_{t(k)} basis_l, right where t(k) ≥ t(l)
+        basis = basis.expand(batch, -1, -1)
+        pairs = basis.transpose(1, 2).unflatten(1, (horizon, 2))  # (B, T, 2, 5): basis_k at t(k)
+        # Row k: [(M_{t(k)} basis_k)ᵀ (M symmetric), basis_k · p_{t(k)}].
+        zp = (pairs @ sums).flatten(1, 2)  # (B, 2T, 6)
+        z, atb = zp[..., :_Q], -zp[..., _Q:]
+        # basis_kᵀ M_{t(k)} basis_l: right where t(k) ≥ t(l), so in the lower triangle.
+        low = torch.bmm(z, basis) if base is None else torch.baddbmm(base, z, basis)
         if lower_only:
             return low, atb
         return torch.where(_upper_mask(2 * horizon, low.device), low.transpose(1, 2), low), atb
