@@ -13,6 +13,11 @@ test = solve (50 iterations, no grad). Reports min wall / CPU seconds over inter
 variant's ratio to the reference (goals: train ≤ 0.15, test ≤ 0.08), the maximum absolute
 difference of its solution from the reference's and the 1-minute load average around each case (the
 machine may be shared: CPU-time ratios are the robust figure there).
+
+The planner runs in the processes of the entry points (training, fine-tuning, the open- and closed-loop
+tests), which keep freed memory in the process (`dipp_til.allocator.keep_freed_memory`); `run` applies the
+same glibc malloc settings before timing (process-wide; `keep_freed_memory` in the result says whether
+they are in effect), so every variant is measured as it runs there.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from collections.abc import Callable, Sequence
 
 import torch
 
+from dipp_til.allocator import keep_freed_memory
 from dipp_til.config import PlannerConfig
 from dipp_til.planning import MotionPlanner
 from dipp_til.planning.scenes import random_scene
@@ -149,6 +155,7 @@ def run(
     threads: int | None = 2,
 ) -> dict:
     """Time the variants per batch size and mode; seconds per call, ratios to the reference, gaps."""
+    allocator = keep_freed_memory()
     old_threads = torch.get_num_threads()
     if threads:
         torch.set_num_threads(threads)
@@ -161,6 +168,7 @@ def run(
         torch.set_num_threads(old_threads)
     return {
         "quick": quick,
+        "keep_freed_memory": allocator,
         "threads": threads or old_threads,
         "repeats": repeats,
         "statistic": "min over interleaved repeats",

@@ -27,6 +27,7 @@ from benchmarks.bench_planner import (
     solve_call,
     train_step,
 )
+from dipp_til.allocator import keep_freed_memory
 from dipp_til.planning import MotionPlanner
 
 OWN = ("dipp_til", "theseus")
@@ -76,6 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--top", type=int, default=12)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
+    keep_freed_memory()  # as in the entry points and `bench_planner`
     torch.set_num_threads(args.threads)
     for batch in args.batches:
         for mode in args.modes:
