@@ -210,6 +210,16 @@ def test_rollout_rows_normal_equations_equal_the_rows():
     )
 
 
+def test_fused_cholesky_solver_in_train_mode_equals_reference_float64():
+    """The fused Cholesky solver (transpose view, full matrix under autograd) differentiated in train mode."""
+    scene = random_scene(4, 2)
+    scene["controls"] = scene["controls"] * 0.5
+    fused, g_fused = _solve(PlannerConfig(jacobians="fused", train_solver="cholesky"), scene)
+    ref, g_ref = _solve(PlannerConfig(jacobians="autodiff", train_solver="cholesky"), scene)
+    torch.testing.assert_close(fused.controls, ref.controls, rtol=1e-9, atol=1e-9)
+    _assert_grads_close(g_fused, g_ref, 1e-6)
+
+
 def test_cholesky_reads_only_the_lower_triangle():
     """The assumption behind `lower_only`: torch's Cholesky factorisation ignores the upper triangle."""
     gen = torch.Generator().manual_seed(0)
