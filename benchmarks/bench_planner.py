@@ -9,7 +9,9 @@ Variants (`PlannerConfig.jacobians`), all measured in one run on the same inputs
   compilation happens in the untimed warm-up call, reported as `compiled_first_call_s`.
 
 For each batch size (1, 32, 128) and mode: train = forward + backward (2 GN iterations, unrolled),
-test = solve (50 iterations, no grad). Reports min wall / CPU seconds over interleaved repeats, each
+test = solve (50 iterations, no grad). Reports min wall / CPU seconds over interleaved rounds (at least
+`--repeats`; cheap cases get more, up to 40, until the case's timed calls took `--min-seconds`: at B = 1 a
+train call is ~10 ms and three samples of it are mostly noise), each
 variant's ratio to the reference (goals: train ≤ 0.15, test ≤ 0.08), the maximum absolute
 difference of its solution from the reference's and the 1-minute load average around each case (the
 machine may be shared: CPU-time ratios are the robust figure there).
@@ -39,13 +41,24 @@ DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0)
 REFERENCE = "autodiff"
 VARIANTS = ("autodiff", "analytic", "fused", "compiled")
 GOALS = {"train": 0.15, "test": 0.08}
+# Rounds of one case: at least `repeats`, more while all timed calls together took under MIN_SECONDS (wall).
+MIN_SECONDS = 3.0
+MAX_ROUNDS = 40
 
 
-def _timed(fns: dict[str, Callable[[], torch.Tensor]], repeats: int, warmup: bool = True):
-    """Interleaved timing (a warm-up each if asked, always for "compiled"), then `repeats` alternating rounds.
+def _timed(
+    fns: dict[str, Callable[[], torch.Tensor]],
+    repeats: int,
+    warmup: bool = True,
+    min_seconds: float = 0.0,
+    max_rounds: int = MAX_ROUNDS,
+):
+    """Interleaved timing (a warm-up each if asked, always for "compiled"), then alternating rounds: at least
+    `repeats`, and more (up to `max_rounds`) until the timed calls of all variants together took
+    `min_seconds` of wall time, so that cheap calls (B = 1) get as many samples as their noise needs.
 
-    Returns (min wall s, min CPU s of this process, last result, warm-up wall s) per name; minima are the
-    robust statistic on a shared machine, interleaving keeps the variants under the same load.
+    Returns (min wall s, min CPU s of this process, last result, warm-up wall s, rounds) per name; minima are
+    the robust statistic on a shared machine, interleaving keeps the variants under the same load.
     """
     results, first = {}, {}
     for name, fn in fns.items():
@@ -56,13 +69,16 @@ def _timed(fns: dict[str, Callable[[], torch.Tensor]], repeats: int, warmup: boo
         first[name] = time.perf_counter() - w0
     wall: dict[str, list[float]] = {name: [] for name in fns}
     cpu: dict[str, list[float]] = {name: [] for name in fns}
-    for _ in range(repeats):
+    rounds, spent = 0, 0.0
+    while rounds < repeats or (rounds < max_rounds and spent < min_seconds):
         for name, fn in fns.items():
             w0, c0 = time.perf_counter(), time.process_time()
             results[name] = fn()
             wall[name].append(time.perf_counter() - w0)
             cpu[name].append(time.process_time() - c0)
-    return {n: min(v) for n, v in wall.items()}, {n: min(v) for n, v in cpu.items()}, results, first
+            spent += wall[name][-1]
+        rounds += 1
+    return {n: min(v) for n, v in wall.items()}, {n: min(v) for n, v in cpu.items()}, results, first, rounds
 
 
 def planner_config(variant: str) -> PlannerConfig:
@@ -101,14 +117,27 @@ def bench_scene(batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
     return scene
 
 
-def _case(mode: str, batch: int, variants: Sequence[str], repeats: int, warmup: bool, seed: int) -> dict:
+def _case(
+    mode: str,
+    batch: int,
+    variants: Sequence[str],
+    repeats: int,
+    warmup: bool,
+    seed: int,
+    min_seconds: float = MIN_SECONDS,
+) -> dict:
     scene = bench_scene(batch, seed)
     weights = torch.tensor([DEFAULT_WEIGHTS])
     make = train_step if mode == "train" else solve_call
     fns = {v: make(MotionPlanner(config=planner_config(v), mode=mode), scene, weights) for v in variants}
     load_before = os.getloadavg()[0]
-    wall, cpu, solutions, first = _timed(fns, repeats, warmup)
-    case: dict = {"mode": mode, "batch": batch, "load_avg_1min": [load_before, os.getloadavg()[0]]}
+    wall, cpu, solutions, first, rounds = _timed(fns, repeats, warmup, min_seconds)
+    case: dict = {
+        "mode": mode,
+        "batch": batch,
+        "rounds": rounds,
+        "load_avg_1min": [load_before, os.getloadavg()[0]],
+    }
     for v in variants:
         case[f"{v}_s"], case[f"{v}_cpu_s"] = wall[v], cpu[v]
         if v in first:
@@ -131,8 +160,9 @@ LABELS = {
 
 def table(cases: Sequence[dict], variants: Sequence[str]) -> str:
     """Markdown before/after table of one run: CPU (wall) s per call, CPU (wall) ratio to the reference."""
-    head = "| mode | B | " + " | ".join(LABELS.get(v, v) for v in variants) + " | goal | load 1 min |"
-    lines = [head, "|" + "---|" * (len(variants) + 4)]
+    labels = " | ".join(LABELS.get(v, v) for v in variants)
+    head = f"| mode | B | rounds | {labels} | goal | load 1 min |"
+    lines = [head, "|" + "---|" * (len(variants) + 5)]
     for c in cases:
         cells = []
         for v in variants:
@@ -141,7 +171,9 @@ def table(cases: Sequence[dict], variants: Sequence[str]) -> str:
             cells.append(f"{c[f'{v}_cpu_s']:.4f} ({c[f'{v}_s']:.4f}) s" + extra)
         load = "–".join(f"{x:.1f}" for x in c["load_avg_1min"])
         lines.append(
-            f"| {c['mode']} | {c['batch']} | " + " | ".join(cells) + f" | ≤ {GOALS[c['mode']]}× | {load} |"
+            f"| {c['mode']} | {c['batch']} | {c['rounds']} | "
+            + " | ".join(cells)
+            + f" | ≤ {GOALS[c['mode']]}× | {load} |"
         )
     return "\n".join(lines)
 
@@ -153,6 +185,7 @@ def run(
     repeats: int | None = None,
     seed: int = 0,
     threads: int | None = 2,
+    min_seconds: float | None = None,
 ) -> dict:
     """Time the variants per batch size and mode; seconds per call, ratios to the reference, gaps."""
     allocator = keep_freed_memory()
@@ -160,9 +193,12 @@ def run(
     if threads:
         torch.set_num_threads(threads)
     repeats = repeats or (1 if quick else 3)
+    min_seconds = (0.0 if quick else MIN_SECONDS) if min_seconds is None else min_seconds
     try:
         cases = [
-            _case(mode, b, variants, repeats, not quick, seed) for b in batches for mode in ("train", "test")
+            _case(mode, b, variants, repeats, not quick, seed, min_seconds)
+            for b in batches
+            for mode in ("train", "test")
         ]
     finally:
         torch.set_num_threads(old_threads)
@@ -171,7 +207,8 @@ def run(
         "keep_freed_memory": allocator,
         "threads": threads or old_threads,
         "repeats": repeats,
-        "statistic": "min over interleaved repeats",
+        "min_seconds": min_seconds,
+        "statistic": "min over interleaved rounds (at least `repeats`; more while under `min_seconds`)",
         "goals": GOALS,
         "cases": cases,
         "table": table(cases, variants),
@@ -196,10 +233,22 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--batches", type=int, nargs="*", default=[1, 32, 128])
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS))
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=3, help="fewest interleaved rounds per case")
+    parser.add_argument(
+        "--min-seconds",
+        type=float,
+        default=MIN_SECONDS,
+        help=f"more rounds (up to {MAX_ROUNDS}) while all timed calls of a case took less wall time",
+    )
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO)
-    result = run(batches=args.batches, variants=args.variants, repeats=args.repeats, threads=args.threads)
+    result = run(
+        batches=args.batches,
+        variants=args.variants,
+        repeats=args.repeats,
+        threads=args.threads,
+        min_seconds=args.min_seconds,
+    )
     print(json.dumps({k: v for k, v in result.items() if k != "table"}, indent=2))
     print(result["table"])
