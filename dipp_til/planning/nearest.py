@@ -59,8 +59,6 @@ class BlockedSearch:
             self.radius = spread.amax(dim=-1).sqrt()  # (B, nb)
             self.rows, self.blocks = rows, rows // block
             self.wide = min(self.blocks, 5 * candidates)  # second window, for points far from the line
-            self.block_ids = torch.arange(self.blocks, device=self.ref.device)
-            self.offsets = torch.arange(rows, device=self.ref.device)
             self.fallbacks = 0  # points searched densely since construction
 
     def index(self, points: torch.Tensor) -> torch.Tensor:
@@ -91,16 +89,19 @@ class BlockedSearch:
     def _window(self, points, owner, lower, bound, nearest, width: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Exact search of points (n, 2) of ref lines `owner` (n,) in `width` consecutive blocks around
         the nearest centre → (row (n,), safe (n,): no block outside the window can hold a nearer or
-        equally near row)."""
-        first = (nearest - (width - 1) // 2).clamp_(0, self.blocks - width)[:, None]
-        inside = (self.block_ids >= first) & (self.block_ids < first + width)
-        safe = lower.masked_fill(inside, float("inf")).amin(dim=-1) > bound + MARGIN
-        rows = first * self.block + self.offsets[: width * self.block]  # ascending: first-row ties
-        flat = rows + owner[:, None] * self.rows
-        dx = points[:, 0:1] - torch.take(self.x, flat)
-        dy = points[:, 1:2] - torch.take(self.y, flat)
-        best = rows.gather(-1, dx.mul_(dx).add_(dy.mul_(dy)).argmin(dim=-1, keepdim=True))[:, 0]
-        return best, safe
+        equally near row, i.e. every block whose bound is not above the nearest centre's distance plus
+        the margin (NaN bounds included) lies inside the window)."""
+        first = (nearest - (width - 1) // 2).clamp_(0, self.blocks - width)
+        near = ~(lower > (bound + MARGIN)[:, None])  # (n, nb)
+        picks = torch.arange(len(first), device=first.device)
+        safe = near.sum(dim=-1) == near.unfold(-1, width, 1)[picks, first].sum(dim=-1)
+        # the window's rows: `width` blocks from `first`, ascending (ties resolve to the first row)
+        size = width * self.block
+        x = self.x.unfold(-1, size, self.block)[owner, first]  # (n, width · block)
+        y = self.y.unfold(-1, size, self.block)[owner, first]
+        dx = points[:, 0:1] - x
+        dy = points[:, 1:2] - y
+        return first * self.block + dx.mul_(dx).add_(dy.mul_(dy)).argmin(dim=-1), safe
 
     def _dense(self, points: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
         """Dense search of points (n, 2) on the ref lines `owner` (n,): only their x, y columns are copied."""

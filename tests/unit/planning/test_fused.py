@@ -178,6 +178,13 @@ def test_blocked_search_equals_the_dense_search():
     search = BlockedSearch(arc)
     torch.testing.assert_close(search.index(centres), pairwise_sq_dist(centres, arc).argmin(dim=-1))
     assert search.fallbacks == 2 * 5
+    # Non-finite points and ref-line rows: the dense search's rows too (NaN bounds are never safe).
+    bad = near.clone()
+    bad[0, 3], bad[1, 4, 0] = float("nan"), float("inf")
+    holes = ref.clone()
+    holes[2, 500, 0], holes[1, 20, 1] = float("nan"), float("nan")
+    for line in (ref, holes):
+        torch.testing.assert_close(BlockedSearch(line).index(bad), pairwise_sq_dist(bad, line).argmin(dim=-1))
     odd = ref[:, :1195]  # not a whole number of blocks: dense search
     torch.testing.assert_close(BlockedSearch(odd).index(near), pairwise_sq_dist(near, odd).argmin(dim=-1))
 
