@@ -11,7 +11,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
+from scipy.linalg import lapack
 
 from dipp_til.planning.fused import FusedTermsCost
 from dipp_til.warning_filters import theseus_import_quiet
@@ -74,14 +76,44 @@ class FusedCholeskySolver(_FusedSolverMixin, th.CholeskyDenseSolver):
 
     The factorisation is AᵀA = UᵀU of AᵀA's transpose view (upper=True): the same matrix (symmetric; its
     lower triangle read as the view's upper one), whose row-major storage is the column-major layout
-    LAPACK works in, so it is factorised without a transposing copy (factorisation + solve at B = 128 on
-    this CPU, min of 20: 7.6–10.1 ms against 10.2–10.9 ms)."""
+    LAPACK works in. Where nothing is differentiated on the CPU, `lapack_upper_factor` factorises it
+    (about half of torch's time here); otherwise, or where that factorisation fails, torch's own
+    `linalg.cholesky` does (and raises as torch does)."""
 
     reads_lower_triangle = True
 
     def _solve_sytem(self, Atb: torch.Tensor, AtA: torch.Tensor) -> torch.Tensor:
-        upper = torch.linalg.cholesky(AtA.mT, upper=True)
+        upper = lapack_upper_factor(AtA)
+        if upper is None:
+            upper = torch.linalg.cholesky(AtA.mT, upper=True)
         return torch.cholesky_solve(Atb, upper, upper=True).squeeze(2)
+
+
+_POTRF = {torch.float32: lapack.spotrf, torch.float64: lapack.dpotrf}
+
+
+def lapack_upper_factor(matrix: torch.Tensor) -> torch.Tensor | None:
+    """U (B, n, n) (upper triangle; the other one unspecified) with matrix = UᵀU, reading only the lower
+    triangle of the symmetric matrix (B, n, n); None where this path does not apply: not a float32/64 CPU
+    tensor, requires grad, or a factorisation torch must handle (not positive definite, not finite).
+
+    scipy's LAPACK `?potrf`, matrix by matrix, on a row-major copy: each copy's transpose is the
+    column-major matrix LAPACK reads, so there is no layout copy and no triangle mask (torch's
+    `linalg.cholesky` makes both), about 2× faster for the planner's 100 × 100 matrices on this CPU."""
+    potrf = _POTRF.get(matrix.dtype)
+    if potrf is None or matrix.device.type != "cpu" or matrix.requires_grad or matrix.ndim != 3:
+        return None
+    work = np.array(matrix.detach().numpy(), order="C", copy=True)
+    for m in work:
+        factor, info = potrf(m.T, lower=0, clean=0, overwrite_a=1)
+        if info != 0:
+            return None
+        if not np.shares_memory(factor, m):  # f2py made a copy after all
+            m.T[...] = factor
+    upper = torch.from_numpy(work).mT
+    if not torch.isfinite(upper.diagonal(dim1=-2, dim2=-1)).all():
+        return None
+    return upper
 
 
 _DENSE = {"lu": th.LUDenseSolver, "cholesky": th.CholeskyDenseSolver}

@@ -12,6 +12,7 @@ from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import SpeedTerm, default_terms
 from dipp_til.planning.costs.safety import KEY_STEPS, neighbor_frenet
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
+from dipp_til.planning.fused_solver import FusedCholeskySolver, lapack_upper_factor
 from dipp_til.planning.jacobians import rollout_jacobian
 from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.nearest import BlockedSearch, dense_is_faster
@@ -234,6 +235,45 @@ def test_cholesky_reads_only_the_lower_triangle():
     spd = a @ a.transpose(1, 2) + torch.eye(12, dtype=F64)
     garbage = spd.tril() + 100.0 * torch.randn(3, 12, 12, generator=gen, dtype=F64).triu(1)
     assert torch.equal(torch.linalg.cholesky(spd), torch.linalg.cholesky(garbage))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_lapack_upper_factor_equals_torch_reading_only_the_lower_triangle(dtype):
+    """The test-mode factorisation (scipy's ?potrf per matrix) gives torch's factor, reads AᵀA's lower
+    triangle only, and torch's `cholesky_solve` reads the factor's upper triangle only."""
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(4, 30, 40, generator=gen, dtype=F64)
+    spd = (a @ a.transpose(1, 2) + torch.eye(30, dtype=F64)).to(dtype)
+    garbage = spd.tril() + 100.0 * torch.randn(4, 30, 30, generator=gen, dtype=F64).triu(1).to(dtype)
+    upper = lapack_upper_factor(garbage)
+    assert upper is not None and upper.dtype == dtype
+    assert torch.equal(upper.triu(), lapack_upper_factor(spd).triu())  # type: ignore[union-attr]
+    tol = {"rtol": 1e-5, "atol": 1e-5} if dtype == torch.float32 else {"rtol": 1e-12, "atol": 1e-12}
+    torch.testing.assert_close(upper.triu(), torch.linalg.cholesky(spd.mT, upper=True), **tol)
+    rhs = torch.randn(4, 30, 1, generator=gen, dtype=F64).to(dtype)
+    solution = torch.cholesky_solve(rhs, upper, upper=True)
+    assert torch.equal(solution, torch.cholesky_solve(rhs, upper.triu(), upper=True))
+    torch.testing.assert_close(spd @ solution, rhs, **tol)
+
+
+def test_lapack_upper_factor_leaves_the_rest_to_torch():
+    """Where it does not apply it returns None: torch factorises, and raises as it does."""
+    gen = torch.Generator().manual_seed(1)
+    a = torch.randn(2, 6, 8, generator=gen, dtype=F64)
+    spd = a @ a.transpose(1, 2) + torch.eye(6, dtype=F64)
+    assert lapack_upper_factor(spd.clone().requires_grad_(True)) is None
+    assert lapack_upper_factor(spd.to(torch.bfloat16)) is None
+    indefinite = spd.clone()
+    indefinite[1, 2, 2] = -1.0
+    assert lapack_upper_factor(indefinite) is None
+    nan = spd.clone()
+    nan[0, 4, 1] = float("nan")
+    assert lapack_upper_factor(nan) is None
+    solver = FusedCholeskySolver.__new__(FusedCholeskySolver)  # `_solve_sytem` uses no solver state
+    with pytest.raises(torch.linalg.LinAlgError):
+        solver._solve_sytem(torch.ones(2, 6, 1, dtype=F64), indefinite)
+    solution = solver._solve_sytem(torch.ones(2, 6, 1, dtype=F64), spd)
+    torch.testing.assert_close(solution, torch.linalg.solve(spd, torch.ones(2, 6, 1, dtype=F64))[..., 0])
 
 
 def test_lower_only_normal_equations_and_the_cholesky_solve():
