@@ -67,7 +67,13 @@ class _FusedSolverMixin:
 
 
 class FusedLUSolver(_FusedSolverMixin, th.LUDenseSolver):
-    """`th.LUDenseSolver` on a `FusedLinearization`."""
+    """`th.LUDenseSolver` on a `FusedLinearization`. On the CPU its solve x = (AᵀA)⁻¹ Aᵀb is `lapack_solve`
+    (LAPACK's LU through scipy, with torch's gradient formulas); elsewhere, or where that factorisation
+    fails, torch's own `linalg.solve` (which raises as torch does)."""
+
+    def _solve_sytem(self, Atb: torch.Tensor, AtA: torch.Tensor) -> torch.Tensor:
+        x = lapack_solve(AtA, Atb)
+        return (torch.linalg.solve(AtA, Atb) if x is None else x).squeeze(2)
 
 
 class FusedCholeskySolver(_FusedSolverMixin, th.CholeskyDenseSolver):
@@ -90,6 +96,32 @@ class FusedCholeskySolver(_FusedSolverMixin, th.CholeskyDenseSolver):
 
 
 _POTRF = {torch.float32: lapack.spotrf, torch.float64: lapack.dpotrf}
+_GETRF = {torch.float32: lapack.sgetrf, torch.float64: lapack.dgetrf}
+_GETRS = {torch.float32: lapack.sgetrs, torch.float64: lapack.dgetrs}
+
+
+def _lapack_applies(*tensors: torch.Tensor) -> bool:
+    """CPU float32/64 batches of matrices (B, n, m), one dtype: what the scipy LAPACK paths take."""
+    return all(t.device.type == "cpu" and t.dtype in _GETRF and t.ndim == 3 for t in tensors) and (
+        len({t.dtype for t in tensors}) == 1
+    )
+
+
+def _factorise_each(matrix: torch.Tensor, routine, **kwargs) -> tuple[np.ndarray, list] | None:
+    """A row-major copy of matrix (B, n, n) with each matrix factorised in place by the scipy LAPACK
+    `routine` (returning (factors, *extras, info)) as the transpose view of its copy, which is the
+    column-major layout LAPACK reads (no layout copy): (copy, the extras per matrix), or None where one
+    factorisation fails."""
+    work = np.array(matrix.detach().numpy(), order="C", copy=True)
+    extras = []
+    for m in work:
+        factors, *extra, info = routine(m.T, overwrite_a=1, **kwargs)
+        if info != 0:
+            return None
+        if not np.shares_memory(factors, m):  # f2py made a copy after all
+            m.T[...] = factors
+        extras.append(extra)
+    return work, extras
 
 
 def lapack_upper_factor(matrix: torch.Tensor) -> torch.Tensor | None:
@@ -97,23 +129,64 @@ def lapack_upper_factor(matrix: torch.Tensor) -> torch.Tensor | None:
     triangle of the symmetric matrix (B, n, n); None where this path does not apply: not a float32/64 CPU
     tensor, requires grad, or a factorisation torch must handle (not positive definite, not finite).
 
-    scipy's LAPACK `?potrf`, matrix by matrix, on a row-major copy: each copy's transpose is the
-    column-major matrix LAPACK reads, so there is no layout copy and no triangle mask (torch's
-    `linalg.cholesky` makes both), about 2× faster for the planner's 100 × 100 matrices on this CPU."""
-    potrf = _POTRF.get(matrix.dtype)
-    if potrf is None or matrix.device.type != "cpu" or matrix.requires_grad or matrix.ndim != 3:
+    scipy's LAPACK `?potrf` per matrix (`_factorise_each`; the lower triangle of a row-major matrix is
+    the upper one of its column-major transpose): no layout copy and no triangle mask, which torch's
+    `linalg.cholesky` makes, about 2× faster for the planner's 100 × 100 matrices on this CPU."""
+    if not _lapack_applies(matrix) or matrix.requires_grad:
         return None
-    work = np.array(matrix.detach().numpy(), order="C", copy=True)
-    for m in work:
-        factor, info = potrf(m.T, lower=0, clean=0, overwrite_a=1)
-        if info != 0:
-            return None
-        if not np.shares_memory(factor, m):  # f2py made a copy after all
-            m.T[...] = factor
-    upper = torch.from_numpy(work).mT
+    done = _factorise_each(matrix, _POTRF[matrix.dtype], lower=0, clean=0)
+    if done is None:
+        return None
+    upper = torch.from_numpy(done[0]).mT
     if not torch.isfinite(upper.diagonal(dim1=-2, dim2=-1)).all():
         return None
     return upper
+
+
+def lapack_solve(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor | None:
+    """x (B, n, k) with matrix x = rhs for matrix (B, n, n), rhs (B, n, k) (CPU, float32/64, one dtype),
+    differentiable in both like `torch.linalg.solve`; None where this path does not apply (another
+    device or dtype, or a factorisation or solution torch must handle: singular, not finite).
+
+    scipy's LAPACK `?getrf` / `?getrs`, matrix by matrix. Each matrix is factorised as the transpose view
+    of its row-major copy (LU of Mᵀ, no layout copy) and solved with `trans=1` (Mᵀ's transpose is M);
+    the backward pass solves Mᵀ y = ∂x with the same factors (`trans=0`) and gives ∂M = −y xᵀ, ∂rhs = y,
+    torch's formulas. For the planner's symmetric AᵀA, Mᵀ holds the same numbers as M. About 2× faster
+    than torch's `linalg.solve` for the 100 × 100 train-mode systems on this CPU, forward and backward."""
+    if not _lapack_applies(matrix, rhs) or rhs.shape[:2] != matrix.shape[:2]:
+        return None
+    done = _factorise_each(matrix, _GETRF[matrix.dtype])
+    if done is None:
+        return None
+    work, extras = done
+    x = _LapackSolve.apply(matrix, rhs, (work, [piv for (piv,) in extras]))
+    return x if bool(torch.isfinite(x).all()) else None
+
+
+def _getrs(work: np.ndarray, pivots: list, rhs: torch.Tensor, trans: int) -> torch.Tensor:
+    """Solve with each factor in `work` (LU of a matrix M's transpose): trans=1: M x = rhs; 0: Mᵀ x = rhs."""
+    getrs = _GETRS[rhs.dtype]
+    values = rhs.detach().numpy()
+    out = np.empty(values.shape, dtype=values.dtype)
+    for i, (m, piv) in enumerate(zip(work, pivots)):
+        out[i], _ = getrs(m.T, piv, values[i], trans=trans)
+    return torch.from_numpy(out)
+
+
+class _LapackSolve(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, matrix, rhs, factors):  # type: ignore[override]
+        x = _getrs(*factors, rhs, trans=1)
+        ctx.factors = factors
+        ctx.save_for_backward(x)
+        return x
+
+    @staticmethod
+    def backward(ctx, grad):  # type: ignore[override]
+        (x,) = ctx.saved_tensors
+        y = _getrs(*ctx.factors, grad.contiguous(), trans=0)  # Mᵀ y = ∂x
+        grad_matrix = -(y @ x.mT) if ctx.needs_input_grad[0] else None
+        return grad_matrix, y if ctx.needs_input_grad[1] else None, None
 
 
 _DENSE = {"lu": th.LUDenseSolver, "cholesky": th.CholeskyDenseSolver}

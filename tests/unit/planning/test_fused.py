@@ -12,7 +12,12 @@ from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import SpeedTerm, default_terms
 from dipp_til.planning.costs.safety import KEY_STEPS, neighbor_frenet
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
-from dipp_til.planning.fused_solver import FusedCholeskySolver, lapack_upper_factor
+from dipp_til.planning.fused_solver import (
+    FusedCholeskySolver,
+    FusedLUSolver,
+    lapack_solve,
+    lapack_upper_factor,
+)
 from dipp_til.planning.jacobians import rollout_jacobian
 from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.nearest import BlockedSearch, dense_is_faster
@@ -274,6 +279,50 @@ def test_lapack_upper_factor_leaves_the_rest_to_torch():
         solver._solve_sytem(torch.ones(2, 6, 1, dtype=F64), indefinite)
     solution = solver._solve_sytem(torch.ones(2, 6, 1, dtype=F64), spd)
     torch.testing.assert_close(solution, torch.linalg.solve(spd, torch.ones(2, 6, 1, dtype=F64))[..., 0])
+
+
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_lapack_solve_equals_torch_solve_with_its_gradients(symmetric):
+    """The train-mode solve (scipy's ?getrf / ?getrs per matrix, own backward) against
+    `torch.linalg.solve`: solutions and gradients w.r.t. matrix and right-hand side (float32 and float64,
+    symmetric like AᵀA or general), and `gradcheck` in float64."""
+    gen = torch.Generator().manual_seed(2)
+    a = torch.randn(3, 20, 30, generator=gen, dtype=F64)
+    matrix = a @ a.transpose(1, 2) + torch.eye(20, dtype=F64)
+    if not symmetric:
+        matrix = matrix + 2.0 * torch.randn(3, 20, 20, generator=gen, dtype=F64)
+    rhs = torch.randn(3, 20, 1, generator=gen, dtype=F64)
+    upstream = torch.randn(3, 20, 1, generator=gen, dtype=F64)
+    for dtype, tol in ((F64, 1e-10), (torch.float32, 2e-4)):
+        results = []
+        for solve in (lapack_solve, torch.linalg.solve):
+            m = matrix.to(dtype, copy=True).requires_grad_(True)
+            b = rhs.to(dtype, copy=True).requires_grad_(True)
+            x = solve(m, b)
+            (x * upstream.to(dtype)).sum().backward()
+            results.append((x.detach(), m.grad, b.grad))
+        for ours, theirs in zip(*results):
+            assert ours is not None and ours is not theirs
+            torch.testing.assert_close(ours, theirs, rtol=tol, atol=tol)
+    small = (matrix[:2, :6, :6].clone().requires_grad_(True), rhs[:2, :6].clone().requires_grad_(True))
+    assert torch.autograd.gradcheck(lapack_solve, small)
+
+
+def test_lapack_solve_leaves_the_rest_to_torch():
+    """Singular or non-finite systems and other dtypes go to `torch.linalg.solve` (which raises)."""
+    gen = torch.Generator().manual_seed(3)
+    matrix = torch.randn(2, 5, 5, generator=gen, dtype=F64) + 5.0 * torch.eye(5, dtype=F64)
+    rhs = torch.randn(2, 5, 1, generator=gen, dtype=F64)
+    singular = matrix.clone()
+    singular[1, 3] = 0.0
+    nan = matrix.clone()
+    nan[0, 1, 2] = float("nan")
+    assert lapack_solve(singular, rhs) is None and lapack_solve(nan, rhs) is None
+    assert lapack_solve(matrix, rhs.float()) is None and lapack_solve(matrix.to(torch.bfloat16), rhs) is None
+    solver = FusedLUSolver.__new__(FusedLUSolver)  # `_solve_sytem` uses no solver state
+    with pytest.raises(torch.linalg.LinAlgError):
+        solver._solve_sytem(rhs, singular)
+    torch.testing.assert_close(solver._solve_sytem(rhs, matrix), torch.linalg.solve(matrix, rhs)[..., 0])
 
 
 def test_lower_only_normal_equations_and_the_cholesky_solve():
