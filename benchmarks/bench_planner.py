@@ -14,7 +14,9 @@ test = solve (50 iterations, no grad). Reports min wall / CPU seconds over inter
 train call is ~10 ms and three samples of it are mostly noise), each
 variant's ratio to the reference (goals: train ≤ 0.15, test ≤ 0.08), the maximum absolute
 difference of its solution from the reference's and the 1-minute load average around each case (the
-machine may be shared: CPU-time ratios are the robust figure there).
+machine may be shared: CPU-time ratios are the robust figure there). With `--float64`, each float32
+solution's (the reference's included) max abs error against the reference solved in float64: where
+variants differ from the float32 reference by more than the tests' 1e-4, this shows which is nearer.
 
 The planner runs in the processes of the entry points (training, fine-tuning, the open- and closed-loop
 tests), which keep freed memory in the process (`dipp_til.allocator.keep_freed_memory`); `run` applies the
@@ -125,6 +127,7 @@ def _case(
     warmup: bool,
     seed: int,
     min_seconds: float = MIN_SECONDS,
+    float64: bool = False,
 ) -> dict:
     scene = bench_scene(batch, seed)
     weights = torch.tensor([DEFAULT_WEIGHTS])
@@ -147,7 +150,18 @@ def _case(
             case[f"{v}_cpu_ratio"] = cpu[v] / cpu[REFERENCE]
             case[f"{v}_max_abs_diff"] = (solutions[v] - solutions[REFERENCE]).abs().max().item()
         log.info("planner %s B=%d %s: %.4f s wall, %.4f s cpu", mode, batch, v, wall[v], cpu[v])
+    if float64:  # every float32 solution, the reference's included, against the float64 reference's
+        exact = float64_solution(mode, scene, weights)
+        for v in variants:
+            case[f"{v}_max_abs_err_float64"] = (solutions[v].double() - exact).abs().max().item()
     return case
+
+
+def float64_solution(mode: str, scene: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:
+    """The all-AutoDiff reference's solution (B, 50, 2) in float64 for the same scene: the yardstick for
+    how far each float32 solution (the reference's own included) is from the exact one."""
+    planner = MotionPlanner(config=planner_config(REFERENCE), mode=mode)
+    return solve_call(planner, {k: v.double() for k, v in scene.items()}, weights.double())()
 
 
 LABELS = {
@@ -186,6 +200,7 @@ def run(
     seed: int = 0,
     threads: int | None = 2,
     min_seconds: float | None = None,
+    float64: bool = False,
 ) -> dict:
     """Time the variants per batch size and mode; seconds per call, ratios to the reference, gaps."""
     allocator = keep_freed_memory()
@@ -196,7 +211,7 @@ def run(
     min_seconds = (0.0 if quick else MIN_SECONDS) if min_seconds is None else min_seconds
     try:
         cases = [
-            _case(mode, b, variants, repeats, not quick, seed, min_seconds)
+            _case(mode, b, variants, repeats, not quick, seed, min_seconds, float64)
             for b in batches
             for mode in ("train", "test")
         ]
@@ -241,6 +256,11 @@ if __name__ == "__main__":
         help=f"more rounds (up to {MAX_ROUNDS}) while all timed calls of a case took less wall time",
     )
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--float64",
+        action="store_true",
+        help="also report each float32 solution's max abs error against the float64 reference's",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO)
     result = run(
@@ -249,6 +269,7 @@ if __name__ == "__main__":
         repeats=args.repeats,
         threads=args.threads,
         min_seconds=args.min_seconds,
+        float64=args.float64,
     )
     print(json.dumps({k: v for k, v in result.items() if k != "table"}, indent=2))
     print(result["table"])
