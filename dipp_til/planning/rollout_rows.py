@@ -148,9 +148,10 @@ class RolloutRows:
         """JᵀJ (B, 2T, 2T) and −Jᵀr (B, 2T, 1) of the weighted rows w_e·row_e and residuals w_e·r_e.
 
         Without the rows: row e is q_e·basis on the columns of steps ≤ t_e, so with the suffix sums
-        M_t = Σ_{e: t_e ≥ t} c_e c_eᵀ and p_t = Σ_{e: t_e ≥ t} c_e ρ_e (c_e = w_e q_e, ρ_e = w_e r_e; one
-        constant (T, E) matrix product) JᵀJ[k, l] = basis_kᵀ M_{t(k)} basis_l for t(k) ≥ t(l) (the rest
-        by symmetry) and Jᵀr[k] = basis_k · p_{t(k)}: O(E·30 + T·E·30 + (2T)²·5) instead of O(E·(2T)²).
+        M_t = Σ_{e: t_e ≥ t} c_e c_eᵀ and p_t = Σ_{e: t_e ≥ t} c_e ρ_e (c_e = w_e q_e, ρ_e = w_e r_e; the
+        rows' products added by step, then summed from the last step back) JᵀJ[k, l] = basis_kᵀ M_{t(k)}
+        basis_l for t(k) ≥ t(l) (the rest by symmetry) and Jᵀr[k] = basis_k · p_{t(k)}:
+        O(E·30 + T·30 + (2T)²·5) instead of O(E·(2T)²).
         weights (1|B, E), residual (B, E). `base` (1|B, 2T, 2T), symmetric: added to JᵀJ (in the same
         product). `lower_only`: JᵀJ's upper triangle is left unspecified (for a consumer that reads only
         the lower one, such as a Cholesky factorisation that is not differentiated)."""
@@ -159,8 +160,9 @@ class RolloutRows:
         batch, horizon = coef.shape[0], basis.shape[-1] // 2
         ext = torch.cat([coef, (weights * residual)[..., None]], -1)  # (B, E, 6): [c_e, ρ_e]
         per_row = (coef[..., :, None] * ext[..., None, :]).flatten(2)  # (B, E, 30): c_e [c_e, ρ_e]ᵀ
-        suffix = (steps >= torch.arange(horizon, device=steps.device)[:, None]).to(coef.dtype)  # (T, E)
-        sums = (suffix @ per_row).view(batch, horizon, _Q, _Q + 1)  # (B, T, 5, 6): [M_t, p_t]
+        # Suffix sums over t: rows added into their step's slot, then a reversed cumulative sum.
+        per_step = per_row.new_zeros(batch, horizon, per_row.shape[-1]).index_add_(1, steps, per_row)
+        sums = per_step.flip(1).cumsum(1).flip(1).view(batch, horizon, _Q, _Q + 1)  # (B, T, 5, 6): [M_t, p_t]
         basis = basis.expand(batch, -1, -1)
         pairs = basis.transpose(1, 2).unflatten(1, (horizon, 2))  # (B, T, 2, 5): basis_k at t(k)
         # Row k: [(M_{t(k)} basis_k)ᵀ (M symmetric), basis_k · p_{t(k)}].
