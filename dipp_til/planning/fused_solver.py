@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 from scipy.linalg import lapack
+from torch.autograd.function import once_differentiable
 
 from dipp_til.planning.fused import FusedTermsCost
 from dipp_til.warning_filters import theseus_import_quiet
@@ -174,6 +175,8 @@ def _getrs(work: np.ndarray, pivots: list, rhs: torch.Tensor, trans: int) -> tor
 
 
 class _LapackSolve(torch.autograd.Function):
+    """x = M⁻¹ rhs from `_factorise_each`'s LU factors; its backward is not differentiable again (numpy)."""
+
     @staticmethod
     def forward(ctx, matrix, rhs, factors):  # type: ignore[override]
         x = _getrs(*factors, rhs, trans=1)
@@ -182,6 +185,7 @@ class _LapackSolve(torch.autograd.Function):
         return x
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad):  # type: ignore[override]
         (x,) = ctx.saved_tensors
         y = _getrs(*ctx.factors, grad.contiguous(), trans=0)  # Mᵀ y = ∂x
