@@ -61,6 +61,41 @@ def _upper_mask(size: int, device: torch.device) -> torch.Tensor:
     return torch.ones(size, size, dtype=torch.bool, device=device).triu(1)
 
 
+@functools.lru_cache(maxsize=8)
+def _maps(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(9, 25) weights and (25,) constants: the flattened 5 × 5 map [h_0; h_1; unit rows for gx, gy, gs]
+    of step t from its features [P, P', S, C, M, Q, Q', D, m^v] (module docstring)."""
+    p, p2, s, c, m, q, q2, d, mv = range(9)
+    weights = torch.zeros(9, 25, dtype=torch.float64)
+    for row, col, value in (
+        (p, 0, DT), (q, 0, -DT * _R), (p2, 1, DT), (q2, 1, DT * _R), (d, 2, _R), (mv, 3, 1.0), (m, 4, DT),
+        (s, 5, -DT), (c, 6, DT),
+    ):  # fmt: skip
+        weights[row, col] = value
+    const = torch.zeros(25, dtype=torch.float64)
+    const[[7, 10, 16, 24]] = 1.0  # h_1's 1 for gθ; the unit rows picking gx, gy, gs
+    return weights.to(dtype=dtype, device=device), const.to(dtype=dtype, device=device)
+
+
+@functools.lru_cache(maxsize=8)
+def _basis(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(1, 10, 10) weights and (10, 1) constants: the five basis rows on a_k, then the five on δ_k, before
+    their scales, from the shifted sums [D, P, P', S, C, M, Q, Q', D·S, D·C] at k − 1 (module docstring)."""
+    d, p, p2, s, c, m, q, q2, ds, dc = range(10)
+    weights = torch.zeros(10, 10, dtype=torch.float64)
+    for row, col, value in (
+        (1, d, -_R),  # a: −r·D
+        (2, p, -DT), (2, q, DT * _R), (2, ds, -DT * _R),  # a: dt·(−P + r(Q − D·S))
+        (3, p2, -DT), (3, q2, -DT * _R), (3, dc, DT * _R),  # a: dt·(−P' − r(Q' − D·C))
+        (4, m, -DT),  # a: −dt·M
+        (7, s, DT), (8, c, -DT),  # δ: dt·S, −dt·C
+    ):  # fmt: skip
+        weights[row, col] = value
+    const = torch.zeros(10, 1, dtype=torch.float64)
+    const[[0, 6]] = 1.0  # a: 1; δ: 1
+    return weights.to(dtype=dtype, device=device)[None], const.to(dtype=dtype, device=device)
+
+
 class RolloutRows:
     """The rollout and the factors above for one control tensor.
 
@@ -96,31 +131,23 @@ class RolloutRows:
     def _compute_factors(self) -> tuple[torch.Tensor, torch.Tensor]:
         v, tan, (cos, sin), vs, vc = self._v, self._tan, self._cos_sin, self._vs, self._vc
         mv = (self._pre >= 0).to(v.dtype)
-        # Prefix sums over t, one stacked cumsum: D, P, P', S, C, M (Q, Q' need D first).
+        # Prefix sums over t, one stacked cumsum: P, P', S, C, M, Q, Q' (Q, Q' need D first).
         d_sum = torch.cumsum(tan * mv, dim=-1)
         sums = torch.cumsum(torch.stack([cos * mv, sin * mv, vs, vc, mv, vs * d_sum, vc * d_sum], 1), dim=-1)
-        p, p2, s, c, m, q, q2 = sums.unbind(1)
-        zeros, ones = torch.zeros_like(p), torch.ones_like(p)
-        # Rows h_0(t), h_1(t), then the unit rows that pick gx, gy, gs: (B, T, 5, 5).
-        maps = torch.stack(
-            [DT * (p - _R * q), DT * (p2 + _R * q2), _R * d_sum, mv, DT * m]
-            + [-DT * s, DT * c, ones, zeros, zeros]
-            + [ones, zeros, zeros, zeros, zeros]
-            + [zeros, ones, zeros, zeros, zeros]
-            + [zeros, zeros, zeros, zeros, ones],
-            -1,
-        ).unflatten(-1, (_Q, 5))
-        # Factors of k: Z_{k-1} (Z_{-1} = 0) of [D, P, P', S, C, M, Q, Q'] by one pad.
+        # The 5 × 5 map of each t is linear in [P, P', S, C, M, Q, Q', D, m^v] plus constants (`_maps`).
+        features = torch.cat([sums, d_sum[:, None], mv[:, None]], 1).transpose(1, 2)  # (B, T, 9)
+        weights, const = _maps(v.dtype, v.device)
+        maps = torch.addmm(const, features.flatten(0, 1), weights).view(*features.shape[:2], _Q, 5)
+        # Factors of k: Z_{k-1} (Z_{-1} = 0) of [D, P, P', S, C, M, Q, Q'] by one pad, with D·S and D·C.
         shifted = torch.nn.functional.pad(torch.cat([d_sum[:, None], sums], 1)[..., :-1], (1, 0))
-        d1, p1, p21, s1, c1, m1, q1, q21 = shifted.unbind(1)
-        kx = -p1 + _R * (q1 - d1 * s1)
-        ky = -p21 - _R * (q21 - d1 * c1)
+        shifted = torch.cat([shifted, shifted[:, :1] * shifted[:, 3:5]], 1)  # (B, 10, T)
         scale_a = DT * _in_range(self._a_raw, MAX_ACCELERATION)
         scale_d = DT * v * (1.0 + tan * tan) * _in_range(self._d_raw, MAX_STEERING) / WHEELBASE
-        on_a = torch.stack([ones, -_R * d1, DT * kx, DT * ky, -DT * m1], 1) * scale_a[:, None]  # (B, 5, T)
-        on_d = torch.stack([zeros, ones, DT * s1, -DT * c1, zeros], 1) * scale_d[:, None]  # (B, 5, T)
+        weights, const = _basis(v.dtype, v.device)
+        rows = torch.baddbmm(const, weights.expand(v.shape[0], -1, -1), shifted)  # (B, 10, T): on a, on δ
+        rows = rows.view(v.shape[0], 2, _Q, -1) * torch.stack([scale_a, scale_d], 1)[:, :, None]
         # Interleaved columns: a_k in column 2k, δ_k in column 2k+1.
-        return maps, torch.stack([on_a, on_d], -1).flatten(-2)
+        return maps, rows.permute(0, 2, 3, 1).flatten(-2)
 
     def _coef(self, steps: torch.Tensor, grads: torch.Tensor) -> torch.Tensor:
         """(B, E, 5): q_e = [h_0(t_e)·g_e, h_1(t_e)·g_e, gx, gy, gs], the coefficients of row e."""
