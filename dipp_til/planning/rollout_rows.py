@@ -136,15 +136,16 @@ class RolloutRows:
         sums = torch.cumsum(torch.stack([cos * mv, sin * mv, vs, vc, mv, vs * d_sum, vc * d_sum], 1), dim=-1)
         # The 5 × 5 map of each t is linear in [P, P', S, C, M, Q, Q', D, m^v] plus constants (`_maps`).
         features = torch.cat([sums, d_sum[:, None], mv[:, None]], 1).transpose(1, 2)  # (B, T, 9)
-        weights, const = _maps(v.dtype, v.device)
-        maps = torch.addmm(const, features.flatten(0, 1), weights).view(*features.shape[:2], _Q, 5)
+        map_weights, map_const = _maps(v.dtype, v.device)
+        maps = torch.addmm(map_const, features.flatten(0, 1), map_weights).view(*features.shape[:2], _Q, 5)
         # Factors of k: Z_{k-1} (Z_{-1} = 0) of [D, P, P', S, C, M, Q, Q'] by one pad, with D·S and D·C.
         shifted = torch.nn.functional.pad(torch.cat([d_sum[:, None], sums], 1)[..., :-1], (1, 0))
         shifted = torch.cat([shifted, shifted[:, :1] * shifted[:, 3:5]], 1)  # (B, 10, T)
         scale_a = DT * _in_range(self._a_raw, MAX_ACCELERATION)
         scale_d = DT * v * (1.0 + tan * tan) * _in_range(self._d_raw, MAX_STEERING) / WHEELBASE
-        weights, const = _basis(v.dtype, v.device)
-        rows = torch.baddbmm(const, weights.expand(v.shape[0], -1, -1), shifted)  # (B, 10, T): on a, on δ
+        basis_weights, basis_const = _basis(v.dtype, v.device)
+        # (B, 10, T): the rows on a_k, then on δ_k
+        rows = torch.baddbmm(basis_const, basis_weights.expand(v.shape[0], -1, -1), shifted)
         rows = rows.view(v.shape[0], 2, _Q, -1) * torch.stack([scale_a, scale_d], 1)[:, :, None]
         # Interleaved columns: a_k in column 2k, δ_k in column 2k+1.
         return maps, rows.permute(0, 2, 3, 1).flatten(-2)
