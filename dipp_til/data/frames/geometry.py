@@ -20,9 +20,27 @@ FAN_HALF_WIDTH_NEAR = 5.0  # m
 FAN_HALF_WIDTH_FAR = 20.0  # m
 
 
+TWO_PI = 2.0 * np.pi
+WRAP_BY_SHIFT_SIZE = 1500  # elements from which `wrap_angle` shifts by ±2π instead of calling np.mod
+
+
 def wrap_angle(theta: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to [-π, π)."""
-    return np.mod(np.asarray(theta, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
+    """Wrap angles to [-π, π): np.mod(θ + π, 2π) − π, bit for bit.
+
+    np.mod costs about 12 ns per element; for large arrays a = θ + π in (−2π, 4π), which covers
+    differences of two wrapped angles, is shifted by 2π instead: a − 2π is exact on [2π, 4π) (Sterbenz)
+    and equals fmod there, a + 2π is np.mod's own correction on (−2π, 0). Anything else (far angles,
+    inf, NaN) goes through np.mod."""
+    a = np.asarray(theta, dtype=np.float64) + np.pi
+    if a.size < WRAP_BY_SHIFT_SIZE:
+        return np.mod(a, TWO_PI) - np.pi
+    out = a - TWO_PI * (a >= TWO_PI)
+    out += TWO_PI * (a < 0.0)
+    far = ~((a > -TWO_PI) & (a < 2.0 * TWO_PI))
+    if far.any():
+        out[far] = np.mod(a[far], TWO_PI)
+    out -= np.pi
+    return out
 
 
 def heading_difference(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
@@ -267,8 +285,9 @@ def rotation(angle: float) -> np.ndarray:
 
 
 def to_ego_xy(xy: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
-    """World points (..., 2) → ego frame: R(−angle)·(xy − center)."""
-    return (np.asarray(xy, dtype=np.float64) - center) @ rotation(angle)
+    """World points (..., 2) → ego frame: R(−angle)·(xy − center) (one (N, 2) × (2, 2) product)."""
+    moved = np.asarray(xy, dtype=np.float64) - center
+    return (moved.reshape(-1, 2) @ rotation(angle)).reshape(moved.shape)
 
 
 def to_world_xy(xy: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
@@ -301,21 +320,24 @@ def normalise_polylines(lines: np.ndarray, center: np.ndarray, angle: float, dty
 
     Only polylines whose first point has x ≠ 0 are transformed. Centre-line xy keep exact zeros and
     their heading is always shifted; boundary xy (cols 3–4, 6–7) and headings (5, 8) keep zeros.
+    Only the transformed columns of the transformed polylines are read and written again.
     """
     lines = np.asarray(lines, dtype=np.float64)
     out = np.array(lines, dtype=dtype)
-    present = lines[..., 0, 0] != 0
-    sel = lines[present]  # (K, P, F) polylines to transform
-    xy_cols, h_cols = ((0, 3, 6), (2, 5, 8)) if lines.shape[-1] > 3 else ((0,), (2,))
-    xy = np.stack([sel[..., c : c + 2] for c in xy_cols])  # all x, y pairs at once (same values)
-    sel_xy = _masked_xy(xy, center, angle)
-    heading = sel[..., h_cols]
+    num_points, width = lines.shape[-2:]
+    flat = lines.reshape(-1, num_points, width)
+    present = np.flatnonzero(flat[:, 0, 0] != 0)
+    if present.size == 0:
+        return out
+    groups = 3 if width > 3 else 1  # [x, y, heading] of the centre line (and of the two boundaries)
+    sel = flat[present, :, : 3 * groups].reshape(len(present), num_points, groups, 3)
+    xy, heading = sel[..., :2], sel[..., 2]
+    moved = _masked_xy(xy, center, angle)
     turned = wrap_angle(heading - angle)
     turned[..., 1:] = np.where(heading[..., 1:] == 0, 0.0, turned[..., 1:])  # boundary headings keep zeros
-    for k, c in enumerate(xy_cols):
-        sel[..., c : c + 2] = sel_xy[k]
-    sel[..., h_cols] = turned
-    out[present] = sel
+    sel[..., :2] = moved
+    sel[..., 2] = turned
+    out.reshape(-1, num_points, width)[present, :, : 3 * groups] = sel.reshape(len(present), num_points, -1)
     return out
 
 

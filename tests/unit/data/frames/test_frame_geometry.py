@@ -14,6 +14,34 @@ def test_wrap_angle_range_and_values():
     np.testing.assert_allclose(w[[0, 1, 4, 5]], [0.0, -np.pi, 0.1, -0.1], atol=1e-12)
 
 
+def test_wrap_angle_large_arrays_equal_np_mod_bit_for_bit():
+    """The ±2π shift used from WRAP_BY_SHIFT_SIZE elements on gives np.mod's bits, sign of zero included."""
+    rng = np.random.default_rng(3)
+    pi, two = np.pi, 2 * np.pi
+    edges = [0.0, -0.0, pi, -pi, 3 * pi, -3 * pi, 5 * pi, -5 * pi, two, -two, 4 * pi, 1e-300, -1e-300, 1e-17]
+    edges += [np.nextafter(v, d) for v in (pi, -pi, 3 * pi, -3 * pi) for d in (-np.inf, np.inf)]
+    edges += [1e10, -1e10, np.inf, -np.inf, np.nan, 7.0, -7.0]
+    parts = [
+        np.array(edges),
+        rng.uniform(-two, two, 4000),  # differences of two wrapped angles: the shifted range
+        rng.uniform(-30.0, 30.0, 4000),  # partly beyond it: np.mod
+        pi + rng.normal(size=2000) * 1e-9,
+        -pi + rng.normal(size=2000) * 1e-9,
+        3 * pi + rng.normal(size=2000) * 1e-12,
+        -3 * pi + rng.normal(size=2000) * 1e-12,
+    ]
+    theta = np.concatenate(parts)
+    assert theta.size >= geo.WRAP_BY_SHIFT_SIZE
+    with np.errstate(invalid="ignore"):
+        expected = np.mod(theta + np.pi, 2.0 * np.pi) - np.pi
+        got = geo.wrap_angle(theta)
+        even = theta.size // 4 * 4
+        got_2d = geo.wrap_angle(theta[:even].reshape(-1, 4))
+    assert got.dtype == np.float64 and got.shape == theta.shape
+    assert got.tobytes() == expected.tobytes()  # NaN payloads, -0.0 and every last bit
+    assert got_2d.tobytes() == expected[:even].tobytes()
+
+
 def test_heading_difference_wraps_across_pi():
     np.testing.assert_allclose(geo.heading_difference(np.pi - 0.05, -np.pi + 0.05), 0.1, atol=1e-12)
     np.testing.assert_allclose(geo.heading_difference(0.0, np.pi), np.pi, atol=1e-12)
