@@ -32,6 +32,8 @@ from dipp_til.types import NUM_MAP_POINTS, LaneCol
 
 MPH_TO_MS = 1.0 / 2.237  # upstream's conversion factor
 ROAD_EDGE_TYPE_OFFSET = 8  # boundary type 0 → road-edge/line type + 8
+LEFT_COLUMNS = (LaneCol.LEFT_X, LaneCol.LEFT_TYPE)  # first of x, y, heading; type
+RIGHT_COLUMNS = (LaneCol.RIGHT_X, LaneCol.RIGHT_TYPE)
 
 
 @dataclass
@@ -111,13 +113,17 @@ def _nearest_rows(points: np.ndarray, line: np.ndarray) -> np.ndarray:
 
     Brute force for small k·m; otherwise a k-d tree's two nearest candidates decide every point whose
     nearest distance is unique (beyond a 1e-7 relative margin, far above rounding), and the near-tied
-    points fall back to brute force, so the result (first index on ties) equals the brute-force argmin.
+    points fall back to brute force, so the result (first index on ties) equals the brute-force argmin
+    (non-finite points and lines, which the tree does not take, are brute force too).
     """
-    if len(points) * len(line) <= BRUTE_FORCE_PAIRS or len(line) < 2:
+    if len(points) * len(line) <= BRUTE_FORCE_PAIRS or len(line) < 2 or not np.isfinite(line[:, :2]).all():
         return line[_argmin_sq(points, line)]
-    dist, nearest = cKDTree(line[:, :2]).query(points[:, :2], k=2)
-    tied = dist[:, 1] - dist[:, 0] <= TIE_MARGIN * (1.0 + dist[:, 1])
-    index = nearest[:, 0]
+    finite = np.isfinite(points[:, :2]).all(axis=1)  # the tree takes finite points only
+    index = np.zeros(len(points), dtype=np.int64)
+    dist, nearest = cKDTree(line[:, :2]).query(points[finite, :2], k=2)
+    index[finite] = nearest[:, 0]
+    tied = ~finite
+    tied[finite] = dist[:, 1] - dist[:, 0] <= TIE_MARGIN * (1.0 + dist[:, 1])
     if tied.any():
         index[tied] = _argmin_sq(points[tied], line)
     return line[index]
@@ -176,24 +182,46 @@ class RoadLines(Mapping):
         return len(self._raw)
 
 
-def _fill_boundaries(feats: np.ndarray, boundaries, roads: Mapping, xy_col: int, type_col: int) -> None:
-    """Write nearest boundary points and boundary types into lane feature rows (in place).
+def _boundary_lookups(start: int, n: int, boundaries, roads: Mapping, cols: tuple[int, int]) -> list[tuple]:
+    """(first row, end row, xy column, type column, boundary type, road id) of each boundary segment of
+    a lane whose n rows start at feature-table row `start`, in proto order (the last covering one wins).
 
-    A boundary segment [lane_start_index, lane_end_index] covers those point indices; boundaries are
-    applied in proto order so the last covering one wins. Type: boundary_type, or the referenced
-    feature's type + 8 when boundary_type is 0 (road edges).
+    A boundary segment [lane_start_index, lane_end_index] covers those point indices. Type:
+    boundary_type, or the referenced feature's type + 8 when boundary_type is 0 (road edges).
     """
-    n = feats.shape[0]
+    xy_col, type_col = cols
+    found = []
     for seg in boundaries:
-        road = roads.get(seg.boundary_feature_id)
+        road_id = seg.boundary_feature_id
+        road = roads.get(road_id)
         if road is None or len(road[0]) == 0:
             continue
         lo, hi = max(seg.lane_start_index, 0), min(seg.lane_end_index, n - 1)
         if lo > hi:
             continue
         btype = seg.boundary_type if seg.boundary_type != 0 else road[1] + ROAD_EDGE_TYPE_OFFSET
-        feats[lo : hi + 1, xy_col : xy_col + 3] = _nearest_rows(feats[lo : hi + 1, :2], road[0])
-        feats[lo : hi + 1, type_col] = btype
+        found.append((start + lo, start + hi + 1, xy_col, type_col, btype, road_id))
+    return found
+
+
+def _fill_boundaries(table: np.ndarray, lookups: list, roads: Mapping) -> None:
+    """Write the nearest boundary points and the boundary types of `_boundary_lookups` rows (in place).
+
+    The nearest-point searches of one road are one `_nearest_rows` call over the lane points of all its
+    segments (each point's answer is its own); the rows are then written in the lookups' order."""
+    by_road: dict[int, list[int]] = {}
+    for k, lookup in enumerate(lookups):
+        by_road.setdefault(lookup[5], []).append(k)
+    nearest: list[np.ndarray | None] = [None] * len(lookups)
+    for road_id, ks in by_road.items():
+        spans = [(lookups[k][0], lookups[k][1]) for k in ks]
+        points = np.concatenate([table[a:b, :2] for a, b in spans])  # lane centre points
+        rows = _nearest_rows(points, roads[road_id][0])
+        for k, part in zip(ks, np.split(rows, np.cumsum([b - a for a, b in spans])[:-1])):
+            nearest[k] = part
+    for (first, end, xy_col, type_col, btype, _), rows in zip(lookups, nearest):
+        table[first:end, xy_col : xy_col + 3] = rows
+        table[first:end, type_col] = btype
 
 
 @dataclass
@@ -261,11 +289,10 @@ class MapData:
         if self._features is None:
             self._features = np.zeros((len(self.all_points), 17))
             self._features[:, 0:3] = self.all_points
-        for lane_id in lane_ids:
-            if lane_id not in self._built:
-                self._built.add(lane_id)
-                start, lane = self.lane_rows[lane_id], self.lanes[lane_id]
-                _fill_lane_features(self._features[start : start + len(lane.points)], lane, self)
+        new = [lane_id for lane_id in dict.fromkeys(lane_ids) if lane_id not in self._built]
+        if new:
+            self._built.update(new)
+            _fill_lane_features(self._features, [(self.lane_rows[i], self.lanes[i]) for i in new], self)
         return self._features
 
     @functools.cached_property
@@ -328,13 +355,17 @@ class MapData:
         return table
 
 
-def _fill_lane_features(feats: np.ndarray, lane: Lane, m: MapData) -> None:
-    """Static LaneCol rows (n, 17) of a lane in place (centre line already there): boundaries, speed
-    limit, types, flags."""
-    raw = lane._raw
-    _fill_boundaries(feats, raw.left_boundaries, m.roads, LaneCol.LEFT_X, LaneCol.LEFT_TYPE)
-    _fill_boundaries(feats, raw.right_boundaries, m.roads, LaneCol.RIGHT_X, LaneCol.RIGHT_TYPE)
-    feats[:, LaneCol.SPEED_LIMIT] = lane.speed_limit
-    feats[:, LaneCol.LANE_TYPE] = raw.type
-    feats[:, LaneCol.INTERPOLATING] = float(raw.interpolating)
-    feats[:, LaneCol.STOP_SIGN] = float(lane.id in m.stop_sign_lanes)
+def _fill_lane_features(table: np.ndarray, lanes: list[tuple[int, Lane]], m: MapData) -> None:
+    """Static LaneCol rows of lanes (each (first row in table, lane); centre lines already there) in
+    place: boundaries, speed limit, types, flags."""
+    lookups = []
+    for start, lane in lanes:
+        raw, n = lane._raw, len(lane.points)
+        lookups += _boundary_lookups(start, n, raw.left_boundaries, m.roads, LEFT_COLUMNS)
+        lookups += _boundary_lookups(start, n, raw.right_boundaries, m.roads, RIGHT_COLUMNS)
+        feats = table[start : start + n]
+        feats[:, LaneCol.SPEED_LIMIT] = lane.speed_limit
+        feats[:, LaneCol.LANE_TYPE] = raw.type
+        feats[:, LaneCol.INTERPOLATING] = float(raw.interpolating)
+        feats[:, LaneCol.STOP_SIGN] = float(lane.id in m.stop_sign_lanes)
+    _fill_boundaries(table, lookups, m.roads)

@@ -47,6 +47,21 @@ def test_nearest_rows_equals_brute_force_with_ties(k, m):
     assert out[0, 2] == line[m // 2 - 1, 2]
 
 
+def test_nearest_rows_of_non_finite_points_and_lines_are_the_brute_force_rows():
+    """Above BRUTE_FORCE_PAIRS the k-d tree answers; it takes finite coordinates only, so NaN / inf points
+    (and lines holding one) get the brute-force argmin's rows instead of an error."""
+    rng = np.random.default_rng(5)
+    line = np.column_stack([np.arange(300.0), rng.normal(0, 0.3, 300), rng.normal(size=300)])
+    points = np.column_stack([rng.uniform(0, 300, 200), rng.normal(0, 2, 200)])
+    points[[3, 50]] = [np.nan, 1.0], [np.inf, 0.0]
+    assert len(points) * len(line) > md.BRUTE_FORCE_PAIRS
+    with np.errstate(invalid="ignore"):
+        np.testing.assert_array_equal(md._nearest_rows(points, line), _brute_rows(points, line))
+        bad_line = line.copy()
+        bad_line[7, 1] = np.nan
+        np.testing.assert_array_equal(md._nearest_rows(points, bad_line), _brute_rows(points, bad_line))
+
+
 def test_impute_batched_equals_per_track():
     rng = np.random.default_rng(0)
     traj = rng.normal(size=(6, 20, 9))
