@@ -10,8 +10,10 @@ and synthetic scenarios (`python -m dipp_til.data synth`, seed 0, `--ego sdc`).
 `git worktree add --detach` into a temporary folder for this run and removed afterwards; "after" is this
 tree. Each measurement runs in a fresh subprocess whose PYTHONPATH puts that code first (the worker
 reports which `dipp_til` it imported) and processes every input once untimed (warm-up: imports and
-first-call costs, which a worker on a 500-scenario shard pays once) and then timed; before and after
-alternate `repeats` times on the same machine and the minimum per version is kept. Times are process
+first-call costs, which a worker on a 500-scenario shard pays once) and then `passes` times timed
+(`PASSES`; the real samples are only 6 frames, a few tens of ms, per pass); before and after alternate
+`repeats` times on the same machine and, per version and input, the repeat with the least CPU time is
+kept. Times are process
 CPU seconds (steadier than wall-clock time on a shared machine; wall seconds and the load average are
 reported too); peak memory is the worker's peak RSS
 (`ru_maxrss`, including the interpreter and imports) and its growth over the RSS before the first file.
@@ -41,6 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 WOMD_DIR = ROOT / ".." / "shared" / "data" / "womd"
 BEFORE_REV = "5aa94e2"  # main before the processing speed-ups
 STAGES = ("read", "parse", "extract", "write")
+PASSES = 8  # timed passes over the inputs per measurement (the real samples are 6 frames per pass)
 
 
 # --- worker (runs in a subprocess with the version's code first on PYTHONPATH) ---------------------
@@ -85,9 +88,20 @@ def _process_file(path: str, ego: str, out: Path) -> dict[str, Any]:
             "cpu_s": cpu, "wall_s": wall}  # fmt: skip
 
 
-def _worker(inputs: list[tuple[str, str]], out_dir: str | None) -> dict[str, Any]:
+def _add_passes(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The `_process_file` results of one file's passes as one: counts and stage seconds summed."""
+    out = {**runs[0], "passes": len(runs)}
+    for key in ("scenarios", "frames"):
+        out[key] = sum(r[key] for r in runs)
+    for key in ("cpu_s", "wall_s"):
+        out[key] = {s: sum(r[key][s] for r in runs) for s in STAGES}
+    return out
+
+
+def _worker(inputs: list[tuple[str, str]], out_dir: str | None, passes: int) -> dict[str, Any]:
     """Every (file, ego) once untimed (warm-up: imports, first-call costs, as in a worker past its first
-    scenario of a 500-scenario shard), then timed; peak RSS over both."""
+    scenario of a 500-scenario shard), then `passes` times timed (each pass rewrites the same frame
+    files); peak RSS over all."""
     import resource
 
     import dipp_til
@@ -98,20 +112,25 @@ def _worker(inputs: list[tuple[str, str]], out_dir: str | None) -> dict[str, Any
         warm.mkdir()
         for path, ego in inputs:
             _process_file(path, ego, warm)
-        files = [_process_file(path, ego, Path(out_dir or tmp)) for path, ego in inputs]
+        runs: list[list[dict[str, Any]]] = [[] for _ in inputs]
+        for _ in range(passes):
+            for k, (path, ego) in enumerate(inputs):
+                runs[k].append(_process_file(path, ego, Path(out_dir or tmp)))
+        files = [_add_passes(r) for r in runs]
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"dipp_til": str(Path(dipp_til.__file__).parent), "files": files,
             "peak_rss_mb": peak / 1024.0, "rss_growth_mb": (peak - rss0) / 1024.0}  # fmt: skip
 
 
-def _run_worker(code_root: Path, inputs: list[tuple[str, str]], out_dir: Path | None) -> dict[str, Any]:
+def _run_worker(
+    code_root: Path, inputs: list[tuple[str, str]], out_dir: Path | None, passes: int
+) -> dict[str, Any]:
     """One measurement in a fresh process importing `dipp_til` from code_root."""
     env = {**os.environ, "PYTHONPATH": str(code_root), "OMP_NUM_THREADS": "1"}
+    spec = {"inputs": inputs, "out_dir": None if out_dir is None else str(out_dir), "passes": passes}
     with tempfile.TemporaryDirectory() as tmp:
         result = Path(tmp) / "result.json"
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(inputs), str(result)]
-        if out_dir is not None:
-            cmd.append(str(out_dir))
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec), str(result)]
         subprocess.run(cmd, env=env, cwd=str(code_root), check=True)
         report = json.loads(result.read_text())
     if Path(report["dipp_til"]).resolve() != (code_root / "dipp_til").resolve():
@@ -220,7 +239,8 @@ def _load() -> list[float]:
 def run(quick: bool = False, before_rev: str = BEFORE_REV, before_root: str | None = None) -> dict[str, Any]:
     """Before/after per source (womd, synthetic) from one run; JSON-serialisable, with "table"."""
     repeats = 2 if quick else 3
-    result: dict[str, Any] = {"repeats": repeats, "load_average_before": _load()}
+    passes = 2 if quick else PASSES
+    result: dict[str, Any] = {"repeats": repeats, "passes": passes, "load_average_before": _load()}
     with tempfile.TemporaryDirectory() as tmp, before_checkout(before_rev) as checkout:
         tmp = Path(tmp)
         inputs = [(str(p), "auto", "womd") for p in sorted(WOMD_DIR.glob("*.tfrecord"))]
@@ -230,21 +250,23 @@ def run(quick: bool = False, before_rev: str = BEFORE_REV, before_root: str | No
         before = Path(before_root) if before_root else checkout
         if before is not None:
             versions = {"before": before, "after": ROOT}
-        best: dict[str, dict[str, Any]] = {}
+        reps: dict[str, list[dict[str, Any]]] = {v: [] for v in versions}
         for r in range(repeats):  # interleaved: before, after, before, after, …
             for version, code in versions.items():
                 out = tmp / version if r == 0 else None
                 if out is not None:
                     out.mkdir()
-                rep = _run_worker(code, [(p, ego) for p, ego, _ in inputs], out)
+                rep = _run_worker(code, [(p, ego) for p, ego, _ in inputs], out, passes)
                 for f, (_, _, source) in zip(rep["files"], inputs):
                     f["source"] = source
-                total = sum(sum(f["cpu_s"].values()) for f in rep["files"])
-                if version not in best or total < best[version]["_total"]:
-                    best[version] = {**rep, "_total": total}
+                reps[version].append(rep)
+        best = {v: min(rs, key=lambda rep: sum(sum(f["cpu_s"].values()) for f in rep["files"]))
+                for v, rs in reps.items()}  # fmt: skip
         result["sources"] = {}
         for source in dict.fromkeys(s for _, _, s in inputs):
-            entry = {v: _summary(rep, source) for v, rep in best.items()}
+            # per source, the repeat in which that source took the least CPU time
+            entry = {v: min((_summary(rep, source) for rep in rs), key=lambda e: e["cpu_s"])
+                     for v, rs in reps.items()}  # fmt: skip
             if "before" in entry and entry["before"]["cpu_s"] > 0:
                 entry["speedup_cpu"] = entry["before"]["cpu_s"] / entry["after"]["cpu_s"]
             result["sources"][source] = entry
@@ -278,10 +300,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) >= 4 and sys.argv[1] == "--worker":
-        out_dir = sys.argv[4] if len(sys.argv) > 4 else None
-        Path(sys.argv[3]).write_text(
-            json.dumps(_worker([tuple(x) for x in json.loads(sys.argv[2])], out_dir))
-        )
+    if len(sys.argv) == 4 and sys.argv[1] == "--worker":
+        spec = json.loads(sys.argv[2])
+        report = _worker([tuple(x) for x in spec["inputs"]], spec["out_dir"], int(spec["passes"]))
+        Path(sys.argv[3]).write_text(json.dumps(report))
     else:
         raise SystemExit(main())
