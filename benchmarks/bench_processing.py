@@ -13,7 +13,9 @@ reports which `dipp_til` it imported) and processes every input once untimed (wa
 first-call costs, which a worker on a 500-scenario shard pays once) and then `passes` times timed
 (`PASSES`; the real samples are only 6 frames, a few tens of ms, per pass); before and after alternate
 `repeats` times on the same machine and, per version and input, the repeat with the least CPU time is
-kept. Times are process
+kept. Workers run with the glibc malloc settings of the entry points (`dipp_til.allocator`, exported
+as environment variables before the workers start, so both versions get them; `keep_freed_memory` in
+the result), as `process` workers do. Times are process
 CPU seconds (steadier than wall-clock time on a shared machine; wall seconds and the load average are
 reported too); peak memory is the worker's peak RSS
 (`ru_maxrss`, including the interpreter and imports) and its growth over the RSS before the first file.
@@ -37,6 +39,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from dipp_til.allocator import keep_freed_memory
 
 LOG = logging.getLogger(__name__)
 ROOT = Path(__file__).resolve().parents[1]
@@ -240,7 +244,11 @@ def run(quick: bool = False, before_rev: str = BEFORE_REV, before_root: str | No
     """Before/after per source (womd, synthetic) from one run; JSON-serialisable, with "table"."""
     repeats = 2 if quick else 3
     passes = 2 if quick else PASSES
-    result: dict[str, Any] = {"repeats": repeats, "passes": passes, "load_average_before": _load()}
+    # `python -m dipp_til.data process` runs with the entry points' glibc malloc settings; they are
+    # exported as environment variables, which both versions' workers read at start-up.
+    allocator = keep_freed_memory()
+    result: dict[str, Any] = {"repeats": repeats, "passes": passes, "keep_freed_memory": allocator,
+                              "load_average_before": _load()}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp, before_checkout(before_rev) as checkout:
         tmp = Path(tmp)
         inputs = [(str(p), "auto", "womd") for p in sorted(WOMD_DIR.glob("*.tfrecord"))]
