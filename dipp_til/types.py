@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
+if TYPE_CHECKING:  # torch is imported where tensors are made: frame processing runs without it
+    import torch
 
 # ---------------------------------------------------------------------------------------------
 # Fixed sizes of the DIPP frame contract (docs/FRAME_FORMAT.md)
@@ -131,6 +132,8 @@ FRAME_SHAPES: dict[str, tuple[int, ...]] = {
 
 def _map_tensors(obj: Any, fn) -> Any:
     """Return a copy of dataclass `obj` with `fn` applied to every tensor field."""
+    import torch
+
     values = {}
     for f in fields(obj):
         v = getattr(obj, f.name)
@@ -166,6 +169,8 @@ class ScenarioBatch:
 
     def index(self, idx: torch.Tensor | list[int]) -> ScenarioBatch:
         """Rows `idx` of the batch (keeps frame ids aligned)."""
+        import torch
+
         idx_t = torch.as_tensor(idx, dtype=torch.long)
         out = _map_tensors(self, lambda t: t[idx_t.to(t.device)])
         out.frame_ids = [self.frame_ids[i] for i in idx_t.tolist()] if self.frame_ids else []
@@ -173,6 +178,8 @@ class ScenarioBatch:
 
     @staticmethod
     def concat(batches: list[ScenarioBatch]) -> ScenarioBatch:
+        import torch
+
         values = {}
         for f in fields(ScenarioBatch):
             if f.name == "frame_ids":
@@ -184,6 +191,8 @@ class ScenarioBatch:
     @staticmethod
     def from_arrays(arrays: dict[str, Any], frame_ids: list[str] | None = None) -> ScenarioBatch:
         """Build a batch from stacked frame arrays keyed as in the .npz files (leading dim B)."""
+        import torch
+
         ego = torch.as_tensor(arrays["ego"], dtype=torch.float32)
         neighbors = torch.as_tensor(arrays["neighbors"], dtype=torch.float32)
         current_state = torch.cat([ego[:, None, -1, :8], neighbors[:, :, -1, :8]], dim=1)
