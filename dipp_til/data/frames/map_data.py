@@ -14,7 +14,7 @@ missing feature are ignored; map features with no oneof set are skipped.
 from __future__ import annotations
 
 import functools
-from collections.abc import Container, Iterator, Mapping, Sequence
+from collections.abc import Container, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -175,6 +175,17 @@ class RoadLines(Mapping):
             self._done[feature_id] = (with_headings(xy), kind)
         return self._done[feature_id]
 
+    def raw(self, feature_id: int) -> tuple[np.ndarray, int] | None:
+        """(x, y (m, 2), type) of an id without headings, or None for an unknown id."""
+        return self._raw.get(feature_id)
+
+    def build(self, feature_ids: Iterable[int]) -> None:
+        """Add the headings of the ids not accessed yet in one vectorised pass (`many_with_headings`, the
+        same values as `with_headings` of each)."""
+        todo = [i for i in dict.fromkeys(feature_ids) if i not in self._done and i in self._raw]
+        for i, line in zip(todo, many_with_headings([self._raw[i][0] for i in todo])):
+            self._done[i] = (line, self._raw[i][1])
+
     def __iter__(self) -> Iterator[int]:
         return iter(self._raw)
 
@@ -182,7 +193,7 @@ class RoadLines(Mapping):
         return len(self._raw)
 
 
-def _boundary_lookups(start: int, n: int, boundaries, roads: Mapping, cols: tuple[int, int]) -> list[tuple]:
+def _boundary_lookups(start: int, n: int, boundaries, roads: RoadLines, cols: tuple[int, int]) -> list[tuple]:
     """(first row, end row, xy column, type column, boundary type, road id) of each boundary segment of
     a lane whose n rows start at feature-table row `start`, in proto order (the last covering one wins).
 
@@ -193,7 +204,7 @@ def _boundary_lookups(start: int, n: int, boundaries, roads: Mapping, cols: tupl
     found = []
     for seg in boundaries:
         road_id = seg.boundary_feature_id
-        road = roads.get(road_id)
+        road = roads.raw(road_id)
         if road is None or len(road[0]) == 0:
             continue
         lo, hi = max(seg.lane_start_index, 0), min(seg.lane_end_index, n - 1)
@@ -204,7 +215,7 @@ def _boundary_lookups(start: int, n: int, boundaries, roads: Mapping, cols: tupl
     return found
 
 
-def _fill_boundaries(table: np.ndarray, lookups: list, roads: Mapping) -> None:
+def _fill_boundaries(table: np.ndarray, lookups: list, roads: RoadLines) -> None:
     """Write the nearest boundary points and the boundary types of `_boundary_lookups` rows (in place).
 
     The nearest-point searches of one road are one `_nearest_rows` call over the lane points of all its
@@ -213,6 +224,7 @@ def _fill_boundaries(table: np.ndarray, lookups: list, roads: Mapping) -> None:
     for k, lookup in enumerate(lookups):
         by_road.setdefault(lookup[5], []).append(k)
     nearest: list[np.ndarray | None] = [None] * len(lookups)
+    roads.build(by_road)
     for road_id, ks in by_road.items():
         spans = [(lookups[k][0], lookups[k][1]) for k in ks]
         points = np.concatenate([table[a:b, :2] for a, b in spans])  # lane centre points
@@ -229,7 +241,7 @@ class MapData:
     """Numpy view of a scenario map (see module docstring)."""
 
     lanes: dict[int, Lane]
-    roads: Mapping[int, tuple[np.ndarray, int]]  # id → (polyline (m, 3), type); `RoadLines`
+    roads: RoadLines  # id → (polyline (m, 3), type)
     crosswalk_polygons: list[np.ndarray]  # (m, 2) each, map order
     crosswalk_polylines: np.ndarray  # (C, 100, 3) densified and resampled
     stop_sign_lanes: frozenset[int]
