@@ -103,7 +103,7 @@ class _Exits(Mapping):
         return len(self._lanes)
 
 
-BRUTE_FORCE_PAIRS = 30_000  # lane points × boundary points below which the nearest search is brute force
+BRUTE_FORCE_PAIRS = 60_000  # lane points × boundary points below which the nearest search is brute force
 TIE_MARGIN = 1e-7  # relative distance gap below which two boundary points count as tied
 NEAR_MARGIN = 1e-6  # m, slack of candidate queries (the exact distance test follows)
 

@@ -35,7 +35,7 @@ def _brute_rows(points, line):
     return line[np.argmin(d, axis=1)]
 
 
-@pytest.mark.parametrize("k, m", [(5, 40), (300, 400), (1000, 60)])
+@pytest.mark.parametrize("k, m", [(5, 40), (300, 400), (1000, 70)])
 def test_nearest_rows_equals_brute_force_with_ties(k, m):
     rng = np.random.default_rng(k + m)
     line = np.column_stack([np.cumsum(rng.uniform(0.0, 1.0, m)), rng.normal(0, 0.2, m), rng.normal(size=m)])
@@ -52,7 +52,7 @@ def test_nearest_rows_of_non_finite_points_and_lines_are_the_brute_force_rows():
     (and lines holding one) get the brute-force argmin's rows instead of an error."""
     rng = np.random.default_rng(5)
     line = np.column_stack([np.arange(300.0), rng.normal(0, 0.3, 300), rng.normal(size=300)])
-    points = np.column_stack([rng.uniform(0, 300, 200), rng.normal(0, 2, 200)])
+    points = np.column_stack([rng.uniform(0, 300, 400), rng.normal(0, 2, 400)])
     points[[3, 50]] = [np.nan, 1.0], [np.inf, 0.0]
     assert len(points) * len(line) > md.BRUTE_FORCE_PAIRS
     with np.errstate(invalid="ignore"):
