@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Container, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -193,9 +194,22 @@ class RoadLines(Mapping):
         return len(self._raw)
 
 
-def _boundary_lookups(start: int, n: int, boundaries, roads: RoadLines, cols: tuple[int, int]) -> list[tuple]:
-    """(first row, end row, xy column, type column, boundary type, road id) of each boundary segment of
-    a lane whose n rows start at feature-table row `start`, in proto order (the last covering one wins).
+class _Lookup(NamedTuple):
+    """One boundary segment's rows [first, end) of the feature table, its columns and its road."""
+
+    first: int
+    end: int
+    xy_col: int  # first of the nearest boundary point's x, y, heading
+    type_col: int
+    boundary_type: int
+    road_id: int
+
+
+def _boundary_lookups(
+    start: int, n: int, boundaries, roads: RoadLines, cols: tuple[int, int]
+) -> list[_Lookup]:
+    """The `_Lookup` of each boundary segment of a lane whose n rows start at feature-table row `start`,
+    in proto order (the last covering one wins).
 
     A boundary segment [lane_start_index, lane_end_index] covers those point indices. Type:
     boundary_type, or the referenced feature's type + 8 when boundary_type is 0 (road edges).
@@ -211,29 +225,29 @@ def _boundary_lookups(start: int, n: int, boundaries, roads: RoadLines, cols: tu
         if lo > hi:
             continue
         btype = seg.boundary_type if seg.boundary_type != 0 else road[1] + ROAD_EDGE_TYPE_OFFSET
-        found.append((start + lo, start + hi + 1, xy_col, type_col, btype, road_id))
+        found.append(_Lookup(start + lo, start + hi + 1, xy_col, type_col, btype, road_id))
     return found
 
 
-def _fill_boundaries(table: np.ndarray, lookups: list, roads: RoadLines) -> None:
-    """Write the nearest boundary points and the boundary types of `_boundary_lookups` rows (in place).
+def _fill_boundaries(table: np.ndarray, lookups: list[_Lookup], roads: RoadLines) -> None:
+    """Write the nearest boundary points and the boundary types of the lookups' rows (in place).
 
     The nearest-point searches of one road are one `_nearest_rows` call over the lane points of all its
     segments (each point's answer is its own); the rows are then written in the lookups' order."""
-    by_road: dict[int, list[int]] = {}
+    by_road: dict[int, list[int]] = {}  # road id → indices into lookups
     for k, lookup in enumerate(lookups):
-        by_road.setdefault(lookup[5], []).append(k)
-    nearest: list[np.ndarray | None] = [None] * len(lookups)
+        by_road.setdefault(lookup.road_id, []).append(k)
     roads.build(by_road)
+    nearest: list[np.ndarray] = [np.zeros((0, 3))] * len(lookups)
     for road_id, ks in by_road.items():
-        spans = [(lookups[k][0], lookups[k][1]) for k in ks]
-        points = np.concatenate([table[a:b, :2] for a, b in spans])  # lane centre points
+        group = [lookups[k] for k in ks]
+        points = np.concatenate([table[g.first : g.end, :2] for g in group])  # lane centre points
         rows = _nearest_rows(points, roads[road_id][0])
-        for k, part in zip(ks, np.split(rows, np.cumsum([b - a for a, b in spans])[:-1])):
+        for k, part in zip(ks, np.split(rows, np.cumsum([g.end - g.first for g in group])[:-1])):
             nearest[k] = part
-    for (first, end, xy_col, type_col, btype, _), rows in zip(lookups, nearest):
-        table[first:end, xy_col : xy_col + 3] = rows
-        table[first:end, type_col] = btype
+    for g, rows in zip(lookups, nearest):
+        table[g.first : g.end, g.xy_col : g.xy_col + 3] = rows
+        table[g.first : g.end, g.type_col] = g.boundary_type
 
 
 @dataclass
