@@ -296,8 +296,16 @@ def to_world_xy(xy: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
 
 
 def _masked_xy(xy: np.ndarray, center: np.ndarray, angle: float) -> np.ndarray:
-    out = to_ego_xy(xy, center, angle)
-    return np.where(xy == 0, 0.0, out)
+    """`to_ego_xy` with each coordinate whose raw value is 0 kept 0. The element-wise steps run on the x
+    and y planes (one long loop each): numpy iterates an innermost axis of 2 element pair by pair."""
+    xy = np.asarray(xy, dtype=np.float64)
+    moved = np.empty(xy.shape)
+    np.subtract(xy[..., 0], center[0], out=moved[..., 0])
+    np.subtract(xy[..., 1], center[1], out=moved[..., 1])
+    moved = (moved.reshape(-1, 2) @ rotation(angle)).reshape(xy.shape)
+    np.copyto(moved[..., 0], 0.0, where=xy[..., 0] == 0)
+    np.copyto(moved[..., 1], 0.0, where=xy[..., 1] == 0)
+    return moved
 
 
 def _masked_heading(h: np.ndarray, angle: float) -> np.ndarray:
@@ -330,13 +338,14 @@ def normalise_polylines(lines: np.ndarray, center: np.ndarray, angle: float, dty
     if present.size == 0:
         return out
     groups = 3 if width > 3 else 1  # [x, y, heading] of the centre line (and of the two boundaries)
-    sel = flat[present, :, : 3 * groups].reshape(len(present), num_points, groups, 3)
-    xy, heading = sel[..., :2], sel[..., 2]
-    moved = _masked_xy(xy, center, angle)
+    sel = flat[present, :, : 3 * groups].reshape(-1, 3)  # every [x, y, heading] triple, a copy
+    heading = sel[:, 2]
     turned = wrap_angle(heading - angle)
-    turned[..., 1:] = np.where(heading[..., 1:] == 0, 0.0, turned[..., 1:])  # boundary headings keep zeros
-    sel[..., :2] = moved
-    sel[..., 2] = turned
+    if groups > 1:  # boundary headings keep zeros
+        boundary = np.arange(len(sel)) % groups != 0
+        np.copyto(turned, 0.0, where=boundary & (heading == 0))
+    moved = _masked_xy(sel[:, :2], center, angle)
+    sel[:, 0], sel[:, 1], sel[:, 2] = moved[:, 0], moved[:, 1], turned  # plane by plane (see _masked_xy)
     out.reshape(-1, num_points, width)[present, :, : 3 * groups] = sel.reshape(len(present), num_points, -1)
     return out
 
