@@ -81,13 +81,21 @@ class Entries:
 
     def values(self, field: int, dtype: str) -> np.ndarray:
         """(E,) float64 value of scalar `field` ('<f8', '<f4' or '|u1') per entry, 0 where absent."""
-        size = np.dtype(dtype).itemsize
         out = np.zeros(len(self.owner))
         for index, rows, offsets in self.groups:
             if field in offsets:
-                at = offsets[field]
-                out[index] = np.ascontiguousarray(rows[:, at : at + size]).view(dtype).ravel()
+                out[index] = field_column(rows, offsets[field], dtype)
         return out
+
+
+def field_column(rows: np.ndarray, at: int, dtype: str) -> np.ndarray:
+    """(g,) values of the fixed-size scalar at byte `at` of each payload row (g, L) uint8: a strided view
+    of the rows' bytes as `dtype` (one loop over the rows where a copy of each row's bytes loops byte by
+    byte)."""
+    rows = np.ascontiguousarray(rows)
+    if len(rows) == 0:
+        return np.zeros(0, dtype=dtype)
+    return np.ndarray((len(rows),), dtype=dtype, buffer=rows, offset=at, strides=(rows.strides[0],))
 
 
 def _uniform(data: np.ndarray, tag: int, first_at: np.ndarray, ends: np.ndarray, counts: np.ndarray):
@@ -290,8 +298,7 @@ def track_states(tracks: Sequence, num_steps: int, api_fill) -> tuple[np.ndarray
         block = np.zeros((len(rows), len(_COLUMNS)))
         for col, (f, dtype) in enumerate(_COLUMNS):
             if f in offsets:
-                at = offsets[f]
-                block[:, col] = np.ascontiguousarray(rows[:, at : at + int(dtype[-1])]).view(dtype).ravel()
+                block[:, col] = field_column(rows, offsets[f], dtype)
         states[owner, step] = block
     for i in np.flatnonzero(~e.decoded):
         api_fill(int(i), tracks[int(i)], states, valid)
