@@ -231,13 +231,14 @@ def _sequence_pieces(seq: list[int], starts: dict[int, int], m: MapData, cfg: Da
 
 def _gather_rows(
     sequences: list[list[tuple]], m: MapData, signals: dict, cfg: DataConfig, resample: bool
-) -> list[np.ndarray]:
-    """Feature rows with the signal columns at t of each sequence's pieces (`_sequence_pieces`): every row
-    (n, 17), or resampled to num_map_points rows (the linspace-index rule) — one gather for all."""
+) -> tuple[np.ndarray, list[int]]:
+    """Feature rows with the signal columns at t of each sequence's pieces (`_sequence_pieces`), one
+    gather for all: (rows (Σ n, 17), n per sequence), n = every row of the pieces or, resampled,
+    num_map_points (the linspace-index rule)."""
     table = m.feature_table({lane_id for pieces in sequences for lane_id, _, _ in pieces})
     sizes = [sum(take for _, _, take in pieces) for pieces in sequences]
     if not any(sizes):
-        return [np.zeros((0, LANE_FEATURES)) for _ in sequences]
+        return np.zeros((0, LANE_FEATURES)), [0] * len(sequences)
     # per piece: its sequence, its first position in the concatenation and its table row minus that
     seq_of, at, base, lane_of = [], [], [], []
     for k, pieces in enumerate(sequences):
@@ -265,7 +266,7 @@ def _gather_rows(
         state, sx, sy = states[piece[on]].T
         rows[on, LaneCol.TRAFFIC_LIGHT] = state
         rows[on, LaneCol.STOP_POINT] = np.hypot(rows[on, 0] - sx, rows[on, 1] - sy) < cfg.stop_point_radius
-    return np.split(rows, np.cumsum([len(p) for p in positions])[:-1])
+    return rows, [len(p) for p in positions]
 
 
 def _sequence_rows(
@@ -290,9 +291,9 @@ def frame_lanes(
                 sequences.append(pieces)
                 slots.append((agent, k))
     if sequences:
-        rows = np.stack(_gather_rows(sequences, m, signals, cfg, resample=True))
+        rows, _ = _gather_rows(sequences, m, signals, cfg, resample=True)  # num_map_points rows each
         agent, k = np.array(slots).T
-        out[agent, k] = rows
+        out[agent, k] = rows.reshape(len(sequences), cfg.num_map_points, LANE_FEATURES)
     return counts
 
 
