@@ -65,7 +65,7 @@ def find_current_lanes(pose: np.ndarray, agent_type: int, m: MapData, cfg: DataC
     while first <= tries:
         last = min(max(2 * first - 2, first), tries)
         reach, dist = m.points_near(pose, r * last)
-        ddir = heading_difference(pose[2], m.all_points[reach, 2])
+        ddir = heading_difference(pose[2], m.point_columns[2][reach])
         for k in range(first, last + 1):
             hits = reach[(dist <= r * k) & (ddir <= np.radians(cfg.lane_search_heading * k))]
             if hits.size:  # ascending, so lane-major: each lane's first hit starts it

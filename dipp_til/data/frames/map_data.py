@@ -262,6 +262,7 @@ class MapData:
     signals: Sequence[list[tuple[int, int, float, float]]]  # per step: (lane, state, stop_x, stop_y)
     lane_ids: np.ndarray = field(init=False)  # (L,) map order
     all_points: np.ndarray = field(init=False)  # (P, 3) every lane point, lane-major
+    point_columns: tuple[np.ndarray, ...] = field(init=False)  # x, y, heading (P,) each, contiguous
     point_lane: np.ndarray = field(init=False)  # (P,) index into lane_ids
     point_index: np.ndarray = field(init=False)  # (P,) index within its lane
     crosswalk_boxes: np.ndarray = field(init=False)  # (C, 4) [xmin, ymin, xmax, ymax] of each polygon
@@ -275,6 +276,8 @@ class MapData:
         pts = [lane.points for lane in self.lanes.values()]
         counts = np.array([len(p) for p in pts], dtype=np.int64)
         self.all_points = np.concatenate(pts) if pts else np.zeros((0, 3))
+        # contiguous columns: gathering candidates from them is ~3× faster than from all_points' columns
+        self.point_columns = tuple(np.ascontiguousarray(self.all_points[:, c]) for c in range(3))
         self.point_lane = np.repeat(np.arange(len(pts)), counts)
         starts = np.cumsum(counts) - counts
         self.point_index = np.arange(int(counts.sum())) - np.repeat(starts, counts)
@@ -333,7 +336,8 @@ class MapData:
         """Lane points with hypot distance ≤ radius of xy (2+,): indices into `all_points` (ascending)
         and their distances — exactly the brute-force selection (the grid only proposes candidates)."""
         cand = np.sort(self.point_grid.candidates(xy, radius + NEAR_MARGIN))
-        d = np.hypot(self.all_points[cand, 0] - xy[0], self.all_points[cand, 1] - xy[1])
+        x, y, _ = self.point_columns
+        d = np.hypot(x[cand] - xy[0], y[cand] - xy[1])
         keep = d <= radius
         return cand[keep], d[keep]
 

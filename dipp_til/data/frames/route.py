@@ -48,7 +48,7 @@ def map_waypoint(pose: np.ndarray, m: MapData, cfg: DataConfig) -> tuple[int, in
         return None
     max_turn = np.radians(cfg.route_heading)
     near, d_near = m.points_near(pose, WAYPOINT_NEAR)  # usually holds the answer
-    ok = heading_difference(pose[2], m.all_points[near, 2]) <= max_turn
+    ok = heading_difference(pose[2], m.point_columns[2][near]) <= max_turn
     if ok.any():  # every point nearer than the best of `near` is in `near`; ties keep map order
         k = int(near[ok][np.argmin(d_near[ok])])
     else:
