@@ -15,8 +15,9 @@ solvers.
 their rollout gradients (`_point_parts`) and the rollout terms' normal equations, through `torch.compile`:
 the same operations in fewer, fused calls, which pays where per-operation overhead dominates (B = 1, and
 forward + backward). The pruned nearest-row search stays eager between two graphs; for few points
-(`nearest.dense_is_faster`, eager or compiled) the kernel searches densely instead (the same rows).
-Everything else (caches, Theseus) is unchanged.
+(`nearest.dense_is_faster`) the search is dense (the same rows): eager by `nearest.DenseSearch` from the
+line's contiguous columns, compiled inside the kernel's graph. Everything else (caches, Theseus) is
+unchanged.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import torch
 from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.fast_costs import PreparedCache
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
-from dipp_til.planning.nearest import BlockedSearch, dense_is_faster
+from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster
 from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
 from dipp_til.planning.reference import nearest_index
 from dipp_til.planning.rollout_rows import RolloutRows
@@ -152,7 +153,7 @@ class FusedTermsCost(th.CostFunction):
         self._point: _Point | None = None
         self._key: tuple | None = None
         self.evaluations = 0  # points evaluated (rollout, residuals, search) since construction
-        self._blocked: tuple[tuple, BlockedSearch] | None = None
+        self._blocked: tuple[tuple, BlockedSearch | DenseSearch] | None = None
         # The two pure tensor kernels of a point, eager or through `torch.compile` (`compile_kernels`).
         self.compile_kernels = compile_kernels
         self._search_index = torch.compiler.disable(_search_index) if compile_kernels else _search_index
@@ -171,11 +172,11 @@ class FusedTermsCost(th.CostFunction):
         self._union_steps = torch.tensor(union, dtype=torch.long)
         self._nearest_cols = {k: torch.tensor([pos[s] for s in steps]) for k, steps in wanted.items()}
 
-    def _search(self, ref_line: torch.Tensor) -> BlockedSearch:
-        """The pruned search structure of this ref-line tensor (built once per solve)."""
-        key = (ref_line, ref_line._version)
-        if self._blocked is None or self._blocked[0][0] is not ref_line or self._blocked[0][1] != key[1]:
-            self._blocked = (key, BlockedSearch(ref_line))
+    def _search(self, ref_line: torch.Tensor, dense: bool) -> BlockedSearch | DenseSearch:
+        """The search structure of this ref-line tensor, pruned or `dense` (built once per solve)."""
+        key = (ref_line, ref_line._version, dense)
+        if self._blocked is None or self._blocked[0][0] is not ref_line or self._blocked[0][1:] != key[1:]:
+            self._blocked = (key, DenseSearch(ref_line) if dense else BlockedSearch(ref_line))
         return self._blocked[1]
 
     def dim(self) -> int:
@@ -212,9 +213,12 @@ class FusedTermsCost(th.CostFunction):
         for k in self._rollout:  # constants of the solve (cached), outside the kernel
             term_aux = {n: aux[n] for n in self.terms[k].aux_names}
             prepared[k] = self._prepared[k].get(self.terms[k], term_aux)  # type: ignore[arg-type]
-        search = None  # few points: the kernel searches densely (the same rows, faster there)
-        if self._rollout and not dense_is_faster(u.shape[0] * self._union_steps.numel()):
-            search = self._search(aux[REF_LINE])
+        # Compiled, few points: the kernel searches densely in its graph (the same rows, faster there);
+        # eager, the search object holds the line's contiguous columns for the dense search too.
+        search = None
+        few = dense_is_faster(u.shape[0] * self._union_steps.numel())
+        if self._rollout and self._union_steps.numel() and not (few and self.compile_kernels):
+            search = self._search(aux[REF_LINE], dense=few)
         parts, rollout, steps, grads = self._point_kernel(u, aux, prepared, search)
         controls = u.view(u.shape[0], -1, 2)
         autodiff_aux = []
@@ -239,12 +243,12 @@ class FusedTermsCost(th.CostFunction):
         u: torch.Tensor,
         aux: dict[str, torch.Tensor],
         prepared: dict[int, dict[str, torch.Tensor]],
-        search: BlockedSearch | None,
+        search: BlockedSearch | DenseSearch | None,
     ) -> tuple[dict[int, torch.Tensor], RolloutRows | None, torch.Tensor | None, torch.Tensor | None]:
         """Residuals of the linear and analytic rollout terms at u (by term index), the rollout, and the
-        rollout rows' steps (E_r,) and gradients (B, E_r, 5). Tensor code but for the pruned nearest-row
-        `search`, which runs eagerly (compiled, the kernel is two graphs around it); without one, the rows
-        come from the dense search (the same rows)."""
+        rollout rows' steps (E_r,) and gradients (B, E_r, 5). Tensor code but for the nearest-row `search`
+        (pruned, or dense from contiguous columns), which runs eagerly (compiled, the kernel is two graphs
+        around it); without one, the rows come from `nearest_index` (the same rows)."""
         parts: dict[int, torch.Tensor] = {}
         if self._lin_matrix is not None:
             lin = u @ self._lin_matrix.T
@@ -380,7 +384,7 @@ class FusedTermsCost(th.CostFunction):
         )
 
 
-def _search_index(search: BlockedSearch, points: torch.Tensor) -> torch.Tensor:
+def _search_index(search: BlockedSearch | DenseSearch, points: torch.Tensor) -> torch.Tensor:
     return search.index(points)
 
 

@@ -40,6 +40,26 @@ def _sq_dist(points: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Te
     return dx.mul_(dx).add_(dy.mul_(dy))
 
 
+class DenseSearch:
+    """`reference.nearest_index` of one batch of ref lines (B, R, 5) from their contiguous x, y columns:
+    the same distances (formula and operand order), so the same rows, but the strided columns of the
+    (B, R, 5) line make the dense search's subtractions about 3× slower (the eager planner's dense case,
+    `dense_is_faster`, at every iteration of a solve). `index(points (B, S, 2))` → (B, S) long."""
+
+    def __init__(self, ref_line: torch.Tensor):
+        with torch.no_grad():
+            self.ref = ref_line.detach()
+            self.x = self.ref[..., RefCol.X].contiguous()  # (B, R)
+            self.y = self.ref[..., RefCol.Y].contiguous()
+
+    def index(self, points: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            points = points.detach()
+            if points.ndim != 3 or points.shape[0] != self.ref.shape[0] or self.ref.ndim != 3:
+                return nearest_index(points, self.ref)
+            return _sq_dist(points, self.x[:, None], self.y[:, None]).argmin(dim=-1)
+
+
 class BlockedSearch:
     """Nearest rows of one batch of ref lines (B, R, 5); `index(points (B, S, 2))` → (B, S) long."""
 

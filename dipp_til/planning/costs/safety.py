@@ -20,7 +20,10 @@ KEY_STEPS = (0, 2, 5, 9, 14, 19, 24, 29, 39, 49)
 LATERAL_MARGIN = 0.5  # m
 LONGITUDINAL_MARGIN = 5.0  # m
 FAR = 100.0  # m, distance used for non-interactive neighbours
-_EGO_ROW, _NBR_S, _NBR_L = "safety.ego_row", "safety.neighbor_s", "safety.neighbor_l"  # prepared keys
+# prepared keys (`SafetyTerm.prepare`), in the order `_safety_parts` takes them
+_PREPARED = tuple(
+    f"safety.{k}" for k in ("ego_row", "neighbor_s", "neighbor_l", "valid", "lateral_gap", "steps")
+)
 
 
 def neighbor_frenet(
@@ -43,23 +46,35 @@ def neighbor_frenet(
     return frenet(nbr, expanded, ego_row[..., None].expand(nbr.shape[:-2]), index)
 
 
+def _comparison_constants(current_state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Detached (B, N, 1) neighbour validity (height ≠ 0) and lateral gap (w_ego + w_nbr)/2 + margin:
+    they only enter comparisons, so they carry no gradient and are constants of a solve."""
+    rows = current_state.detach()
+    ego_row, nbr_rows = rows[..., 0, :], rows[..., 1:, :]
+    valid = nbr_rows[..., AgentCol.HEIGHT] != 0  # (B, N)
+    l_eps = (ego_row[..., None, AgentCol.WIDTH] + nbr_rows[..., AgentCol.WIDTH]) / 2 + LATERAL_MARGIN
+    return valid[..., None], l_eps[..., None]
+
+
 def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=None, ego_nearest=None):
-    """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S))."""
-    idx = torch.as_tensor(steps, device=traj.device)
+    """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S)).
+
+    prepared: the detached constants of a solve as `SafetyTerm.prepare` returns them (the same values
+    as computed here without them): (ego row, neighbours' s, l, validity, lateral gap, steps)."""
+    if prepared is None:
+        idx = torch.as_tensor(steps, device=traj.device)
+        ego_k = ego_index(ref_line.detach())
+        s_nbr, l_nbr = neighbor_frenet(neighbors_xy, ref_line, steps, ego_k)
+        valid, l_eps = _comparison_constants(current_state)
+    else:
+        ego_k, s_nbr, l_nbr, valid, l_eps, idx = prepared
     ego = traj[..., idx, StateCol.X : StateCol.Y + 1]  # (B, S, 2) x, y
     nbr = neighbors_xy[..., idx, :2]  # (B, N, S, 2)
     ego_row, nbr_rows = current_state[..., 0, :], current_state[..., 1:, :]
-    valid = nbr_rows[..., AgentCol.HEIGHT] != 0  # (B, N)
-    if prepared is None:
-        ego_k = ego_index(ref_line.detach())
-        s_nbr, l_nbr = neighbor_frenet(neighbors_xy, ref_line, steps, ego_k)
-    else:
-        ego_k, s_nbr, l_nbr = prepared
     s_ego, l_ego = frenet(ego.detach(), ref_line.detach(), ego_k, ego_nearest)
-    l_eps = (ego_row[..., None, AgentCol.WIDTH] + nbr_rows[..., AgentCol.WIDTH]) / 2 + LATERAL_MARGIN
     ahead = s_nbr > s_ego[..., None, :]
-    close = (l_ego[..., None, :] - l_nbr).abs() < l_eps[..., None]
-    interactive = ahead & close & valid[..., None]  # (B, N, S)
+    close = (l_ego[..., None, :] - l_nbr).abs() < l_eps
+    interactive = ahead & close & valid  # (B, N, S)
     diff = ego[..., None, :, :] - nbr  # (B, N, S, 2)
     dist = torch.sqrt((diff * diff).sum(dim=-1) + 1e-12)
     dist = torch.where(interactive, dist, torch.full_like(dist, FAR))
@@ -107,10 +122,12 @@ class SafetyTerm(RolloutTerm):
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
         ego_row = ego_index(aux[REF_LINE])
         s_nbr, l_nbr = neighbor_frenet(aux[PREDICTIONS], aux[REF_LINE], self.steps, ego_row, pruned=True)
-        return {_EGO_ROW: ego_row, _NBR_S: s_nbr, _NBR_L: l_nbr}
+        valid, l_eps = _comparison_constants(aux[CURRENT_STATE])
+        steps = torch.as_tensor(self.steps, device=aux[REF_LINE].device)
+        return dict(zip(_PREPARED, (ego_row, s_nbr, l_nbr, valid, l_eps, steps)))
 
     def _parts(self, traj: torch.Tensor, aux: Aux):
-        pre = (aux[_EGO_ROW], aux[_NBR_S], aux[_NBR_L]) if _NBR_S in aux else None
+        pre = tuple(aux[k] for k in _PREPARED) if _PREPARED[0] in aux else None
         return _safety_parts(
             traj, aux[PREDICTIONS], aux[CURRENT_STATE], aux[REF_LINE], self.steps, pre, aux.get(NEAREST_INDEX)
         )
@@ -123,4 +140,7 @@ class SafetyTerm(RolloutTerm):
         dr_dxy = -diff / d[..., None] * active[..., None]  # (B, S, 2)
         zeros = torch.zeros(*dr_dxy.shape[:-1], EXT_CHANNELS - 2, dtype=r.dtype, device=r.device)
         g = torch.cat([dr_dxy, zeros], dim=-1)  # channels EXT_X, EXT_Y come first
-        return r, torch.as_tensor(self.steps, device=traj.device), g
+        steps = (
+            aux[_PREPARED[-1]] if _PREPARED[-1] in aux else torch.as_tensor(self.steps, device=traj.device)
+        )
+        return r, steps, g

@@ -10,7 +10,7 @@ import torch
 from dipp_til.config import PlannerConfig
 from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import SpeedTerm, default_terms
-from dipp_til.planning.costs.safety import KEY_STEPS, neighbor_frenet
+from dipp_til.planning.costs.safety import KEY_STEPS, SafetyTerm, _safety_parts, neighbor_frenet
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
 from dipp_til.planning.fused_solver import (
     FusedCholeskySolver,
@@ -20,7 +20,7 @@ from dipp_til.planning.fused_solver import (
 )
 from dipp_til.planning.jacobians import rollout_jacobian
 from dipp_til.planning.kinematics import bicycle_rollout
-from dipp_til.planning.nearest import BlockedSearch, dense_is_faster
+from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster
 from dipp_til.planning.objective import CONTROLS, build_objective, weight_name
 from dipp_til.planning.reference import nearest_index, pairwise_sq_dist
 from dipp_til.planning.rollout_rows import RolloutRows
@@ -364,6 +364,42 @@ def test_pruned_neighbor_frenet_equals_the_dense_search():
     args = (scene["predictions"], scene["ref_line"], KEY_STEPS)
     for dense, pruned in zip(neighbor_frenet(*args), neighbor_frenet(*args, pruned=True)):
         assert torch.equal(dense, pruned)
+
+
+def test_dense_search_is_nearest_index_bit_for_bit():
+    """The eager fused path's dense case: the same rows as `nearest_index`, ties and non-finite included."""
+    ref = random_scene(3, 4)["ref_line"].float()
+    ref[1, 300:303, :2] = ref[1, 299, :2]  # duplicate rows: ties resolve to the first
+    ref[2, 40, 0] = float("nan")
+    gen = torch.Generator().manual_seed(2)
+    points = torch.cat(
+        [ref[:, 5::40, :2] + 0.3 * torch.randn(3, 30, 2, generator=gen), ref[:, 299:300, :2]], 1
+    )
+    points[0, 4, 1] = float("inf")
+    search = DenseSearch(ref)
+    assert torch.equal(search.index(points), nearest_index(points, ref))
+    shared = points[:1]  # one point set against every line: `nearest_index`'s broadcasting
+    assert torch.equal(search.index(shared), nearest_index(shared, ref))
+
+
+def test_safety_prepared_constants_leave_the_residual_parts_unchanged():
+    """`SafetyTerm.prepare` constants (Frenet of the neighbours, validity, lateral gaps, steps) give the
+    unprepared parts bit for bit, and the same gradients w.r.t. the trajectory and the predictions."""
+    scene = random_scene(4, 5)
+    scene["current_state"][1, 3, 7] = 0.0  # an invalid neighbour (height 0)
+    traj = bicycle_rollout(scene["controls"], scene["current_state"][:, 0]).requires_grad_(True)
+    preds = scene["predictions"].clone().requires_grad_(True)
+    term = SafetyTerm()
+    aux = {"predictions": preds, "current_state": scene["current_state"], "ref_line_info": scene["ref_line"]}
+    prepared = {**aux, **term.prepare(aux)}
+    plain = _safety_parts(traj, preds, scene["current_state"], scene["ref_line"], KEY_STEPS)
+    fast = term._parts(traj, prepared)
+    for a, b in zip(plain, fast):
+        assert torch.equal(a, b)
+    assert bool((plain[0] > 0).any())  # some neighbour is close enough to count
+    grads = [torch.autograd.grad(parts[0].square().sum(), (traj, preds)) for parts in (plain, fast)]
+    for a, b in zip(*grads):
+        assert torch.equal(a, b)
 
 
 def _have_cxx_compiler() -> bool:
