@@ -5,6 +5,8 @@ takes AᵀA and Aᵀb from `FusedTermsCost.normal_equations()` instead of assemb
 it out (any other objective falls back to the dense assembly). Theseus' dense solvers only accept
 `DenseLinearization` itself, so `FusedLUSolver` / `FusedCholeskySolver` are those solvers with the
 linearisation swapped in; the Gauss-Newton loop, step, convergence and backward modes are Theseus'.
+`FusedGaussNewton` is `th.GaussNewton` with the bookkeeping after each step (`_update_info`) in fewer
+tensor operations, the same values; the fused planner path uses it.
 """
 
 from __future__ import annotations
@@ -202,3 +204,36 @@ def linear_solver_class(jacobians: str, solver: str) -> type:
     if solver not in _DENSE:
         raise ValueError(f"solver must be one of {sorted(_DENSE)}, got {solver!r}")
     return (_FUSED if jacobians == "fused" else _DENSE)[solver]
+
+
+class FusedGaussNewton(th.GaussNewton):
+    """`th.GaussNewton` whose per-step bookkeeping (`_update_info`) gives the same info in fewer tensor
+    operations; everything else (loop, step, convergence test, backward modes) is Theseus'.
+
+    Theseus 0.2.3's `_update_info` also runs the convergence test and marks converged samples, and its
+    loop does both again at once with the same arguments (the error after the step and `info.last_err`,
+    not yet replaced); here only the loop does. Best solutions are kept by `torch.where` on the batch
+    (the values the masked in-place copies write). With error or state histories tracked, Theseus' own
+    method runs. At B = 1 this is ~5 % of a 50-iteration test-mode solve."""
+
+    def _update_info(
+        self, info, current_iter: int, err: torch.Tensor, converged_indices: torch.Tensor
+    ) -> None:
+        if info.err_history is not None or info.state_history is not None:
+            super()._update_info(info, current_iter, err, converged_indices)
+            return
+        info.converged_iter += 1 - converged_indices.long()
+        if info.best_solution is None:
+            return
+        good = err < info.best_err
+        info.best_iter = torch.where(good, current_iter, info.best_iter)
+        for var in self.objective.optim_vars.values():
+            best = info.best_solution[var.name]
+            keep = good.to(best.device).view(-1, *([1] * (best.ndim - 1)))
+            info.best_solution[var.name] = torch.where(keep, var.tensor.detach().to(best.device), best)
+        info.best_err = torch.minimum(info.best_err, err)
+
+
+def optimizer_class(jacobians: str) -> type:
+    """The Theseus Gauss-Newton optimiser of a planner path: `FusedGaussNewton` for "fused", else Theseus'."""
+    return FusedGaussNewton if jacobians == "fused" else th.GaussNewton

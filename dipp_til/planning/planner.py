@@ -16,7 +16,7 @@ from torch import nn
 from dipp_til.config import PlannerConfig
 from dipp_til.planning.costs import CostTerm, import_cost_module, make_terms, objective_dim, style_mask
 from dipp_til.planning.fused import build_fused_objective
-from dipp_til.planning.fused_solver import linear_solver_class
+from dipp_til.planning.fused_solver import linear_solver_class, optimizer_class
 from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.objective import (
     AUX_SHAPES,
@@ -108,7 +108,7 @@ class MotionPlanner(nn.Module):
                 built = build_objective(self.terms, cfg.jacobians, cfg.autograd_mode, dtype, device)
             train = self.mode == "train"
             kwargs = {} if train else {"abs_err_tolerance": cfg.abs_err_tolerance}
-            optimizer = th.GaussNewton(
+            optimizer = optimizer_class(cfg.jacobians)(
                 built.objective,
                 linear_solver_class(cfg.jacobians, cfg.train_solver if train else cfg.test_solver),
                 vectorize=False,

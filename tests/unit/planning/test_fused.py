@@ -14,6 +14,7 @@ from dipp_til.planning.costs.safety import KEY_STEPS, SafetyTerm, _safety_parts,
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
 from dipp_til.planning.fused_solver import (
     FusedCholeskySolver,
+    FusedGaussNewton,
     FusedLUSolver,
     lapack_solve,
     lapack_upper_factor,
@@ -25,6 +26,10 @@ from dipp_til.planning.objective import CONTROLS, build_objective, weight_name
 from dipp_til.planning.reference import nearest_index, pairwise_sq_dist
 from dipp_til.planning.rollout_rows import RolloutRows
 from dipp_til.planning.scenes import random_scene
+from dipp_til.warning_filters import theseus_import_quiet
+
+with theseus_import_quiet():
+    import theseus as th
 
 F64 = torch.float64
 WEIGHTS = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0]], dtype=F64)
@@ -445,3 +450,32 @@ def test_compiled_kernels_equal_the_eager_fused_path():
 def test_compile_is_an_option_of_the_fused_path_only():
     with pytest.raises(ValueError, match="compile"):
         PlannerConfig(jacobians="analytic", compile=True)
+
+
+@pytest.mark.parametrize("step_size, tolerance", [(0.2, 1e-2), (1.0, 1e-2), (1.0, 5.0)])
+def test_fused_gauss_newton_info_equals_theseus(monkeypatch, step_size, tolerance):
+    """`FusedGaussNewton`'s leaner bookkeeping: the same solution, best solution / error / iteration,
+    converged iterations and statuses as `th.GaussNewton`, including early convergence and a best
+    iterate before the last one."""
+    import dipp_til.planning.planner as planner_module
+
+    cfg = PlannerConfig(jacobians="fused", test_step_size=step_size, abs_err_tolerance=tolerance)
+    scene = random_scene(6, 7)
+    args = (scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], WEIGHTS)
+    planners = {"ours": MotionPlanner(config=cfg, mode="test")}
+    out = {"ours": planners["ours"](*args)}  # the layer (and its optimiser) is built on the first call
+    monkeypatch.setattr(planner_module, "optimizer_class", lambda jacobians: th.GaussNewton)
+    planners["stock"] = MotionPlanner(config=cfg, mode="test")
+    out["stock"] = planners["stock"](*args)
+    kinds = {name: type(p._built[(F64, torch.device("cpu"))][1].optimizer) for name, p in planners.items()}
+    assert kinds == {"ours": FusedGaussNewton, "stock": th.GaussNewton}
+    ours, stock = out["ours"], out["stock"]
+    assert torch.equal(ours.controls, stock.controls)
+    for name in ("best_err", "best_iter", "converged_iter", "last_err"):
+        assert torch.equal(getattr(ours.info, name), getattr(stock.info, name)), name
+    assert torch.equal(ours.info.best_solution[CONTROLS], stock.info.best_solution[CONTROLS])
+    assert list(ours.info.status) == list(stock.info.status)
+    if step_size == 1.0:
+        assert (ours.info.best_iter < 49).any()  # a best iterate before the last
+    if tolerance > 1:
+        assert (ours.info.converged_iter >= 0).any()  # some samples converged early
