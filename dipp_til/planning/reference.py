@@ -92,6 +92,17 @@ def red_light_stop(ref_line: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return dist, has_stop
 
 
+def lateral_offset(points: torch.Tensor, ref_line: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """Signed lateral offset l (..., T) of points (..., T, 2) from their ref-line rows `index` (..., T):
+    left of the row's heading positive, m (the l of `frenet`)."""
+    ref = gather_rows(ref_line, index)
+    dx = points[..., 0] - ref[..., RefCol.X]
+    dy = points[..., 1] - ref[..., RefCol.Y]
+    yaw = ref[..., RefCol.YAW]
+    side = torch.sign(dy * torch.cos(yaw) - dx * torch.sin(yaw))
+    return side * torch.sqrt(dx * dx + dy * dy + 1e-12)
+
+
 def frenet(
     points: torch.Tensor,
     ref_line: torch.Tensor,
@@ -102,15 +113,11 @@ def frenet(
 
     s = 0.1·(k − ego_index) along the line (m); l = signed lateral offset (left positive, m).
     ego_row: `ego_index(ref_line)` (...) if already known (saves a search); index: the points'
-    `nearest_index` (..., T) if already known.
+    `nearest_index` (..., T) if already known. With one ego row, s orders points as their rows k do
+    (s strictly increasing in k), so comparisons of s are comparisons of k.
     """
     k = nearest_index(points, ref_line) if index is None else index
-    ref = gather_rows(ref_line, k)
-    dx = points[..., 0] - ref[..., RefCol.X]
-    dy = points[..., 1] - ref[..., RefCol.Y]
-    yaw = ref[..., RefCol.YAW]
-    side = torch.sign(dy * torch.cos(yaw) - dx * torch.sin(yaw))
-    l = side * torch.sqrt(dx * dx + dy * dy + 1e-12)
+    l = lateral_offset(points, ref_line, k)
     ego_row = ego_index(ref_line) if ego_row is None else ego_row
     s = (k - ego_row[..., None]).to(points.dtype) * REF_LINE_SPACING
     return s, l

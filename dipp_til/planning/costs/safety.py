@@ -1,7 +1,8 @@
 """Safety term (upstream DIPP model/planner.py, term 9) and the shared `safety_residual`.
 
 At key steps t: Frenet-project (detached) the ego rollout and the neighbours onto the ref line;
-a neighbour is *interactive* if it is valid (current-state height ≠ 0), ahead in s and within the
+a neighbour is *interactive* if it is valid (current-state height ≠ 0), ahead in s (compared as the
+nearest ref-line rows, which order the points as s does) and within the
 lateral gap (w_ego + w_nbr)/2 + 0.5 m. d = Euclidean distance to the nearest interactive neighbour
 (100 m if none); r_t = s_eps − d where d < s_eps, s_eps = (L_ego + L_nbr)/2 + 5 m, else 0.
 """
@@ -12,8 +13,8 @@ import torch
 
 from dipp_til.planning.costs.base import EXT_CHANNELS, NEAREST_INDEX, Aux, RolloutTerm
 from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
-from dipp_til.planning.nearest import BlockedSearch, dense_is_faster
-from dipp_til.planning.reference import ego_index, frenet
+from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster
+from dipp_til.planning.reference import lateral_offset, nearest_index
 from dipp_til.types import AgentCol, StateCol
 
 KEY_STEPS = (0, 2, 5, 9, 14, 19, 24, 29, 39, 49)
@@ -21,29 +22,29 @@ LATERAL_MARGIN = 0.5  # m
 LONGITUDINAL_MARGIN = 5.0  # m
 FAR = 100.0  # m, distance used for non-interactive neighbours
 # prepared keys (`SafetyTerm.prepare`), in the order `_safety_parts` takes them
-_PREPARED = tuple(
-    f"safety.{k}" for k in ("ego_row", "neighbor_s", "neighbor_l", "valid", "lateral_gap", "steps")
-)
+_PREPARED = tuple(f"safety.{k}" for k in ("neighbor_rows", "neighbor_l", "valid", "lateral_gap", "steps"))
 
 
-def neighbor_frenet(
-    neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: tuple[int, ...], ego_row=None, pruned=False
-):
-    """Detached Frenet (s, l) of the neighbours at `steps`: each (B, N, S). Independent of the ego.
+def neighbor_rows_and_offsets(
+    neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: torch.Tensor, pruned: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Detached nearest ref-line rows k and lateral offsets l of the neighbours at `steps`: each (B, N, S).
+    Independent of the ego (their arc length is s = 0.1·(k − ego row), `reference.frenet`).
 
-    pruned: find the nearest rows by the exact pruned `nearest.BlockedSearch` (same index as the dense
-    search; the fast paths' `prepare`), where neighbours and ref lines have the same batch size and the
-    points are too many for the dense search to be faster."""
-    idx = torch.as_tensor(steps, device=neighbors_xy.device)
-    nbr = neighbors_xy[..., idx, :2].detach()
+    pruned: search the flattened points of each ref line by `nearest.BlockedSearch`, or by
+    `nearest.DenseSearch` where the points are few enough for the dense search to be faster (the same
+    rows as the broadcast dense search; the fast paths' `prepare`), where neighbours and ref lines have
+    the same batch size."""
+    nbr = neighbors_xy[..., steps, :2].detach()
     ref = ref_line.detach()
-    ego_row = ego_index(ref) if ego_row is None else ego_row
     expanded = ref[..., None, :, :].expand(*nbr.shape[:-2], *ref.shape[-2:])
-    index = None
-    same_batch = nbr.ndim == 4 and ref.ndim == 3 and nbr.shape[0] == ref.shape[0]
-    if pruned and same_batch and not dense_is_faster(nbr.shape[:-1].numel()):
-        index = BlockedSearch(ref).index(nbr.flatten(1, 2)).view(nbr.shape[:-1])
-    return frenet(nbr, expanded, ego_row[..., None].expand(nbr.shape[:-2]), index)
+    if pruned and nbr.ndim == 4 and ref.ndim == 3 and nbr.shape[0] == ref.shape[0]:
+        flat = nbr.flatten(1, 2)
+        search = DenseSearch(ref) if dense_is_faster(flat.shape[:-1].numel()) else BlockedSearch(ref)
+        rows = search.index(flat).view(nbr.shape[:-1])
+    else:
+        rows = nearest_index(nbr, expanded)
+    return rows, lateral_offset(nbr, expanded, rows)
 
 
 def _comparison_constants(current_state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -59,20 +60,24 @@ def _comparison_constants(current_state: torch.Tensor) -> tuple[torch.Tensor, to
 def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=None, ego_nearest=None):
     """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S)).
 
-    prepared: the detached constants of a solve as `SafetyTerm.prepare` returns them (the same values
-    as computed here without them): (ego row, neighbours' s, l, validity, lateral gap, steps)."""
+    "Ahead in s" compares ref-line rows: s = 0.1·(k − ego row) with one ego row for the ego and its
+    neighbours is strictly increasing in k (`reference.frenet`), so s_nbr > s_ego exactly when
+    k_nbr > k_ego. prepared: the detached constants of a solve as `SafetyTerm.prepare` returns them
+    (the same values as computed here without them): (neighbours' rows and l, validity, lateral gap,
+    steps); ego_nearest: the rollout's nearest rows at `steps` if already known."""
     if prepared is None:
         idx = torch.as_tensor(steps, device=traj.device)
-        ego_k = ego_index(ref_line.detach())
-        s_nbr, l_nbr = neighbor_frenet(neighbors_xy, ref_line, steps, ego_k)
+        k_nbr, l_nbr = neighbor_rows_and_offsets(neighbors_xy, ref_line, idx)
         valid, l_eps = _comparison_constants(current_state)
     else:
-        ego_k, s_nbr, l_nbr, valid, l_eps, idx = prepared
+        k_nbr, l_nbr, valid, l_eps, idx = prepared
     ego = traj[..., idx, StateCol.X : StateCol.Y + 1]  # (B, S, 2) x, y
     nbr = neighbors_xy[..., idx, :2]  # (B, N, S, 2)
     ego_row, nbr_rows = current_state[..., 0, :], current_state[..., 1:, :]
-    s_ego, l_ego = frenet(ego.detach(), ref_line.detach(), ego_k, ego_nearest)
-    ahead = s_nbr > s_ego[..., None, :]
+    ego_xy, ref = ego.detach(), ref_line.detach()
+    k_ego = nearest_index(ego_xy, ref) if ego_nearest is None else ego_nearest
+    l_ego = lateral_offset(ego_xy, ref, k_ego)
+    ahead = k_nbr > k_ego[..., None, :]
     close = (l_ego[..., None, :] - l_nbr).abs() < l_eps
     interactive = ahead & close & valid  # (B, N, S)
     diff = ego[..., None, :, :] - nbr  # (B, N, S, 2)
@@ -120,11 +125,10 @@ class SafetyTerm(RolloutTerm):
         return tuple(self.steps)
 
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
-        ego_row = ego_index(aux[REF_LINE])
-        s_nbr, l_nbr = neighbor_frenet(aux[PREDICTIONS], aux[REF_LINE], self.steps, ego_row, pruned=True)
-        valid, l_eps = _comparison_constants(aux[CURRENT_STATE])
         steps = torch.as_tensor(self.steps, device=aux[REF_LINE].device)
-        return dict(zip(_PREPARED, (ego_row, s_nbr, l_nbr, valid, l_eps, steps)))
+        rows, l_nbr = neighbor_rows_and_offsets(aux[PREDICTIONS], aux[REF_LINE], steps, pruned=True)
+        valid, l_eps = _comparison_constants(aux[CURRENT_STATE])
+        return dict(zip(_PREPARED, (rows, l_nbr, valid, l_eps, steps)))
 
     def _parts(self, traj: torch.Tensor, aux: Aux):
         pre = tuple(aux[k] for k in _PREPARED) if _PREPARED[0] in aux else None

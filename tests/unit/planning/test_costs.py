@@ -157,3 +157,17 @@ def test_registry_duplicates_and_misses():
     register_term(SpeedTerm)  # re-registering the same class is a no-op
     with pytest.raises(KeyError, match="valid names.*acceleration"):
         get_term("sped")
+
+
+def test_neighbor_abreast_is_not_ahead():
+    """"Ahead" is strict: a neighbour whose nearest ref-line row is the ego's (s equal) does not count; one
+    row further on it does."""
+    inputs = _one_neighbor(6.0, 0.5)
+    traj = torch.zeros(B, 50, 2, dtype=F64)
+    traj[:, :2, 0] = torch.tensor([6.0, 5.9], dtype=F64)  # step 0 abreast, step 1 one row behind
+    r = safety_residual(
+        traj, inputs["predictions"], inputs["current_state"], inputs["ref_line_info"], steps=(0, 1)
+    )
+    # step 1: d = √(0.1² + 0.5²), s_eps = (4.5 + 4.5)/2 + 5 = 9.5 m
+    expected = torch.tensor([0.0, 9.5 - (0.1**2 + 0.5**2) ** 0.5], dtype=F64)
+    torch.testing.assert_close(r, expected.expand(B, -1))

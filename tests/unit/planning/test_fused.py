@@ -10,7 +10,7 @@ import torch
 from dipp_til.config import PlannerConfig
 from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import SpeedTerm, default_terms
-from dipp_til.planning.costs.safety import KEY_STEPS, SafetyTerm, _safety_parts, neighbor_frenet
+from dipp_til.planning.costs.safety import KEY_STEPS, SafetyTerm, _safety_parts, neighbor_rows_and_offsets
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
 from dipp_til.planning.fused_solver import (
     FusedCholeskySolver,
@@ -363,11 +363,13 @@ def test_lower_only_normal_equations_and_the_cholesky_solve():
     assert torch.equal(linearization.AtA, linearization.AtA.transpose(1, 2))
 
 
-def test_pruned_neighbor_frenet_equals_the_dense_search():
-    scene = random_scene(6, 3)
-    scene["predictions"][1, 2] += 60.0  # far from the line: the dense fallback
-    args = (scene["predictions"], scene["ref_line"], KEY_STEPS)
-    for dense, pruned in zip(neighbor_frenet(*args), neighbor_frenet(*args, pruned=True)):
+@pytest.mark.parametrize("batch", [6, 1])  # 60 points: the pruned search; 10 at B = 1: the dense one
+def test_pruned_neighbor_rows_and_offsets_equal_the_dense_search(batch):
+    scene = random_scene(batch, 3)
+    scene["predictions"][0, 2] += 60.0  # far from the line: the dense fallback of the pruned search
+    steps = torch.tensor(KEY_STEPS) if batch > 1 else torch.tensor(KEY_STEPS[:1])
+    args = (scene["predictions"], scene["ref_line"], steps)
+    for dense, pruned in zip(neighbor_rows_and_offsets(*args), neighbor_rows_and_offsets(*args, pruned=True)):
         assert torch.equal(dense, pruned)
 
 
