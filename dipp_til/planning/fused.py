@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from dipp_til.planning.caching import tensor_version
 from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.fast_costs import PreparedCache
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
@@ -63,7 +64,7 @@ class TermWeights(th.CostWeight):
     def stacked(self) -> torch.Tensor:
         """(1|B, K) weights in term order (reused while the weight tensors are unchanged)."""
         ws = [getattr(self, n).tensor for n in self._names]
-        key = [(w, w._version, torch.is_grad_enabled()) for w in ws]
+        key = [(w, tensor_version(w), torch.is_grad_enabled()) for w in ws]
         if self._stacked is None or any(
             a[0] is not b[0] or a[1:] != b[1:] for a, b in zip(key, self._stacked[0])
         ):
@@ -154,6 +155,7 @@ class FusedTermsCost(th.CostFunction):
         self._key: tuple | None = None
         self.evaluations = 0  # points evaluated (rollout, residuals, search) since construction
         self._blocked: tuple[tuple, BlockedSearch | DenseSearch] | None = None
+        self._steps: tuple[tuple[torch.Tensor, ...], torch.Tensor] | None = None
         # The two pure tensor kernels of a point, eager or through `torch.compile` (`compile_kernels`).
         self.compile_kernels = compile_kernels
         self._search_index = torch.compiler.disable(_search_index) if compile_kernels else _search_index
@@ -174,7 +176,7 @@ class FusedTermsCost(th.CostFunction):
 
     def _search(self, ref_line: torch.Tensor, dense: bool) -> BlockedSearch | DenseSearch:
         """The search structure of this ref-line tensor, pruned or `dense` (built once per solve)."""
-        key = (ref_line, ref_line._version, dense)
+        key = (ref_line, tensor_version(ref_line), dense)
         if self._blocked is None or self._blocked[0][0] is not ref_line or self._blocked[0][1:] != key[1:]:
             self._blocked = (key, DenseSearch(ref_line) if dense else BlockedSearch(ref_line))
         return self._blocked[1]
@@ -193,7 +195,7 @@ class FusedTermsCost(th.CostFunction):
         u = self.controls.tensor
         aux = self._aux()
         grad = torch.is_grad_enabled() or u.requires_grad
-        key = (u, u._version, grad, *((t, t._version) for t in aux.values()))
+        key = (u, tensor_version(u), grad, *((t, tensor_version(t)) for t in aux.values()))
         if (
             self._key is not None
             and len(key) == len(self._key)
@@ -219,7 +221,8 @@ class FusedTermsCost(th.CostFunction):
         few = dense_is_faster(u.shape[0] * self._union_steps.numel())
         if self._rollout and self._union_steps.numel() and not (few and self.compile_kernels):
             search = self._search(aux[REF_LINE], dense=few)
-        parts, rollout, steps, grads = self._point_kernel(u, aux, prepared, search)
+        parts, rollout, step_parts, grads = self._point_kernel(u, aux, prepared, search)
+        steps = None if step_parts is None else self._concat_steps(step_parts)
         controls = u.view(u.shape[0], -1, 2)
         autodiff_aux = []
         for k in self._autodiff:
@@ -244,11 +247,11 @@ class FusedTermsCost(th.CostFunction):
         aux: dict[str, torch.Tensor],
         prepared: dict[int, dict[str, torch.Tensor]],
         search: BlockedSearch | DenseSearch | None,
-    ) -> tuple[dict[int, torch.Tensor], RolloutRows | None, torch.Tensor | None, torch.Tensor | None]:
+    ) -> tuple[dict[int, torch.Tensor], RolloutRows | None, list[torch.Tensor] | None, torch.Tensor | None]:
         """Residuals of the linear and analytic rollout terms at u (by term index), the rollout, and the
-        rollout rows' steps (E_r,) and gradients (B, E_r, 5). Tensor code but for the nearest-row `search`
-        (pruned, or dense from contiguous columns), which runs eagerly (compiled, the kernel is two graphs
-        around it); without one, the rows come from `nearest_index` (the same rows)."""
+        rollout rows' steps (each term's, (E_k,)) and gradients (B, E_r, 5). Tensor code but for the
+        nearest-row `search` (pruned, or dense from contiguous columns), which runs eagerly (compiled, the
+        kernel is two graphs around it); without one, the rows come from `nearest_index` (the same rows)."""
         parts: dict[int, torch.Tensor] = {}
         if self._lin_matrix is not None:
             lin = u @ self._lin_matrix.T
@@ -274,7 +277,16 @@ class FusedTermsCost(th.CostFunction):
             parts[k] = r
             steps.append(s)
             grads.append(g)
-        return parts, rollout, torch.cat(steps), torch.cat(grads, dim=1)
+        return parts, rollout, steps, torch.cat(grads, dim=1)
+
+    def _concat_steps(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """The rollout terms' steps (E_r,) in row order: concatenated again only when a term hands back
+        other tensors than last time (their steps are cached constants, `costs.base.step_index`)."""
+        cached = self._steps
+        same = cached is not None and len(cached[0]) == len(parts)
+        if not same or any(a is not b for a, b in zip(cached[0], parts)):  # type: ignore[index]
+            cached = self._steps = (tuple(parts), torch.cat(parts))
+        return cached[1]
 
     def _rows(self, point: _Point) -> torch.Tensor:
         """Jacobian rows (B, E_nl, 2T) of the rollout and autodiff terms, in row order."""
@@ -361,7 +373,7 @@ class FusedTermsCost(th.CostFunction):
         return rows_t @ rows_w, -(rows_t @ (w * residual)[..., None])
 
     def clear_cache(self) -> None:
-        self._point, self._key, self._blocked = None, None, None
+        self._point, self._key, self._blocked, self._steps = None, None, None, None
         self.weight.clear_cache()  # type: ignore[attr-defined]
         for cache in self._prepared.values():
             cache.clear()
@@ -388,12 +400,9 @@ def _search_index(search: BlockedSearch | DenseSearch, points: torch.Tensor) -> 
     return search.index(points)
 
 
-# Warnings of the first (compiling) call: Dynamo traces our `functools.lru_cache` constant builders
-# instead of reading the cache (the same constants), and inductor imports a deprecated torch.jit helper.
-_COMPILE_WARNINGS = (
-    ("Dynamo detected a call to a `functools.lru_cache`-wrapped function", UserWarning),
-    ("`torch.jit.script_method` is deprecated", DeprecationWarning),
-)
+# A warning of the first (compiling) call: inductor imports a deprecated torch.jit helper. (The constant
+# builders are `caching.constant`s, which call the builder directly when traced: no lru_cache warning.)
+_COMPILE_WARNINGS = (("`torch.jit.script_method` is deprecated", DeprecationWarning),)
 
 
 def _compiled(fn):

@@ -14,17 +14,22 @@ from __future__ import annotations
 
 import torch
 
-from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE, bicycle_rollout
+from dipp_til.planning.caching import tensor_version
+from dipp_til.planning.kinematics import (
+    DT,
+    MAX_ACCELERATION,
+    MAX_STEERING,
+    WHEELBASE,
+    bicycle_rollout,
+    clip_masks,
+)
 from dipp_til.planning.reference import nearest_index
-
-
-def _in_range(u: torch.Tensor, bound: float) -> torch.Tensor:
-    return ((u >= -bound) & (u <= bound)).to(u.dtype)
 
 
 def rollout_jacobian(controls: torch.Tensor, current_state: torch.Tensor) -> torch.Tensor:
     """controls (B, T, 2), ego state (B, ≥5) → J (B, T, 5, T, 2): d[x, y, θ, v, s]_t / d[a, δ]_k."""
     a_raw, d_raw = controls[..., 0], controls[..., 1]
+    masks = clip_masks(controls)
     a = a_raw.clamp(-MAX_ACCELERATION, MAX_ACCELERATION)
     delta = d_raw.clamp(-MAX_STEERING, MAX_STEERING)
     v0 = torch.hypot(current_state[..., 3:4], current_state[..., 4:5])
@@ -35,9 +40,9 @@ def rollout_jacobian(controls: torch.Tensor, current_state: torch.Tensor) -> tor
     horizon = controls.shape[-2]
     tril = torch.ones(horizon, horizon, dtype=controls.dtype, device=controls.device).tril()
     # Blocks indexed (B, t, k, u) with u = [a, δ].
-    jv_a = DT * (pre >= 0).to(v.dtype)[..., :, None] * tril * _in_range(a_raw, MAX_ACCELERATION)[..., None, :]
+    jv_a = DT * (pre >= 0).to(v.dtype)[..., :, None] * tril * masks[..., None, :, 0]
     jth_a = DT / WHEELBASE * torch.cumsum(tan[..., :, None] * jv_a, dim=-2)
-    dw_dd = v * (1.0 + tan * tan) * _in_range(d_raw, MAX_STEERING) / WHEELBASE
+    dw_dd = v * (1.0 + tan * tan) * masks[..., 1] / WHEELBASE
     jth_d = DT * tril * dw_dd[..., None, :]
     jv = torch.stack([jv_a, torch.zeros_like(jv_a)], dim=-1)
     jth = torch.stack([jth_a, jth_d], dim=-1)
@@ -66,7 +71,7 @@ class RolloutLinearization:
         self._traj: torch.Tensor | None = None
         self._jac: torch.Tensor | None = None
         self._nearest: dict[tuple[int, ...], torch.Tensor] = {}
-        self._nearest_ref: tuple[torch.Tensor, int] | None = None
+        self._nearest_ref: tuple[torch.Tensor, int | None] | None = None
         self.computations = 0  # rollout Jacobians computed since construction
         self.rollouts = 0  # rollouts computed since construction
         self.searches = 0  # nearest-row searches computed since construction
@@ -74,9 +79,9 @@ class RolloutLinearization:
     def _refresh(self, controls_flat: torch.Tensor, current_state: torch.Tensor) -> None:
         key = (
             controls_flat,
-            controls_flat._version,
+            tensor_version(controls_flat),
             current_state,
-            current_state._version,
+            tensor_version(current_state),
             torch.is_grad_enabled(),
         )
         if self._key is None or not _same_key(self._key, key):
@@ -114,9 +119,9 @@ class RolloutLinearization:
         if (
             self._nearest_ref is None
             or self._nearest_ref[0] is not ref_line
-            or self._nearest_ref[1] != ref_line._version
+            or self._nearest_ref[1] != tensor_version(ref_line)
         ):
-            self._nearest, self._nearest_ref = {}, (ref_line, ref_line._version)
+            self._nearest, self._nearest_ref = {}, (ref_line, tensor_version(ref_line))
         hit = self._nearest.get(steps)
         if hit is None:
             idx = torch.as_tensor(steps, device=traj.device)

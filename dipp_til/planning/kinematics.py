@@ -14,6 +14,7 @@ import math
 
 import torch
 
+from dipp_til.planning.caching import constant
 from dipp_til.types import DT, StateCol
 
 WHEELBASE = 3.089  # m
@@ -24,6 +25,17 @@ MAX_STEERING = 0.6  # rad
 def wrap_angle(theta: torch.Tensor) -> torch.Tensor:
     """Wrap angles to [-π, π)."""
     return torch.remainder(theta + math.pi, 2.0 * math.pi) - math.pi
+
+
+def clip_masks(controls: torch.Tensor) -> torch.Tensor:
+    """controls (..., T, 2) → (..., T, 2) [m^a, m^δ]: 1 where a control lies inside its clip range (its
+    derivative passes the clip), else 0 (NaN included)."""
+    return (controls.abs() <= _bounds(controls.dtype, controls.device)).to(controls.dtype)
+
+
+@constant
+def _bounds(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.tensor([MAX_ACCELERATION, MAX_STEERING], dtype=dtype, device=device)
 
 
 def clip_controls(controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -7,6 +7,7 @@ abs_err_tolerance 1e-2, best solution tracked and returned.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Mapping, Sequence
 
@@ -154,11 +155,17 @@ class MotionPlanner(nn.Module):
         return self.solve(inputs)
 
     def solve(self, inputs: Mapping[str, torch.Tensor]) -> PlannerOutput:
-        """Solve from name-keyed tensors. Unknown or missing names raise ValueError."""
+        """Solve from name-keyed tensors. Unknown or missing names raise ValueError.
+
+        With autograd off (e.g. under `torch.no_grad()`) the fused and analytic paths solve under
+        `torch.inference_mode()`, which drops autograd's per-operation bookkeeping (about 14 % of a B = 1
+        test-mode solve; the same values), and hand back ordinary tensors (copies), as without it. The
+        all-AutoDiff reference (`jacobians="autodiff"`) runs as upstream's planner does, under the
+        caller's mode only: it stays the benchmarks' unchanged "before"."""
         ref = inputs.get(CONTROLS)
         if ref is None:
             raise ValueError(f"missing planner input {CONTROLS!r}")
-        built, layer = self._layer(ref.dtype, ref.device)
+        built, layer = self._layer(ref.dtype, ref.device)  # built outside inference mode: ordinary tensors
         known = {CONTROLS, PREDICTIONS, REF_LINE, CURRENT_STATE} | set(built.input_names)
         unknown = sorted(set(inputs) - known)
         missing = sorted(set(built.input_names) - set(inputs))
@@ -168,6 +175,16 @@ class MotionPlanner(nn.Module):
             )
         feed = {n: inputs[n] for n in built.input_names}
         self._check_shapes(feed)
+        reference = self.config.jacobians == "autodiff"
+        if torch.is_grad_enabled() or torch.is_inference_mode_enabled() or reference:
+            return self._run(built, layer, feed)
+        with torch.inference_mode():
+            out = self._run(built, layer, feed)
+        return _ordinary(out)  # type: ignore[return-value]
+
+    def _run(
+        self, built: BuiltObjective, layer: th.TheseusLayer, feed: dict[str, torch.Tensor]
+    ) -> PlannerOutput:
         kwargs = {"backward_mode": "unroll", "track_best_solution": self.mode == "test"}
         try:
             values, info = layer.forward(feed, optimizer_kwargs=kwargs)
@@ -216,3 +233,19 @@ def _wrapped_solver_failure(exc: RuntimeError) -> bool:
     return not isinstance(exc, torch.linalg.LinAlgError) and isinstance(
         exc.__context__, torch.linalg.LinAlgError
     )
+
+
+def _ordinary(value):
+    """Copies of the inference tensors in a result (tensors, dicts, lists, tuples and dataclasses such as
+    `PlannerOutput` and Theseus' optimizer info, recursively) as ordinary tensors; the rest as it is."""
+    if isinstance(value, torch.Tensor):
+        return value.clone() if value.is_inference() else value
+    if isinstance(value, dict):
+        return {k: _ordinary(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_ordinary(v) for v in value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.replace(
+            value, **{f.name: _ordinary(getattr(value, f.name)) for f in dataclasses.fields(value) if f.init}
+        )
+    return value

@@ -35,33 +35,28 @@ point; the factors are computed on first use. Pure tensor code, differentiable (
 
 from __future__ import annotations
 
-import functools
-
 import torch
 
-from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE, wrap_angle
+from dipp_til.planning.caching import constant
+from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE, clip_masks, wrap_angle
 
 _R = DT / WHEELBASE
 _Q = 5  # coefficients per row
 
 
-def _in_range(u: torch.Tensor, bound: float) -> torch.Tensor:
-    return ((u >= -bound) & (u <= bound)).to(u.dtype)
-
-
-@functools.lru_cache(maxsize=8)
+@constant
 def _causal_mask(horizon: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """(T, 2T) constant: [k ≤ t] for the interleaved columns [a_k, δ_k]."""
     return torch.ones(horizon, horizon, dtype=dtype, device=device).tril().repeat_interleave(2, dim=1)
 
 
-@functools.lru_cache(maxsize=8)
+@constant
 def _upper_mask(size: int, device: torch.device) -> torch.Tensor:
     """(size, size) bool constant: the strict upper triangle [k < l]."""
     return torch.ones(size, size, dtype=torch.bool, device=device).triu(1)
 
 
-@functools.lru_cache(maxsize=8)
+@constant
 def _maps(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     """(9, 25) weights and (25,) constants: the flattened 5 × 5 map [h_0; h_1; unit rows for gx, gy, gs]
     of step t from its features [P, P', S, C, M, Q, Q', D, m^v] (module docstring)."""
@@ -77,7 +72,7 @@ def _maps(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch
     return weights.to(dtype=dtype, device=device), const.to(dtype=dtype, device=device)
 
 
-@functools.lru_cache(maxsize=8)
+@constant
 def _basis(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     """(1, 10, 10) weights and (10, 1) constants: the five basis rows on a_k, then the five on δ_k, before
     their scales, from the shifted sums [D, P, P', S, C, M, Q, Q', D·S, D·C] at k − 1 (module docstring)."""
@@ -106,9 +101,9 @@ class RolloutRows:
 
     def __init__(self, controls: torch.Tensor, ego_state: torch.Tensor):
         # The rollout, operation for operation as `bicycle_rollout` (identical values).
-        self._a_raw, self._d_raw = controls[..., 0], controls[..., 1]
-        a = self._a_raw.clamp(-MAX_ACCELERATION, MAX_ACCELERATION)
-        delta = self._d_raw.clamp(-MAX_STEERING, MAX_STEERING)
+        self._controls = controls
+        a = controls[..., 0].clamp(-MAX_ACCELERATION, MAX_ACCELERATION)
+        delta = controls[..., 1].clamp(-MAX_STEERING, MAX_STEERING)
         v0 = torch.hypot(ego_state[..., 3:4], ego_state[..., 4:5])
         pre = v0 + torch.cumsum(a * DT, dim=-1)
         self._pre = pre
@@ -141,8 +136,9 @@ class RolloutRows:
         # Factors of k: Z_{k-1} (Z_{-1} = 0) of [D, P, P', S, C, M, Q, Q'] by one pad, with D·S and D·C.
         shifted = torch.nn.functional.pad(torch.cat([d_sum[:, None], sums], 1)[..., :-1], (1, 0))
         shifted = torch.cat([shifted, shifted[:, :1] * shifted[:, 3:5]], 1)  # (B, 10, T)
-        scale_a = DT * _in_range(self._a_raw, MAX_ACCELERATION)
-        scale_d = DT * v * (1.0 + tan * tan) * _in_range(self._d_raw, MAX_STEERING) / WHEELBASE
+        masks = clip_masks(self._controls)  # (B, T, 2) [m^a, m^δ]
+        scale_a = DT * masks[..., 0]
+        scale_d = DT * v * (1.0 + tan * tan) * masks[..., 1] / WHEELBASE
         basis_weights, basis_const = _basis(v.dtype, v.device)
         # (B, 10, T): the rows on a_k, then on δ_k
         rows = torch.baddbmm(basis_const, basis_weights.expand(v.shape[0], -1, -1), shifted)

@@ -11,12 +11,12 @@ no `.item()`, no data-dependent Python branching (they run under `torch.func.vma
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
 from typing import ClassVar, Literal
 
 import torch
 
+from dipp_til.planning.caching import constant
 from dipp_til.planning.kinematics import DT, bicycle_rollout
 from dipp_til.planning.names import CURRENT_STATE
 
@@ -158,7 +158,19 @@ def channel_grad(batch: int, dim: int, channel: int, like: torch.Tensor) -> torc
     return _one_hot(channel, like.dtype, like.device).expand(batch, dim, EXT_CHANNELS)
 
 
-@functools.lru_cache(maxsize=64)
+def step_index(traj: torch.Tensor, start: int = 0, step: int = 1, repeats: int = 1) -> torch.Tensor:
+    """Rollout steps (E,) long of a `traj_residual_grad`: range(start, T, step) `repeats` times over, for
+    the T steps of traj (..., T, C). One cached constant per shape and device (do not write into it), so
+    the fused path concatenates the terms' steps once per solve rather than at every point."""
+    return _step_index(traj.shape[-2], start, step, repeats, traj.device)
+
+
+@constant
+def _step_index(horizon: int, start: int, step: int, repeats: int, device: torch.device) -> torch.Tensor:
+    return torch.arange(start, horizon, step, device=device).repeat(repeats)
+
+
+@constant
 def _one_hot(channel: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     g = torch.zeros(1, 1, EXT_CHANNELS, dtype=dtype, device=device)
     g[..., channel] = 1.0

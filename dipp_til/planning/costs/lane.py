@@ -17,6 +17,7 @@ from dipp_til.planning.costs.base import (
     Aux,
     RolloutTerm,
     channel_grad,
+    step_index,
 )
 from dipp_til.planning.kinematics import wrap_angle
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
@@ -24,10 +25,6 @@ from dipp_til.planning.reference import gather_rows, nearest_index
 from dipp_til.types import FUTURE_LEN, RefCol, StateCol
 
 ODD_STEPS = tuple(range(1, FUTURE_LEN, 2))
-
-
-def _odd_steps(traj: torch.Tensor) -> torch.Tensor:
-    return torch.arange(1, traj.shape[-2], 2, device=traj.device)
 
 
 def _nearest_rows(points: torch.Tensor, aux: Aux) -> torch.Tensor:
@@ -59,10 +56,9 @@ class LaneXYTerm(RolloutTerm):
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)
-        odd = _odd_steps(traj)
-        half = odd.numel()
+        half = r.shape[1] // 2
         g = torch.cat([channel_grad(r.shape[0], half, EXT_X, r), channel_grad(r.shape[0], half, EXT_Y, r)], 1)
-        return r, torch.cat([odd, odd]), g
+        return r, step_index(traj, 1, 2, repeats=2), g
 
 
 class LaneThetaTerm(RolloutTerm):
@@ -82,4 +78,4 @@ class LaneThetaTerm(RolloutTerm):
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)
-        return r, _odd_steps(traj), channel_grad(r.shape[0], r.shape[1], EXT_THETA, r)
+        return r, step_index(traj, 1, 2), channel_grad(r.shape[0], r.shape[1], EXT_THETA, r)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import torch
 
-from dipp_til.planning.costs.base import EXT_S, Aux, RolloutTerm, channel_grad
+from dipp_til.planning.costs.base import EXT_S, Aux, RolloutTerm, channel_grad, step_index
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import red_light_stop
 from dipp_til.types import DT, StateCol
@@ -45,6 +45,6 @@ class RedLightTerm(RolloutTerm):
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         excess, active = self._parts(traj, aux)
-        steps = torch.arange(traj.shape[-2], device=traj.device)
+        steps = step_index(traj)
         g = channel_grad(active.shape[0], active.shape[1], EXT_S, active) * active[..., None]
         return excess * active, steps, g

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from dipp_til.planning.costs.base import EXT_V, Aux, RolloutTerm, channel_grad
+from dipp_til.planning.costs.base import EXT_V, Aux, RolloutTerm, channel_grad, step_index
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
 from dipp_til.planning.reference import speed_limit
 from dipp_til.types import StateCol
@@ -30,5 +30,5 @@ class SpeedTerm(RolloutTerm):
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)
-        steps = torch.arange(traj.shape[-2], device=traj.device)
+        steps = step_index(traj)
         return r, steps, channel_grad(r.shape[0], r.shape[1], EXT_V, r)

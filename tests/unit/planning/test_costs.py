@@ -160,8 +160,8 @@ def test_registry_duplicates_and_misses():
 
 
 def test_neighbor_abreast_is_not_ahead():
-    """"Ahead" is strict: a neighbour whose nearest ref-line row is the ego's (s equal) does not count; one
-    row further on it does."""
+    """A neighbour abreast (its nearest ref-line row is the ego's: s equal) is not "ahead" (strict); one
+    row further on it is."""
     inputs = _one_neighbor(6.0, 0.5)
     traj = torch.zeros(B, 50, 2, dtype=F64)
     traj[:, :2, 0] = torch.tensor([6.0, 5.9], dtype=F64)  # step 0 abreast, step 1 one row behind

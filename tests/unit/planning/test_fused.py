@@ -481,3 +481,29 @@ def test_fused_gauss_newton_info_equals_theseus(monkeypatch, step_size, toleranc
         assert (ours.info.best_iter < 49).any()  # a best iterate before the last
     if tolerance > 1:
         assert (ours.info.converged_iter >= 0).any()  # some samples converged early
+
+
+def test_rollout_steps_are_concatenated_once_per_solve():
+    """The terms' steps are cached constants, so the fused cost concatenates them once: the same tensor
+    at every point until the cache is dropped; the values are the terms' steps in row order."""
+    scene = random_scene(2, 1)
+    terms = default_terms()
+    fused = build_fused_objective(terms, dtype=F64)
+    inputs = _inputs(scene, WEIGHTS, terms)
+    fused.objective.update(inputs)
+    (cost,) = fused.objective.cost_functions.values()
+    cost.error()
+    first = cost._point.steps
+    fused.objective.update({CONTROLS: inputs[CONTROLS] + 0.01})
+    cost.error()
+    assert cost.evaluations == 2 and cost._point.steps is first
+    controls = inputs[CONTROLS].view(2, -1, 2)
+    traj = bicycle_rollout(controls, scene["current_state"][:, 0])
+    expected = [
+        terms[k].traj_residual_grad(traj, {**cost._aux(), **cost._prepared[k].get(terms[k], cost._aux())})[1]
+        for k in cost._rollout
+    ]
+    assert torch.equal(first, torch.cat(expected))
+    cost.clear_cache()
+    cost.error()
+    assert cost._point.steps is not first and torch.equal(cost._point.steps, first)

@@ -12,6 +12,7 @@ from dipp_til.planning.kinematics import (
     MAX_STEERING,
     WHEELBASE,
     bicycle_rollout,
+    clip_masks,
     rollout_to_states,
     wrap_angle,
 )
@@ -81,3 +82,12 @@ def test_differentiable_gradcheck():
     controls = (torch.randn(2, 8, 2, generator=g, dtype=torch.float64) * 0.3).requires_grad_(True)
     state = torch.tensor([[0.0, 0.0, 0.2, 3.0, 0.5, 4.5, 2.0, 1.5]] * 2, dtype=torch.float64)
     assert torch.autograd.gradcheck(lambda u: bicycle_rollout(u, state), (controls,))
+
+
+def test_clip_masks_are_one_inside_the_closed_clip_ranges():
+    a = torch.tensor([-5.0, 5.0, 5.001, -7.0, 0.0, float("nan"), float("inf")])
+    d = torch.tensor([0.6, -0.6, 0.0, 0.601, -0.7, 0.1, float("-inf")])
+    masks = clip_masks(torch.stack([a, d], dim=-1)[None])
+    assert masks.dtype == a.dtype and masks.shape == (1, 7, 2)
+    assert masks[0, :, 0].tolist() == [1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+    assert masks[0, :, 1].tolist() == [1.0, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0]

@@ -175,3 +175,61 @@ def test_planning_imports_no_model_or_learning():
                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
                 )
                 assert not any(m.startswith(("dipp_til.model", "dipp_til.learning")) for m in mods), path
+
+
+def _solve_args(batch: int = 2, seed: int = 3):
+    scene = random_scene(batch, seed)
+    weights = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 100.0, 10.0, 10.0]], dtype=torch.float64)
+    return scene, weights
+
+
+@pytest.mark.parametrize("jacobians", ["fused", "analytic", "autodiff"])
+def test_no_grad_solve_runs_in_inference_mode_and_returns_ordinary_tensors(jacobians):
+    """Under no_grad the solve runs in inference mode (not the all-AutoDiff reference): the same values
+    as with autograd on (nothing requires grad), and ordinary tensors back (writable in place, usable
+    with autograd)."""
+    scene, w = _solve_args()
+    args = (scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], w)
+    planner = MotionPlanner(config=PlannerConfig(jacobians=jacobians), mode="test")
+    seen = []
+    original = planner._run
+    planner._run = lambda *a: seen.append(torch.is_inference_mode_enabled()) or original(*a)
+    with torch.no_grad():
+        out = planner(*args)
+    plain = planner(*args)  # autograd on, no input requires grad: no inference mode
+    assert seen == [jacobians != "autodiff", False]
+    for a, b in ((out.controls, plain.controls), (out.trajectory, plain.trajectory), (out.cost, plain.cost)):
+        assert not a.is_inference() and torch.equal(a, b)
+    assert not out.info.best_solution[CONTROLS].is_inference() and not out.info.best_err.is_inference()
+    out.controls.add_(1.0)  # in place: not an inference tensor
+    (out.trajectory * torch.ones_like(out.trajectory, requires_grad=True)).sum().backward()
+
+
+def test_a_first_solve_in_inference_mode_leaves_later_differentiated_solves_working():
+    """The layer and the module-level constants (masks, coefficient maps) are ordinary tensors even when
+    they are first built during a no-grad solve, so a differentiated solve after it can backpropagate."""
+    from dipp_til.planning.caching import clear_constants
+
+    clear_constants()
+    scene, w = _solve_args()
+    planner = MotionPlanner(config=PlannerConfig(jacobians="fused"), mode="train")
+    with torch.no_grad():
+        planner(scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], w)
+    init = scene["controls"].clone().requires_grad_(True)
+    weights = w.clone().requires_grad_(True)
+    out = planner(init, scene["predictions"], scene["ref_line"], scene["current_state"], weights)
+    (out.trajectory.square().mean() + planner.plan_cost(out)).backward()
+    assert torch.isfinite(init.grad).all() and torch.isfinite(weights.grad).all()
+    assert init.grad.abs().sum() > 0
+
+
+def test_a_solve_inside_the_callers_inference_mode():
+    """A caller's own inference mode: the caches key inference tensors by identity; the same solution."""
+    scene, w = _solve_args()
+    args = (scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], w)
+    planner = MotionPlanner(config=PlannerConfig(jacobians="fused"), mode="test")
+    with torch.no_grad():
+        expected = planner(*args).controls
+    with torch.inference_mode():
+        got = planner(*args).controls
+    assert torch.equal(got, expected)
