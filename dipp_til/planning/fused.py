@@ -194,18 +194,10 @@ class FusedTermsCost(th.CostFunction):
         the unrolled iterations linearise at the same point next, and reuse this evaluation."""
         u = self.controls.tensor
         aux = self._aux()
-        grad = torch.is_grad_enabled() or u.requires_grad
-        key = (u, tensor_version(u), grad, *((t, tensor_version(t)) for t in aux.values()))
-        if (
-            self._key is not None
-            and len(key) == len(self._key)
-            and all(
-                (a is b) if isinstance(a, torch.Tensor) else a == b
-                for a, b in zip(_flat(key), _flat(self._key))
-            )
-        ):
+        key = self._point_key(u, aux)
+        if self._is_current(key):
             return self._point  # type: ignore[return-value]
-        with torch.set_grad_enabled(grad):
+        with torch.set_grad_enabled(key[2]):
             self._point, self._key = self._compute(u, aux), key
         self.evaluations += 1
         return self._point
@@ -306,6 +298,32 @@ class FusedTermsCost(th.CostFunction):
 
     def error(self) -> torch.Tensor:
         return self._evaluate().residual
+
+    def trajectory_at(self, controls: torch.Tensor) -> torch.Tensor | None:
+        """The rollout (B, T, 4) of the last evaluated point when that point is `controls` (the same tensor)
+        at unchanged aux tensors and grad mode, else None: a planner hands it back instead of rolling
+        out its solution again (the same operations as `bicycle_rollout`, so the same values)."""
+        point = self._point
+        if point is None or point.rollout is None:
+            return None
+        return point.rollout.trajectory if self._is_current(self._point_key(controls, self._aux())) else None
+
+    @staticmethod
+    def _point_key(u: torch.Tensor, aux: dict[str, torch.Tensor]) -> tuple:
+        """What a point depends on: the controls and aux tensors (identity, version) and the grad mode."""
+        grad = torch.is_grad_enabled() or u.requires_grad
+        return (u, tensor_version(u), grad, *((t, tensor_version(t)) for t in aux.values()))
+
+    def _is_current(self, key: tuple) -> bool:
+        """Whether the cached point was evaluated at `key`."""
+        return (
+            self._key is not None
+            and len(key) == len(self._key)
+            and all(
+                (a is b) if isinstance(a, torch.Tensor) else a == b
+                for a, b in zip(_flat(key), _flat(self._key))
+            )
+        )
 
     def jacobians(self) -> tuple[list[torch.Tensor], torch.Tensor]:
         """The full Jacobian (B, D, 2T) in term order (generic use; the planner uses `normal_equations`)."""

@@ -16,7 +16,7 @@ from torch import nn
 
 from dipp_til.config import PlannerConfig
 from dipp_til.planning.costs import CostTerm, import_cost_module, make_terms, objective_dim, style_mask
-from dipp_til.planning.fused import build_fused_objective
+from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
 from dipp_til.planning.fused_solver import linear_solver_class, optimizer_class
 from dipp_til.planning.kinematics import bicycle_rollout
 from dipp_til.planning.objective import (
@@ -190,9 +190,14 @@ class MotionPlanner(nn.Module):
             values, info = layer.forward(feed, optimizer_kwargs=kwargs)
             controls = values[CONTROLS]
             if self.mode == "test":
-                controls = info.best_solution[CONTROLS].to(device=controls.device, dtype=controls.dtype)
+                best = info.best_solution[CONTROLS].to(device=controls.device, dtype=controls.dtype)
+                # The best iterate is mostly the last one: then keep the last iterate's tensor (the same
+                # values; without autograd nothing tells the two apart), whose evaluation is cached.
+                if torch.is_grad_enabled() or not torch.equal(best, controls):
+                    controls = best
             # Σ ||w_k r_k||² at the solution, through the objective's own cost functions (fast path caches).
             cost = built.objective.error({CONTROLS: controls}).square().sum(dim=-1)
+            traj = _cached_trajectory(built, controls)  # the fused path's rollout of this point, if cached
         except RuntimeError as exc:
             if _wrapped_solver_failure(exc):
                 raise torch.linalg.LinAlgError(str(exc)) from exc
@@ -200,7 +205,8 @@ class MotionPlanner(nn.Module):
         finally:
             built.clear_caches()
         controls = controls.view(controls.shape[0], FUTURE_LEN, 2)
-        traj = bicycle_rollout(controls, feed[CURRENT_STATE][:, 0]) if CURRENT_STATE in feed else None
+        if traj is None and CURRENT_STATE in feed:
+            traj = bicycle_rollout(controls, feed[CURRENT_STATE][:, 0])
         return PlannerOutput(controls=controls, trajectory=traj, cost=cost, info=info)
 
     def objective_cost(
@@ -233,6 +239,14 @@ def _wrapped_solver_failure(exc: RuntimeError) -> bool:
     return not isinstance(exc, torch.linalg.LinAlgError) and isinstance(
         exc.__context__, torch.linalg.LinAlgError
     )
+
+
+def _cached_trajectory(built: BuiltObjective, controls: torch.Tensor) -> torch.Tensor | None:
+    """The fused cost's rollout (B, T, 4) at `controls` (B, 2T) where it holds that point, else None."""
+    costs = list(built.objective.cost_functions.values())
+    if len(costs) == 1 and isinstance(costs[0], FusedTermsCost):
+        return costs[0].trajectory_at(controls)
+    return None
 
 
 def _ordinary(value):

@@ -507,3 +507,26 @@ def test_rollout_steps_are_concatenated_once_per_solve():
     cost.clear_cache()
     cost.error()
     assert cost._point.steps is not first and torch.equal(cost._point.steps, first)
+
+
+@pytest.mark.parametrize("step_size", [0.2, 1.0])
+def test_solution_rollout_and_cost_reuse_the_last_evaluation(step_size):
+    """The plan's trajectory and cost at the solution come from the cached last evaluation where the
+    solution is the last iterate (no extra evaluation), and equal a fresh rollout and cost bit for bit;
+    where the best iterate is an earlier one (step 1.0 here) they are computed for it."""
+    scene = random_scene(6, 7)
+    args = (scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], WEIGHTS)
+    planner = MotionPlanner(config=PlannerConfig(jacobians="fused", test_step_size=step_size), mode="test")
+    with torch.no_grad():
+        out = planner(*args)
+    built, _layer = planner._built[(F64, torch.device("cpu"))]
+    (cost,) = built.objective.cost_functions.values()
+    last_is_best = bool((out.info.best_iter == 49).all())
+    assert last_is_best == (step_size == 0.2)
+    assert cost.evaluations == (51 if last_is_best else 52)  # the initial point, 50 iterates (+ the best)
+    assert torch.equal(out.trajectory, bicycle_rollout(out.controls, scene["current_state"][:, 0]))
+    fresh = build_fused_objective(default_terms(), dtype=F64)
+    fresh.objective.update(
+        {**_inputs(scene, WEIGHTS, default_terms()), CONTROLS: out.controls.reshape(6, -1)}
+    )
+    assert torch.equal(out.cost, fresh.objective.error().square().sum(dim=-1))
