@@ -161,11 +161,14 @@ class MotionPlanner(nn.Module):
         `torch.inference_mode()`, which drops autograd's per-operation bookkeeping (about 14 % of a B = 1
         test-mode solve; the same values), and hand back ordinary tensors (copies), as without it. The
         all-AutoDiff reference (`jacobians="autodiff"`) runs as upstream's planner does, under the
-        caller's mode only: it stays the benchmarks' unchanged "before"."""
+        caller's mode only: it stays the benchmarks' unchanged "before". So do objectives with Theseus
+        autodiff costs in a mode other than "vmap": `torch.autograd.functional.jacobian` returns zeros
+        under inference mode."""
         ref = inputs.get(CONTROLS)
         if ref is None:
             raise ValueError(f"missing planner input {CONTROLS!r}")
-        built, layer = self._layer(ref.dtype, ref.device)  # built outside inference mode: ordinary tensors
+        with torch.inference_mode(False):  # ordinary tensors, even inside a caller's inference mode
+            built, layer = self._layer(ref.dtype, ref.device)
         known = {CONTROLS, PREDICTIONS, REF_LINE, CURRENT_STATE} | set(built.input_names)
         unknown = sorted(set(inputs) - known)
         missing = sorted(set(built.input_names) - set(inputs))
@@ -175,8 +178,11 @@ class MotionPlanner(nn.Module):
             )
         feed = {n: inputs[n] for n in built.input_names}
         self._check_shapes(feed)
-        reference = self.config.jacobians == "autodiff"
-        if torch.is_grad_enabled() or torch.is_inference_mode_enabled() or reference:
+        if (
+            torch.is_grad_enabled()
+            or torch.is_inference_mode_enabled()
+            or not _inference_safe(built, self.config)
+        ):
             return self._run(built, layer, feed)
         with torch.inference_mode():
             out = self._run(built, layer, feed)
@@ -193,7 +199,8 @@ class MotionPlanner(nn.Module):
                 best = info.best_solution[CONTROLS].to(device=controls.device, dtype=controls.dtype)
                 # The best iterate is mostly the last one: then keep the last iterate's tensor (the same
                 # values; without autograd nothing tells the two apart), whose evaluation is cached.
-                if torch.is_grad_enabled() or not torch.equal(best, controls):
+                # Not the input itself (no step taken): the result must not alias the caller's tensor.
+                if torch.is_grad_enabled() or controls is feed[CONTROLS] or not torch.equal(best, controls):
                     controls = best
             # Σ ||w_k r_k||² at the solution, through the objective's own cost functions (fast path caches).
             cost = built.objective.error({CONTROLS: controls}).square().sum(dim=-1)
@@ -238,6 +245,18 @@ def _wrapped_solver_failure(exc: RuntimeError) -> bool:
     autograd on). The planner raises it as `torch.linalg.LinAlgError`, the one error training skips."""
     return not isinstance(exc, torch.linalg.LinAlgError) and isinstance(
         exc.__context__, torch.linalg.LinAlgError
+    )
+
+
+def _inference_safe(built: BuiltObjective, config: PlannerConfig) -> bool:
+    """Whether a no-grad solve may run under inference mode: not the all-AutoDiff reference, and no Theseus
+    autodiff cost in a mode other than "vmap" (whose `torch.autograd.functional.jacobian` gives zeros
+    there; `torch.func`, which the fused path and "vmap" use, works)."""
+    if config.jacobians == "autodiff":
+        return False
+    return all(
+        not isinstance(c, th.AutoDiffCostFunction) or c._autograd_mode == th.AutogradMode.VMAP
+        for c in built.objective.cost_functions.values()
     )
 
 

@@ -233,3 +233,63 @@ def test_a_solve_inside_the_callers_inference_mode():
     with torch.inference_mode():
         got = planner(*args).controls
     assert torch.equal(got, expected)
+
+
+@pytest.mark.parametrize("jacobians", ["fused", "analytic"])
+def test_a_first_solve_inside_the_callers_inference_mode_leaves_differentiated_solves_working(jacobians):
+    """The layer is built outside inference mode even when the planner's first call is inside the
+    caller's own: a differentiated solve afterwards backpropagates."""
+    scene, w = _solve_args()
+    planner = MotionPlanner(config=PlannerConfig(jacobians=jacobians), mode="train")
+    with torch.inference_mode():
+        planner(scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], w)
+    init = scene["controls"].clone().requires_grad_(True)
+    out = planner(init, scene["predictions"], scene["ref_line"], scene["current_state"], w)
+    (out.trajectory.square().mean() + planner.plan_cost(out)).backward()
+    assert torch.isfinite(init.grad).all() and init.grad.abs().sum() > 0
+
+
+class _ResidualOnlySpeed(SpeedTerm):
+    """A term without an analytic Jacobian: a Theseus autodiff cost on the analytic path."""
+
+    name = "residual_only_speed"
+
+    def traj_residual(self, traj, aux):
+        return traj[..., 3] - 0.8 * aux["ref_line_info"][..., 4].amax(dim=-1, keepdim=True)
+
+
+@pytest.mark.parametrize("autograd_mode", ["dense", "loop_batch", "vmap"])
+def test_no_grad_solves_with_theseus_autodiff_costs_equal_the_grad_mode_solve(autograd_mode):
+    """`torch.autograd.functional.jacobian` (Theseus' "dense" / "loop_batch" modes) gives zeros under
+    inference mode, so such objectives solve outside it; "vmap" (torch.func) works inside it."""
+    scene, w = _solve_args()
+    terms = [*default_terms()[:-1], _ResidualOnlySpeed()]
+    cfg = PlannerConfig(jacobians="analytic", autograd_mode=autograd_mode)
+    planner = MotionPlanner(terms, config=cfg, mode="test")
+    args = (scene["controls"], scene["predictions"], scene["ref_line"], scene["current_state"], w)
+    seen = []
+    original = planner._run
+    planner._run = lambda *a: seen.append(torch.is_inference_mode_enabled()) or original(*a)
+    with torch.no_grad():
+        quiet = planner(*args)
+    loud = planner(*args)
+    assert seen == [autograd_mode == "vmap", False]
+    torch.testing.assert_close(quiet.controls, loud.controls, rtol=0, atol=1e-12)
+
+
+def test_a_failed_no_grad_solve_does_not_alias_the_initial_controls():
+    """Zero weights: the linear solve fails, Theseus takes no step; the plan is still a copy."""
+    scene, _ = _solve_args()
+    init = scene["controls"].clone()
+    planner = MotionPlanner(config=PlannerConfig(jacobians="fused"), mode="test")
+    with torch.no_grad(), pytest.warns(RuntimeWarning):
+        out = planner(
+            init,
+            scene["predictions"],
+            scene["ref_line"],
+            scene["current_state"],
+            torch.zeros(1, 9, dtype=init.dtype),
+        )
+    assert out.controls.untyped_storage().data_ptr() != init.untyped_storage().data_ptr()
+    out.controls.add_(1.0)
+    assert torch.equal(init, scene["controls"])
