@@ -269,14 +269,12 @@ def _cached_trajectory(built: BuiltObjective, controls: torch.Tensor) -> torch.T
 
 
 def _ordinary(value):
-    """Copies of the inference tensors in a result (tensors, dicts, lists, tuples and dataclasses such as
-    `PlannerOutput` and Theseus' optimizer info, recursively) as ordinary tensors; the rest as it is."""
+    """Copies of the inference tensors in a result (tensors, dicts and dataclasses such as `PlannerOutput`
+    and Theseus' optimizer info, recursively) as ordinary tensors; the rest as it is."""
     if isinstance(value, torch.Tensor):
         return value.clone() if value.is_inference() else value
     if isinstance(value, dict):
         return {k: _ordinary(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return type(value)(_ordinary(v) for v in value)
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return dataclasses.replace(
             value, **{f.name: _ordinary(getattr(value, f.name)) for f in dataclasses.fields(value) if f.init}

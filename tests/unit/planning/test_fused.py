@@ -530,3 +530,23 @@ def test_solution_rollout_and_cost_reuse_the_last_evaluation(step_size):
         {**_inputs(scene, WEIGHTS, default_terms()), CONTROLS: out.controls.reshape(6, -1)}
     )
     assert torch.equal(out.cost, fresh.objective.error().square().sum(dim=-1))
+
+
+def test_trajectory_at_only_for_the_current_point():
+    """`trajectory_at` hands back the cached rollout only for the tensor the point was evaluated at, with
+    unchanged aux tensors; otherwise (another tensor of the same values, new aux, no point) None."""
+    scene = random_scene(2, 1)
+    terms = default_terms()
+    fused = build_fused_objective(terms, dtype=F64)
+    inputs = _inputs(scene, WEIGHTS, terms)
+    fused.objective.update(inputs)
+    (cost,) = fused.objective.cost_functions.values()
+    cost.error()
+    u = cost.controls.tensor
+    traj = cost.trajectory_at(u)
+    assert torch.equal(traj, bicycle_rollout(u.view(2, -1, 2), scene["current_state"][:, 0]))
+    assert cost.trajectory_at(u.clone()) is None
+    fused.objective.update({"predictions": inputs["predictions"].clone()})
+    assert cost.trajectory_at(u) is None
+    cost.clear_cache()
+    assert cost.trajectory_at(u) is None
