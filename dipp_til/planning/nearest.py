@@ -22,9 +22,10 @@ from dipp_til.planning.reference import nearest_index
 from dipp_til.types import RefCol
 
 MARGIN = 1e-2  # m, slack on the pruning bound against rounding
-# Up to this many points in all (batch × points per ref line) the dense search is the faster of the two
-# (1 CPU thread, 1200-row ref lines: 0.53 vs 1.02 ms for 100 points at B = 1, 2.1 vs 1.2 ms for 200 at
-# B = 2); both give the same rows, so callers pick by `dense_is_faster`.
+# Up to about this many points in all (batch × points per ref line) the dense search is the faster of the
+# two; both give the same rows, so callers pick by `dense_is_faster`. `benchmarks/bench_nearest.py` (1 CPU
+# thread, 1200-row ref lines, search objects built once): 56 vs 107 µs for 29 points at B = 1, 136 vs
+# 140 µs for 87 at B = 3, 177 vs 157 µs for 116 at B = 4.
 DENSE_POINTS = 100
 
 
