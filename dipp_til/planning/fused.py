@@ -34,6 +34,7 @@ import torch
 from dipp_til.planning.caching import tensor_version
 from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.fast_costs import PreparedCache
+from dipp_til.planning.kinematics import RolloutStart
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
 from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster
 from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
@@ -156,6 +157,7 @@ class FusedTermsCost(th.CostFunction):
         self.evaluations = 0  # points evaluated (rollout, residuals, search) since construction
         self._blocked: tuple[tuple, BlockedSearch | DenseSearch] | None = None
         self._steps: tuple[tuple[torch.Tensor, ...], torch.Tensor] | None = None
+        self._start: tuple[tuple, RolloutStart] | None = None
         # The two pure tensor kernels of a point, eager or through `torch.compile` (`compile_kernels`).
         self.compile_kernels = compile_kernels
         self._search_index = torch.compiler.disable(_search_index) if compile_kernels else _search_index
@@ -180,6 +182,15 @@ class FusedTermsCost(th.CostFunction):
         if self._blocked is None or self._blocked[0][0] is not ref_line or self._blocked[0][1:] != key[1:]:
             self._blocked = (key, DenseSearch(ref_line) if dense else BlockedSearch(ref_line))
         return self._blocked[1]
+
+    def _rollout_start(self, current_state: torch.Tensor) -> RolloutStart:
+        """The ego's `RolloutStart` from this current-state tensor: the same at every point of a solve, so
+        made once (in the grad mode of the first point; its graph is shared by the points' rollouts)."""
+        key = (current_state, tensor_version(current_state), torch.is_grad_enabled())
+        cached = self._start
+        if cached is None or cached[0][0] is not current_state or cached[0][1:] != key[1:]:
+            cached = self._start = (key, RolloutStart.of(current_state[..., 0, :]))
+        return cached[1]
 
     def dim(self) -> int:
         return sum(t.error_dim for t in self.terms)
@@ -213,7 +224,8 @@ class FusedTermsCost(th.CostFunction):
         few = dense_is_faster(u.shape[0] * self._union_steps.numel())
         if self._rollout and self._union_steps.numel() and not (few and self.compile_kernels):
             search = self._search(aux[REF_LINE], dense=few)
-        parts, rollout, step_parts, grads = self._point_kernel(u, aux, prepared, search)
+        start = self._rollout_start(aux[CURRENT_STATE]) if self._rollout and CURRENT_STATE in aux else None
+        parts, rollout, step_parts, grads = self._point_kernel(u, aux, prepared, search, start)
         steps = None if step_parts is None else self._concat_steps(step_parts)
         controls = u.view(u.shape[0], -1, 2)
         autodiff_aux = []
@@ -239,11 +251,13 @@ class FusedTermsCost(th.CostFunction):
         aux: dict[str, torch.Tensor],
         prepared: dict[int, dict[str, torch.Tensor]],
         search: BlockedSearch | DenseSearch | None,
+        start: RolloutStart | None,
     ) -> tuple[dict[int, torch.Tensor], RolloutRows | None, list[torch.Tensor] | None, torch.Tensor | None]:
-        """Residuals of the linear and analytic rollout terms at u (by term index), the rollout, and the
-        rollout rows' steps (each term's, (E_k,)) and gradients (B, E_r, 5). Tensor code but for the
-        nearest-row `search` (pruned, or dense from contiguous columns), which runs eagerly (compiled, the
-        kernel is two graphs around it); without one, the rows come from `nearest_index` (the same rows)."""
+        """Residuals of the linear and analytic rollout terms at u (by term index), the rollout (from the
+        ego's `start`), and the rollout rows' steps (each term's, (E_k,)) and gradients (B, E_r, 5). Tensor
+        code but for the nearest-row `search` (pruned, or dense from contiguous columns), which runs eagerly
+        (compiled, the kernel is two graphs around it); without one, the rows come from `nearest_index` (the
+        same rows)."""
         parts: dict[int, torch.Tensor] = {}
         if self._lin_matrix is not None:
             lin = u @ self._lin_matrix.T
@@ -251,8 +265,7 @@ class FusedTermsCost(th.CostFunction):
                 parts[k] = r
         if not self._rollout:
             return parts, None, None, None
-        ego = aux[CURRENT_STATE][..., 0, :] if CURRENT_STATE in aux else None
-        rollout = RolloutRows(u.view(u.shape[0], -1, 2), ego)  # type: ignore[arg-type]
+        rollout = RolloutRows(u.view(u.shape[0], -1, 2), start)  # type: ignore[arg-type]
         traj = rollout.trajectory
         index = None
         if self._union_steps.numel():
@@ -391,7 +404,7 @@ class FusedTermsCost(th.CostFunction):
         return rows_t @ rows_w, -(rows_t @ (w * residual)[..., None])
 
     def clear_cache(self) -> None:
-        self._point, self._key, self._blocked, self._steps = None, None, None, None
+        self._point, self._key, self._blocked, self._steps, self._start = None, None, None, None, None
         self.weight.clear_cache()  # type: ignore[attr-defined]
         for cache in self._prepared.values():
             cache.clear()

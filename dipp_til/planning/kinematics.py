@@ -11,6 +11,7 @@ with v0 = hypot(vx, vy) of the current state. Pure tensor code: vmap-safe, no in
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 
@@ -45,6 +46,22 @@ def clip_controls(controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return a, delta
 
 
+class RolloutStart(NamedTuple):
+    """The start of a rollout from an ego state row: x0, y0, θ0 and v0 = hypot(vx, vy), each (..., 1)."""
+
+    x: torch.Tensor
+    y: torch.Tensor
+    theta: torch.Tensor
+    v: torch.Tensor
+
+    @classmethod
+    def of(cls, state: torch.Tensor) -> RolloutStart:
+        """state (..., ≥5) [x, y, θ, vx, vy, ...] (an ego row of `current_state`)."""
+        return cls(
+            state[..., 0:1], state[..., 1:2], state[..., 2:3], torch.hypot(state[..., 3:4], state[..., 4:5])
+        )
+
+
 def bicycle_rollout(controls: torch.Tensor, current_state: torch.Tensor) -> torch.Tensor:
     """Roll out controls from the current state.
 
@@ -52,10 +69,7 @@ def bicycle_rollout(controls: torch.Tensor, current_state: torch.Tensor) -> torc
     (an ego row of `current_state`). Returns (..., T, 4) [x m, y m, θ rad (wrapped), v m/s].
     """
     a, delta = clip_controls(controls)
-    x0 = current_state[..., 0:1]
-    y0 = current_state[..., 1:2]
-    theta0 = current_state[..., 2:3]
-    v0 = torch.hypot(current_state[..., 3:4], current_state[..., 4:5])
+    x0, y0, theta0, v0 = RolloutStart.of(current_state)
     v = (v0 + torch.cumsum(a * DT, dim=-1)).clamp(min=0.0)
     theta = theta0 + torch.cumsum(v * torch.tan(delta) / WHEELBASE * DT, dim=-1)
     x = x0 + torch.cumsum(v * torch.cos(theta) * DT, dim=-1)

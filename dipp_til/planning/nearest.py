@@ -36,8 +36,9 @@ def dense_is_faster(points: int) -> bool:
 
 def _sq_dist(points: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """points (..., S, 2), row coordinates x, y (..., S|1, M) → squared distances (..., S, M)."""
-    dx = points[..., :, None, 0] - x
-    dy = points[..., :, None, 1] - y
+    px, py = points[..., None].unbind(-2)  # (..., S, 1) each: two operations where indexing takes four
+    dx = px - x
+    dy = py - y
     return dx.mul_(dx).add_(dy.mul_(dy))
 
 
@@ -50,15 +51,16 @@ class DenseSearch:
     def __init__(self, ref_line: torch.Tensor):
         with torch.no_grad():
             self.ref = ref_line.detach()
-            self.x = self.ref[..., RefCol.X].contiguous()  # (B, R)
-            self.y = self.ref[..., RefCol.Y].contiguous()
+            # (B, 1, R): broadcast against the points (B, S, 1)
+            self.x = self.ref[..., None, :, RefCol.X].contiguous()
+            self.y = self.ref[..., None, :, RefCol.Y].contiguous()
 
     def index(self, points: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             points = points.detach()
             if points.ndim != 3 or points.shape[0] != self.ref.shape[0] or self.ref.ndim != 3:
                 return nearest_index(points, self.ref)
-            return _sq_dist(points, self.x[:, None], self.y[:, None]).argmin(dim=-1)
+            return _sq_dist(points, self.x, self.y).argmin(dim=-1)
 
 
 class BlockedSearch:

@@ -92,15 +92,25 @@ def red_light_stop(ref_line: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return dist, has_stop
 
 
-def lateral_offset(points: torch.Tensor, ref_line: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+def lateral_table(ref_line: torch.Tensor) -> torch.Tensor:
+    """(..., R, 4) [x, y, −sin yaw, cos yaw] of ref-line rows (..., R, 5): what `lateral_offset` reads."""
+    yaw = ref_line[..., RefCol.YAW]
+    return torch.cat([ref_line[..., : RefCol.Y + 1], torch.stack([-torch.sin(yaw), torch.cos(yaw)], -1)], -1)
+
+
+def lateral_offset(
+    points: torch.Tensor, ref_line: torch.Tensor, index: torch.Tensor, table: torch.Tensor | None = None
+) -> torch.Tensor:
     """Signed lateral offset l (..., T) of points (..., T, 2) from their ref-line rows `index` (..., T):
-    left of the row's heading positive, m (the l of `frenet`)."""
-    ref = gather_rows(ref_line, index)
-    dx = points[..., 0] - ref[..., RefCol.X]
-    dy = points[..., 1] - ref[..., RefCol.Y]
-    yaw = ref[..., RefCol.YAW]
-    side = torch.sign(dy * torch.cos(yaw) - dx * torch.sin(yaw))
-    return side * torch.sqrt(dx * dx + dy * dy + 1e-12)
+    left of the row's heading positive, m (the l of `frenet`): sign(dy·cos yaw − dx·sin yaw)·|(dx, dy)|.
+
+    table: `lateral_table(ref_line)` where already made (once per solve; the same values)."""
+    rows = lateral_table(gather_rows(ref_line, index)) if table is None else gather_rows(table, index)
+    diff = (points if points.shape[-1] == 2 else points[..., :2]) - rows[..., :2]  # (dx, dy)
+    side = torch.sign(
+        (diff * rows[..., 2:]).sum(dim=-1)
+    )  # dx·(−sin) + dy·cos: one rounding, as dy·cos − dx·sin
+    return side * torch.sqrt((diff * diff).sum(dim=-1) + 1e-12)
 
 
 def frenet(

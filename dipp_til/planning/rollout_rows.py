@@ -38,7 +38,15 @@ from __future__ import annotations
 import torch
 
 from dipp_til.planning.caching import constant
-from dipp_til.planning.kinematics import DT, MAX_ACCELERATION, MAX_STEERING, WHEELBASE, clip_masks, wrap_angle
+from dipp_til.planning.kinematics import (
+    DT,
+    MAX_ACCELERATION,
+    MAX_STEERING,
+    WHEELBASE,
+    RolloutStart,
+    clip_masks,
+    wrap_angle,
+)
 
 _R = DT / WHEELBASE
 _Q = 5  # coefficients per row
@@ -94,26 +102,27 @@ def _basis(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torc
 class RolloutRows:
     """The rollout and the factors above for one control tensor.
 
-    controls (B, T, 2) [a, δ], ego state (B, ≥5) [x, y, θ, vx, vy]. `trajectory` (B, T, 4) [x, y, θ, v]
-    is `bicycle_rollout(controls, ego_state)`; `rows(steps, grads)` gives Jacobian rows (B, E, 2T) whose
+    controls (B, T, 2) [a, δ], ego state (B, ≥5) [x, y, θ, vx, vy] or its `RolloutStart` (the same for
+    every point of a solve: the fused path makes it once). `trajectory` (B, T, 4) [x, y, θ, v] is
+    `bicycle_rollout(controls, ego_state)`; `rows(steps, grads)` gives Jacobian rows (B, E, 2T) whose
     columns are the interleaved controls [a_0, δ_0, a_1, …] (the planner's `control_variables` layout).
     """
 
-    def __init__(self, controls: torch.Tensor, ego_state: torch.Tensor):
+    def __init__(self, controls: torch.Tensor, ego_state: torch.Tensor | RolloutStart):
         # The rollout, operation for operation as `bicycle_rollout` (identical values).
         self._controls = controls
+        x0, y0, theta0, v0 = ego_state if isinstance(ego_state, RolloutStart) else RolloutStart.of(ego_state)
         a = controls[..., 0].clamp(-MAX_ACCELERATION, MAX_ACCELERATION)
         delta = controls[..., 1].clamp(-MAX_STEERING, MAX_STEERING)
-        v0 = torch.hypot(ego_state[..., 3:4], ego_state[..., 4:5])
         pre = v0 + torch.cumsum(a * DT, dim=-1)
         self._pre = pre
         self._v = v = pre.clamp(min=0.0)
         self._tan = tan = torch.tan(delta)
-        theta = ego_state[..., 2:3] + torch.cumsum(v * tan / WHEELBASE * DT, dim=-1)
+        theta = theta0 + torch.cumsum(v * tan / WHEELBASE * DT, dim=-1)
         self._cos_sin = cos, sin = torch.cos(theta), torch.sin(theta)
         self._vc, self._vs = v * cos, v * sin
-        x = ego_state[..., 0:1] + torch.cumsum(self._vc * DT, dim=-1)
-        y = ego_state[..., 1:2] + torch.cumsum(self._vs * DT, dim=-1)
+        x = x0 + torch.cumsum(self._vc * DT, dim=-1)
+        y = y0 + torch.cumsum(self._vs * DT, dim=-1)
         self.trajectory = torch.stack([x, y, wrap_angle(theta), v], dim=-1)
         self._factors: tuple[torch.Tensor, torch.Tensor] | None = None
 

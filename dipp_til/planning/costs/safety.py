@@ -14,7 +14,7 @@ import torch
 from dipp_til.planning.costs.base import EXT_CHANNELS, NEAREST_INDEX, Aux, RolloutTerm
 from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
 from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster
-from dipp_til.planning.reference import lateral_offset, nearest_index
+from dipp_til.planning.reference import lateral_offset, lateral_table, nearest_index
 from dipp_til.types import AgentCol, StateCol
 
 KEY_STEPS = (0, 2, 5, 9, 14, 19, 24, 29, 39, 49)
@@ -22,11 +22,17 @@ LATERAL_MARGIN = 0.5  # m
 LONGITUDINAL_MARGIN = 5.0  # m
 FAR = 100.0  # m, distance used for non-interactive neighbours
 # prepared keys (`SafetyTerm.prepare`), in the order `_safety_parts` takes them
-_PREPARED = tuple(f"safety.{k}" for k in ("neighbor_rows", "neighbor_l", "valid", "lateral_gap", "steps"))
+_PREPARED = tuple(
+    f"safety.{k}" for k in ("neighbor_rows", "neighbor_l", "valid", "lateral_gap", "steps", "lateral_table")
+)
 
 
 def neighbor_rows_and_offsets(
-    neighbors_xy: torch.Tensor, ref_line: torch.Tensor, steps: torch.Tensor, pruned: bool = False
+    neighbors_xy: torch.Tensor,
+    ref_line: torch.Tensor,
+    steps: torch.Tensor,
+    pruned: bool = False,
+    table: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Detached nearest ref-line rows k and lateral offsets l of the neighbours at `steps`: each (B, N, S).
     Independent of the ego (their arc length is s = 0.1·(k − ego row), `reference.frenet`).
@@ -34,7 +40,7 @@ def neighbor_rows_and_offsets(
     pruned: search the flattened points of each ref line by `nearest.BlockedSearch`, or by
     `nearest.DenseSearch` where the points are few enough for the dense search to be faster (the same
     rows as the broadcast dense search; the fast paths' `prepare`), where neighbours and ref lines have
-    the same batch size."""
+    the same batch size. table: `reference.lateral_table` of the ref line if already made."""
     nbr = neighbors_xy[..., steps, :2].detach()
     ref = ref_line.detach()
     expanded = ref[..., None, :, :].expand(*nbr.shape[:-2], *ref.shape[-2:])
@@ -44,7 +50,9 @@ def neighbor_rows_and_offsets(
         rows = search.index(flat).view(nbr.shape[:-1])
     else:
         rows = nearest_index(nbr, expanded)
-    return rows, lateral_offset(nbr, expanded, rows)
+    if table is not None:
+        table = table[..., None, :, :].expand(*nbr.shape[:-2], *table.shape[-2:])
+    return rows, lateral_offset(nbr, expanded, rows, table)
 
 
 def _comparison_constants(current_state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -64,19 +72,21 @@ def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=N
     neighbours is strictly increasing in k (`reference.frenet`), so s_nbr > s_ego exactly when
     k_nbr > k_ego. prepared: the detached constants of a solve as `SafetyTerm.prepare` returns them
     (the same values as computed here without them): (neighbours' rows and l, validity, lateral gap,
-    steps); ego_nearest: the rollout's nearest rows at `steps` if already known."""
+    steps, the ref line's `lateral_table`); ego_nearest: the rollout's nearest rows at `steps` if already
+    known."""
     if prepared is None:
         idx = torch.as_tensor(steps, device=traj.device)
         k_nbr, l_nbr = neighbor_rows_and_offsets(neighbors_xy, ref_line, idx)
         valid, l_eps = _comparison_constants(current_state)
+        table = None
     else:
-        k_nbr, l_nbr, valid, l_eps, idx = prepared
+        k_nbr, l_nbr, valid, l_eps, idx, table = prepared
     ego = traj[..., idx, StateCol.X : StateCol.Y + 1]  # (B, S, 2) x, y
     nbr = neighbors_xy[..., idx, :2]  # (B, N, S, 2)
     ego_row, nbr_rows = current_state[..., 0, :], current_state[..., 1:, :]
     ego_xy, ref = ego.detach(), ref_line.detach()
     k_ego = nearest_index(ego_xy, ref) if ego_nearest is None else ego_nearest
-    l_ego = lateral_offset(ego_xy, ref, k_ego)
+    l_ego = lateral_offset(ego_xy, ref, k_ego, table)
     ahead = k_nbr > k_ego[..., None, :]
     close = (l_ego[..., None, :] - l_nbr).abs() < l_eps
     interactive = ahead & close & valid  # (B, N, S)
@@ -126,9 +136,12 @@ class SafetyTerm(RolloutTerm):
 
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
         steps = torch.as_tensor(self.steps, device=aux[REF_LINE].device)
-        rows, l_nbr = neighbor_rows_and_offsets(aux[PREDICTIONS], aux[REF_LINE], steps, pruned=True)
+        table = lateral_table(aux[REF_LINE].detach())
+        rows, l_nbr = neighbor_rows_and_offsets(
+            aux[PREDICTIONS], aux[REF_LINE], steps, pruned=True, table=table
+        )
         valid, l_eps = _comparison_constants(aux[CURRENT_STATE])
-        return dict(zip(_PREPARED, (rows, l_nbr, valid, l_eps, steps)))
+        return dict(zip(_PREPARED, (rows, l_nbr, valid, l_eps, steps, table)))
 
     def _parts(self, traj: torch.Tensor, aux: Aux):
         pre = tuple(aux[k] for k in _PREPARED) if _PREPARED[0] in aux else None
@@ -144,7 +157,5 @@ class SafetyTerm(RolloutTerm):
         dr_dxy = -diff / d[..., None] * active[..., None]  # (B, S, 2)
         zeros = torch.zeros(*dr_dxy.shape[:-1], EXT_CHANNELS - 2, dtype=r.dtype, device=r.device)
         g = torch.cat([dr_dxy, zeros], dim=-1)  # channels EXT_X, EXT_Y come first
-        steps = (
-            aux[_PREPARED[-1]] if _PREPARED[-1] in aux else torch.as_tensor(self.steps, device=traj.device)
-        )
+        steps = aux[_PREPARED[4]] if _PREPARED[4] in aux else torch.as_tensor(self.steps, device=traj.device)
         return r, steps, g

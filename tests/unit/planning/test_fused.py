@@ -20,10 +20,10 @@ from dipp_til.planning.fused_solver import (
     lapack_upper_factor,
 )
 from dipp_til.planning.jacobians import rollout_jacobian
-from dipp_til.planning.kinematics import bicycle_rollout
+from dipp_til.planning.kinematics import RolloutStart, bicycle_rollout
 from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster
 from dipp_til.planning.objective import CONTROLS, build_objective, weight_name
-from dipp_til.planning.reference import nearest_index, pairwise_sq_dist
+from dipp_til.planning.reference import lateral_offset, lateral_table, nearest_index, pairwise_sq_dist
 from dipp_til.planning.rollout_rows import RolloutRows
 from dipp_til.planning.scenes import random_scene
 from dipp_til.warning_filters import theseus_import_quiet
@@ -208,6 +208,60 @@ def test_rollout_rows_trajectory_is_the_rollout(dtype):
     controls[0, :, 0] -= 3.0  # the speed reaches 0 and stays clamped
     ego = scene["current_state"][:, 0].to(dtype)
     assert torch.equal(RolloutRows(controls, ego).trajectory, bicycle_rollout(controls, ego))
+
+
+def test_rollout_rows_from_a_rollout_start_is_the_rollout_with_its_gradients():
+    """`RolloutRows` from a `RolloutStart` (made once per solve by the fused path): the trajectory bit for
+    bit, and the gradients w.r.t. the controls and the ego state, as from the ego state row."""
+    scene = random_scene(3, 6)
+    controls = (scene["controls"] * 3.0).requires_grad_(True)
+    ego = scene["current_state"][:, 0].clone().requires_grad_(True)
+    trajs = [RolloutRows(controls, ego).trajectory, RolloutRows(controls, RolloutStart.of(ego)).trajectory]
+    assert torch.equal(trajs[0], bicycle_rollout(controls, ego)) and torch.equal(trajs[1], trajs[0])
+    grads = [torch.autograd.grad(t.square().sum(), (controls, ego)) for t in trajs]
+    for a, b in zip(*grads):
+        assert torch.equal(a, b)
+    assert bool((grads[0][1][:, 3] != 0).all())  # through v0 = hypot(vx, vy)
+
+
+def test_rollout_start_is_made_once_per_solve_and_carries_the_current_state_gradient(monkeypatch):
+    """Train mode evaluates three points from one `RolloutStart`, in grad mode: the gradient w.r.t. the
+    current state equals the all-AutoDiff reference's (float64)."""
+    made = []
+    of = RolloutStart.of.__func__
+    monkeypatch.setattr(RolloutStart, "of", classmethod(lambda cls, state: made.append(1) or of(cls, state)))
+    scene = random_scene(3, 7)
+    scene["controls"] = scene["controls"] * 0.5
+    grads = []
+    for jacobians in ("fused", "autodiff"):
+        planner = MotionPlanner(config=PlannerConfig(jacobians=jacobians), mode="train")
+        state = scene["current_state"].clone().requires_grad_(True)
+        init = scene["controls"].clone().requires_grad_(True)  # as from the network: every point in grad mode
+        made.clear()
+        out = planner(init, scene["predictions"], scene["ref_line"], state, WEIGHTS)
+        if jacobians == "fused":
+            assert len(made) == 1  # three points, one start (the plan's trajectory is the cached rollout)
+        (out.trajectory[..., :2].square().mean() + planner.plan_cost(out)).backward()
+        grads.append(state.grad)
+    assert grads[1][:, 0, :5].abs().sum() > 0
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-6, atol=1e-6 * grads[1].abs().max().item())
+
+
+def test_lateral_offset_from_the_prepared_table_is_bit_for_bit():
+    """`reference.lateral_offset` with the ref line's `lateral_table` (made once per solve) and without it:
+    the same values; signed left positive (a known answer on a straight line)."""
+    ref = random_scene(4, 8)["ref_line"]
+    gen = torch.Generator().manual_seed(8)
+    points = ref[:, 100:1100:40, :2] + torch.randn(4, 25, 2, generator=gen, dtype=F64) * 3
+    rows = nearest_index(points, ref)
+    plain = lateral_offset(points, ref, rows)
+    assert torch.equal(lateral_offset(points, ref, rows, lateral_table(ref)), plain)
+    assert bool((plain > 0).any() and (plain < 0).any())
+    line = torch.zeros(1, 1200, 5, dtype=F64)
+    line[..., 0] = torch.arange(1200, dtype=F64) * 0.1  # along +x, yaw 0
+    left_right = torch.tensor([[[30.0, 2.0], [40.0, -1.5]]], dtype=F64)
+    offsets = lateral_offset(left_right, line, nearest_index(left_right, line), lateral_table(line))
+    torch.testing.assert_close(offsets, torch.tensor([[2.0, -1.5]], dtype=F64))
 
 
 def test_rollout_rows_normal_equations_equal_the_rows():
