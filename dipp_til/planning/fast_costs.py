@@ -23,7 +23,12 @@ with theseus_import_quiet():
 
 
 class PreparedCache:
-    """A term's `prepare(aux)` constants, recomputed only when an aux tensor changes (identity, version)."""
+    """A term's `prepare(aux)` constants, recomputed only when an aux tensor changes (identity, version).
+
+    `prepare` runs with autograd where an aux tensor requires grad (whatever the caller's mode, so that
+    one preparation serves a solve's no-grad error evaluations and its differentiated linearisations):
+    constants that depend on such a tensor carry its gradient, as the residual computed without them
+    does; others are made from detached tensors (see `RolloutTerm.prepare`)."""
 
     def __init__(self) -> None:
         self._key: list | None = None
@@ -32,7 +37,7 @@ class PreparedCache:
     def get(self, term: RolloutTerm, aux: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         key = [(t, tensor_version(t)) for t in aux.values()]
         if self._key is None or any(a is not b or va != vb for (a, va), (b, vb) in zip(self._key, key)):
-            with torch.no_grad():
+            with torch.set_grad_enabled(any(t.requires_grad for t in aux.values())):
                 self._value = term.prepare(aux)
             self._key = key
         return self._value

@@ -114,10 +114,12 @@ class RolloutTerm(CostTerm):
         raise NotImplementedError
 
     def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
-        """Optional aux-only constants (no gradient), computed once per solve by the fast path.
+        """Optional aux-only constants, computed once per solve by the fast paths.
 
         Returned tensors are merged into `aux` (keys must not clash with variable names); `traj_residual`
-        must give the same result with or without them (the reference path never calls `prepare`).
+        must give the same result with or without them, gradients included (the reference path never
+        calls `prepare`). It runs with autograd where an aux tensor requires grad
+        (`fast_costs.PreparedCache`): detach what only enters comparisons or indices.
         """
         return {}
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 
+from dipp_til.planning.caching import constant
 from dipp_til.planning.costs.base import (
     EXT_THETA,
     EXT_X,
@@ -51,14 +52,26 @@ class LaneXYTerm(RolloutTerm):
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:
         odd = traj[..., 1::2, :]
         ref = _nearest_rows(odd, aux)
-        dx, dy = odd[..., StateCol.X] - ref[..., RefCol.X], odd[..., StateCol.Y] - ref[..., RefCol.Y]
-        return torch.cat([dx, dy], dim=-1)
+        # x and y are the first two columns of both: [dx_1, dx_3, …, dy_1, dy_3, …]
+        diff = odd[..., : StateCol.Y + 1] - ref[..., : RefCol.Y + 1]
+        return diff.transpose(-1, -2).flatten(-2)
 
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r = self.traj_residual(traj, aux)
-        half = r.shape[1] // 2
-        g = torch.cat([channel_grad(r.shape[0], half, EXT_X, r), channel_grad(r.shape[0], half, EXT_Y, r)], 1)
+        g = _xy_grad(r.shape[1] // 2, r.dtype, r.device).expand(r.shape[0], -1, -1)
         return r, step_index(traj, 1, 2, repeats=2), g
+
+
+@constant
+def _xy_grad(half: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(1, 2·half, 5) d residual / d ext channels of `LaneXYTerm`: 1 on x for the first half, on y after."""
+    return torch.cat(
+        [
+            channel_grad(1, half, EXT_X, torch.empty(0, dtype=dtype, device=device)),
+            channel_grad(1, half, EXT_Y, torch.empty(0, dtype=dtype, device=device)),
+        ],
+        1,
+    )
 
 
 class LaneThetaTerm(RolloutTerm):

@@ -15,7 +15,8 @@ from dipp_til.planning.reference import red_light_stop
 from dipp_til.types import DT, StateCol
 
 STOP_MARGIN = 3.0  # m before the stop row
-_STOP, _HAS_STOP = "red_light.stop", "red_light.has_stop"  # prepared (aux-only) keys
+# prepared (aux-only) keys: the stop's arc length less the margin and whether there is one, each (B, 1)
+_START, _HAS_STOP = "red_light.start", "red_light.has_stop"
 
 
 class RedLightTerm(RolloutTerm):
@@ -27,16 +28,21 @@ class RedLightTerm(RolloutTerm):
     aux_names = (REF_LINE, CURRENT_STATE)
     error_dim = 50
 
-    def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
-        stop, has_stop = red_light_stop(aux[REF_LINE])
-        return {_STOP: stop, _HAS_STOP: has_stop}
-
     @staticmethod
-    def _parts(traj: torch.Tensor, aux: Aux) -> tuple[torch.Tensor, torch.Tensor]:
+    def _stop(aux: Aux) -> tuple[torch.Tensor, torch.Tensor]:
+        """(stop − margin, has_stop), each (B, 1): where the penalty starts, and whether it applies."""
+        stop, has_stop = red_light_stop(aux[REF_LINE])
+        return (stop - STOP_MARGIN)[..., None], has_stop[..., None]
+
+    def prepare(self, aux: Aux) -> dict[str, torch.Tensor]:
+        return dict(zip((_START, _HAS_STOP), self._stop(aux)))
+
+    @classmethod
+    def _parts(cls, traj: torch.Tensor, aux: Aux) -> tuple[torch.Tensor, torch.Tensor]:
         s = torch.cumsum(traj[..., StateCol.V] * DT, dim=-1)
-        stop, has_stop = (aux[_STOP], aux[_HAS_STOP]) if _STOP in aux else red_light_stop(aux[REF_LINE])
-        excess = s - (stop - STOP_MARGIN)[..., None]
-        active = (excess > 0) & has_stop[..., None]
+        start, has_stop = (aux[_START], aux[_HAS_STOP]) if _START in aux else cls._stop(aux)
+        excess = s - start
+        active = (excess > 0) & has_stop
         return excess, active.to(traj.dtype)
 
     def traj_residual(self, traj: torch.Tensor, aux: Aux) -> torch.Tensor:

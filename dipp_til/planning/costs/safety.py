@@ -23,7 +23,8 @@ LONGITUDINAL_MARGIN = 5.0  # m
 FAR = 100.0  # m, distance used for non-interactive neighbours
 # prepared keys (`SafetyTerm.prepare`), in the order `_safety_parts` takes them
 _PREPARED = tuple(
-    f"safety.{k}" for k in ("neighbor_rows", "neighbor_l", "valid", "lateral_gap", "steps", "lateral_table")
+    f"safety.{k}"
+    for k in ("neighbor_rows", "neighbor_l", "valid", "lateral_gap", "steps", "lateral_table", "reach")
 )
 
 
@@ -65,25 +66,31 @@ def _comparison_constants(current_state: torch.Tensor) -> tuple[torch.Tensor, to
     return valid[..., None], l_eps[..., None]
 
 
+def _reach(current_state: torch.Tensor) -> torch.Tensor:
+    """(B, N) s_eps of each neighbour, (L_ego + L_nbr)/2 + longitudinal margin (differentiable in the
+    lengths, as upstream's; a constant of a solve)."""
+    lengths = current_state[..., AgentCol.LENGTH]  # (B, 1 + N), the ego first
+    return (lengths[..., :1] + lengths[..., 1:]) / 2 + LONGITUDINAL_MARGIN
+
+
 def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=None, ego_nearest=None):
     """→ (residual (B, S), ego − selected neighbour xy (B, S, 2), d (B, S), gradient mask (B, S)).
 
     "Ahead in s" compares ref-line rows: s = 0.1·(k − ego row) with one ego row for the ego and its
     neighbours is strictly increasing in k (`reference.frenet`), so s_nbr > s_ego exactly when
-    k_nbr > k_ego. prepared: the detached constants of a solve as `SafetyTerm.prepare` returns them
-    (the same values as computed here without them): (neighbours' rows and l, validity, lateral gap,
-    steps, the ref line's `lateral_table`); ego_nearest: the rollout's nearest rows at `steps` if already
-    known."""
+    k_nbr > k_ego. prepared: the constants of a solve as `SafetyTerm.prepare` returns them (the same
+    values as computed here without them): (neighbours' rows and l, validity, lateral gap, steps, the
+    ref line's `lateral_table`, each neighbour's s_eps); ego_nearest: the rollout's nearest rows at
+    `steps` if already known."""
     if prepared is None:
         idx = torch.as_tensor(steps, device=traj.device)
         k_nbr, l_nbr = neighbor_rows_and_offsets(neighbors_xy, ref_line, idx)
         valid, l_eps = _comparison_constants(current_state)
-        table = None
+        table, reach = None, _reach(current_state)
     else:
-        k_nbr, l_nbr, valid, l_eps, idx, table = prepared
+        k_nbr, l_nbr, valid, l_eps, idx, table, reach = prepared
     ego = traj[..., idx, StateCol.X : StateCol.Y + 1]  # (B, S, 2) x, y
     nbr = neighbors_xy[..., idx, :2]  # (B, N, S, 2)
-    ego_row, nbr_rows = current_state[..., 0, :], current_state[..., 1:, :]
     ego_xy, ref = ego.detach(), ref_line.detach()
     k_ego = nearest_index(ego_xy, ref) if ego_nearest is None else ego_nearest
     l_ego = lateral_offset(ego_xy, ref, k_ego, table)
@@ -92,17 +99,16 @@ def _safety_parts(traj, neighbors_xy, current_state, ref_line, steps, prepared=N
     interactive = ahead & close & valid  # (B, N, S)
     diff = ego[..., None, :, :] - nbr  # (B, N, S, 2)
     dist = torch.sqrt((diff * diff).sum(dim=-1) + 1e-12)
-    dist = torch.where(interactive, dist, torch.full_like(dist, FAR))
-    d, which = dist.min(dim=-2)  # (B, S)
-    nbr_len = torch.gather(nbr_rows[..., AgentCol.LENGTH], -1, which)  # (B, S)
-    s_eps = (ego_row[..., None, AgentCol.LENGTH] + nbr_len) / 2 + LONGITUDINAL_MARGIN
+    d, which = torch.where(interactive, dist, FAR).min(dim=-2)  # (B, S)
+    s_eps = torch.gather(reach, -1, which)  # (B, S)
     active = (d < s_eps).to(traj.dtype)
     residual = (s_eps - d) * active
     # Gradient bookkeeping for the analytic Jacobian: the selected neighbour's offset, and whether d
     # is a real distance (interactive) rather than the constant FAR.
-    sel = torch.gather(diff, -3, which[..., None, :, None].expand(*which.shape[:-1], 1, which.shape[-1], 2))
-    sel_inter = torch.gather(interactive, -2, which[..., None, :])[..., 0, :].to(traj.dtype)
-    return residual, sel[..., 0, :, :], d, active * sel_inter
+    pick = which[..., None, :]  # (B, 1, S)
+    sel = torch.gather(diff, -3, pick[..., None].expand(*pick.shape, 2))[..., 0, :, :]
+    sel_inter = torch.gather(interactive, -2, pick)[..., 0, :].to(traj.dtype)
+    return residual, sel, d, active * sel_inter
 
 
 def safety_residual(
@@ -141,7 +147,7 @@ class SafetyTerm(RolloutTerm):
             aux[PREDICTIONS], aux[REF_LINE], steps, pruned=True, table=table
         )
         valid, l_eps = _comparison_constants(aux[CURRENT_STATE])
-        return dict(zip(_PREPARED, (rows, l_nbr, valid, l_eps, steps, table)))
+        return dict(zip(_PREPARED, (rows, l_nbr, valid, l_eps, steps, table, _reach(aux[CURRENT_STATE]))))
 
     def _parts(self, traj: torch.Tensor, aux: Aux):
         pre = tuple(aux[k] for k in _PREPARED) if _PREPARED[0] in aux else None
@@ -155,7 +161,6 @@ class SafetyTerm(RolloutTerm):
     def traj_residual_grad(self, traj: torch.Tensor, aux: Aux):
         r, diff, d, active = self._parts(traj, aux)
         dr_dxy = -diff / d[..., None] * active[..., None]  # (B, S, 2)
-        zeros = torch.zeros(*dr_dxy.shape[:-1], EXT_CHANNELS - 2, dtype=r.dtype, device=r.device)
-        g = torch.cat([dr_dxy, zeros], dim=-1)  # channels EXT_X, EXT_Y come first
+        g = torch.nn.functional.pad(dr_dxy, (0, EXT_CHANNELS - 2))  # channels EXT_X, EXT_Y come first
         steps = aux[_PREPARED[4]] if _PREPARED[4] in aux else torch.as_tensor(self.steps, device=traj.device)
         return r, steps, g

@@ -11,6 +11,7 @@ from dipp_til.config import PlannerConfig
 from dipp_til.planning import MotionPlanner
 from dipp_til.planning.costs import SpeedTerm, default_terms
 from dipp_til.planning.costs.safety import KEY_STEPS, SafetyTerm, _safety_parts, neighbor_rows_and_offsets
+from dipp_til.planning.fast_costs import PreparedCache
 from dipp_til.planning.fused import FusedTermsCost, build_fused_objective
 from dipp_til.planning.fused_solver import (
     FusedCholeskySolver,
@@ -444,23 +445,28 @@ def test_dense_search_is_nearest_index_bit_for_bit():
 
 
 def test_safety_prepared_constants_leave_the_residual_parts_unchanged():
-    """`SafetyTerm.prepare` constants (Frenet of the neighbours, validity, lateral gaps, steps) give the
-    unprepared parts bit for bit, and the same gradients w.r.t. the trajectory and the predictions."""
+    """`SafetyTerm.prepare` constants (Frenet of the neighbours, validity, lateral gaps, steps, the ref
+    line's lateral table, the neighbours' s_eps), made by `PreparedCache` inside `no_grad` as in Theseus'
+    first error evaluation, give the unprepared parts bit for bit, and the same gradients w.r.t. the
+    trajectory, the predictions and the current state (s_eps: half the lengths)."""
     scene = random_scene(4, 5)
     scene["current_state"][1, 3, 7] = 0.0  # an invalid neighbour (height 0)
     traj = bicycle_rollout(scene["controls"], scene["current_state"][:, 0]).requires_grad_(True)
     preds = scene["predictions"].clone().requires_grad_(True)
+    state = scene["current_state"].clone().requires_grad_(True)
     term = SafetyTerm()
-    aux = {"predictions": preds, "current_state": scene["current_state"], "ref_line_info": scene["ref_line"]}
-    prepared = {**aux, **term.prepare(aux)}
-    plain = _safety_parts(traj, preds, scene["current_state"], scene["ref_line"], KEY_STEPS)
+    aux = {"predictions": preds, "current_state": state, "ref_line_info": scene["ref_line"]}
+    with torch.no_grad():
+        prepared = {**aux, **PreparedCache().get(term, aux)}
+    plain = _safety_parts(traj, preds, state, scene["ref_line"], KEY_STEPS)
     fast = term._parts(traj, prepared)
     for a, b in zip(plain, fast):
         assert torch.equal(a, b)
     assert bool((plain[0] > 0).any())  # some neighbour is close enough to count
-    grads = [torch.autograd.grad(parts[0].square().sum(), (traj, preds)) for parts in (plain, fast)]
+    grads = [torch.autograd.grad(parts[0].square().sum(), (traj, preds, state)) for parts in (plain, fast)]
     for a, b in zip(*grads):
         assert torch.equal(a, b)
+    assert bool((grads[0][2][..., 5] != 0).any())  # through s_eps
 
 
 def _have_cxx_compiler() -> bool:
