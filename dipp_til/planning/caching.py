@@ -3,9 +3,11 @@
 The planner solves under inference mode whenever nothing is differentiated (`MotionPlanner.solve`), and
 a caller may run it inside inference mode too. Two things need care there:
 
-- `tensor_version(t)`: the planner's per-solve caches key tensors by identity and version counter
-  (`t._version`), which inference tensors do not have. Their key is the identity alone: an inference
-  tensor can only change in place inside inference mode, and no planner cache outlives a solve.
+- `tensor_state(t)`: the planner's per-solve caches key tensors by identity, version counter
+  (`t._version`) and `requires_grad` (switching it with `requires_grad_` leaves the version as it was,
+  and a value cached before has no graph to the tensor). Inference tensors have no version counter:
+  their version is None, as an inference tensor can only change in place inside inference mode, and
+  no planner cache outlives a solve.
 - `constant(fn)`: a module-level constant built on first use (masks, coefficient maps) must be an
   ordinary tensor even when the first use is under inference mode, or a later differentiated solve
   could not save it for backward. The builder runs with inference mode off; its values are cached per
@@ -25,9 +27,10 @@ T = TypeVar("T")
 _STORES: list[dict] = []  # every `constant`'s cache (`clear_constants`)
 
 
-def tensor_version(t: torch.Tensor) -> int | None:
-    """`t._version` for a cache key; None for an inference tensor (no version counter)."""
-    return None if t.is_inference() else t._version
+def tensor_state(t: torch.Tensor) -> tuple[int | None, bool]:
+    """(version, requires_grad) of `t` for a cache key next to its identity; the version is None for an
+    inference tensor (no version counter)."""
+    return (None if t.is_inference() else t._version), t.requires_grad
 
 
 def constant(fn: Callable[..., T]) -> Callable[..., T]:

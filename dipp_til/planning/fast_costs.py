@@ -12,7 +12,7 @@ from collections.abc import Mapping
 
 import torch
 
-from dipp_til.planning.caching import tensor_version
+from dipp_til.planning.caching import tensor_state
 from dipp_til.planning.costs.base import NEAREST_INDEX, LinearControlTerm, RolloutTerm
 from dipp_til.planning.jacobians import RolloutLinearization
 from dipp_til.planning.names import CURRENT_STATE, REF_LINE
@@ -35,7 +35,7 @@ class PreparedCache:
         self._value: dict[str, torch.Tensor] = {}
 
     def get(self, term: RolloutTerm, aux: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        key = [(t, tensor_version(t)) for t in aux.values()]
+        key = [(t, tensor_state(t)) for t in aux.values()]
         if self._key is None or any(a is not b or va != vb for (a, va), (b, vb) in zip(self._key, key)):
             with torch.set_grad_enabled(any(t.requires_grad for t in aux.values())):
                 self._value = term.prepare(aux)

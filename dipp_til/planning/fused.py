@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from dipp_til.planning.caching import tensor_version
+from dipp_til.planning.caching import tensor_state
 from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlTerm, RolloutTerm
 from dipp_til.planning.fast_costs import PreparedCache
 from dipp_til.planning.kinematics import RolloutStart
@@ -65,7 +65,7 @@ class TermWeights(th.CostWeight):
     def stacked(self) -> torch.Tensor:
         """(1|B, K) weights in term order (reused while the weight tensors are unchanged)."""
         ws = [getattr(self, n).tensor for n in self._names]
-        key = [(w, tensor_version(w), torch.is_grad_enabled()) for w in ws]
+        key = [(w, tensor_state(w), torch.is_grad_enabled()) for w in ws]
         if self._stacked is None or any(
             a[0] is not b[0] or a[1:] != b[1:] for a, b in zip(key, self._stacked[0])
         ):
@@ -178,7 +178,7 @@ class FusedTermsCost(th.CostFunction):
 
     def _search(self, ref_line: torch.Tensor, dense: bool) -> BlockedSearch | DenseSearch:
         """The search structure of this ref-line tensor, pruned or `dense` (built once per solve)."""
-        key = (ref_line, tensor_version(ref_line), dense)
+        key = (ref_line, tensor_state(ref_line), dense)
         if self._blocked is None or self._blocked[0][0] is not ref_line or self._blocked[0][1:] != key[1:]:
             self._blocked = (key, DenseSearch(ref_line) if dense else BlockedSearch(ref_line))
         return self._blocked[1]
@@ -186,7 +186,7 @@ class FusedTermsCost(th.CostFunction):
     def _rollout_start(self, current_state: torch.Tensor) -> RolloutStart:
         """The ego's `RolloutStart` from this current-state tensor: the same at every point of a solve, so
         made once (in the grad mode of the first point; its graph is shared by the points' rollouts)."""
-        key = (current_state, tensor_version(current_state), torch.is_grad_enabled())
+        key = (current_state, tensor_state(current_state), torch.is_grad_enabled())
         cached = self._start
         if cached is None or cached[0][0] is not current_state or cached[0][1:] != key[1:]:
             cached = self._start = (key, RolloutStart.of(current_state[..., 0, :]))
@@ -325,7 +325,7 @@ class FusedTermsCost(th.CostFunction):
     def _point_key(u: torch.Tensor, aux: dict[str, torch.Tensor]) -> tuple:
         """What a point depends on: the controls and aux tensors (identity, version) and the grad mode."""
         grad = torch.is_grad_enabled() or u.requires_grad
-        return (u, tensor_version(u), grad, *((t, tensor_version(t)) for t in aux.values()))
+        return (u, tensor_state(u), grad, *((t, tensor_state(t)) for t in aux.values()))
 
     def _is_current(self, key: tuple) -> bool:
         """Whether the cached point was evaluated at `key`."""

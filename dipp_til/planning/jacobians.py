@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from dipp_til.planning.caching import tensor_version
+from dipp_til.planning.caching import tensor_state
 from dipp_til.planning.kinematics import (
     DT,
     MAX_ACCELERATION,
@@ -71,7 +71,7 @@ class RolloutLinearization:
         self._traj: torch.Tensor | None = None
         self._jac: torch.Tensor | None = None
         self._nearest: dict[tuple[int, ...], torch.Tensor] = {}
-        self._nearest_ref: tuple[torch.Tensor, int | None] | None = None
+        self._nearest_ref: tuple[torch.Tensor, tuple[int | None, bool]] | None = None
         self.computations = 0  # rollout Jacobians computed since construction
         self.rollouts = 0  # rollouts computed since construction
         self.searches = 0  # nearest-row searches computed since construction
@@ -79,9 +79,9 @@ class RolloutLinearization:
     def _refresh(self, controls_flat: torch.Tensor, current_state: torch.Tensor) -> None:
         key = (
             controls_flat,
-            tensor_version(controls_flat),
+            tensor_state(controls_flat),
             current_state,
-            tensor_version(current_state),
+            tensor_state(current_state),
             torch.is_grad_enabled(),
         )
         if self._key is None or not _same_key(self._key, key):
@@ -119,9 +119,9 @@ class RolloutLinearization:
         if (
             self._nearest_ref is None
             or self._nearest_ref[0] is not ref_line
-            or self._nearest_ref[1] != tensor_version(ref_line)
+            or self._nearest_ref[1] != tensor_state(ref_line)
         ):
-            self._nearest, self._nearest_ref = {}, (ref_line, tensor_version(ref_line))
+            self._nearest, self._nearest_ref = {}, (ref_line, tensor_state(ref_line))
         hit = self._nearest.get(steps)
         if hit is None:
             idx = torch.as_tensor(steps, device=traj.device)

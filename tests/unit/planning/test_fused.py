@@ -97,9 +97,11 @@ def _solve(config: PlannerConfig, scene, terms=None, weights=WEIGHTS, mode="trai
     init = scene["controls"].clone().requires_grad_(True)
     w = weights.to(dtype).expand(init.shape[0], -1).clone().requires_grad_(True)
     preds = scene["predictions"].clone().requires_grad_(True)
-    out = planner(init, preds, scene["ref_line"], scene["current_state"], w)
+    ref_line = scene["ref_line"].clone().requires_grad_(True)
+    state = scene["current_state"].clone().requires_grad_(True)
+    out = planner(init, preds, ref_line, state, w)
     (out.trajectory[..., :2].square().mean() + planner.plan_cost(out)).backward()
-    return out, (init.grad, w.grad, preds.grad)
+    return out, (init.grad, w.grad, preds.grad, ref_line.grad, state.grad)
 
 
 def _assert_grads_close(grads, ref_grads, rtol):
@@ -223,6 +225,8 @@ def test_rollout_rows_from_a_rollout_start_is_the_rollout_with_its_gradients():
     for a, b in zip(*grads):
         assert torch.equal(a, b)
     assert bool((grads[0][1][:, 3] != 0).all())  # through v0 = hypot(vx, vy)
+    start = RolloutStart.of(torch.tensor([[1.0, 2.0, 0.3, 3.0, -4.0, 9.0]], dtype=F64))  # known answer
+    assert [v.tolist() for v in start] == [[[1.0]], [[2.0]], [[0.3]], [[5.0]]]
 
 
 def test_rollout_start_is_made_once_per_solve_and_carries_the_current_state_gradient(monkeypatch):
@@ -248,6 +252,39 @@ def test_rollout_start_is_made_once_per_solve_and_carries_the_current_state_grad
     torch.testing.assert_close(grads[0], grads[1], rtol=1e-6, atol=1e-6 * grads[1].abs().max().item())
 
 
+@pytest.mark.parametrize("kind", ["fused", "analytic"])
+def test_caches_notice_requires_grad_switched_on_between_evaluations(kind):
+    """The per-solve caches (rollout start, prepared constants, rollout) key tensors by identity, version
+    and `requires_grad`: switching it on (the version unchanged) between two evaluations of one objective
+    gives the gradients a fresh objective gives, not cached values without a graph."""
+    terms = default_terms()
+
+    def build():
+        return (
+            build_fused_objective(terms, dtype=F64)
+            if kind == "fused"
+            else build_objective(terms, kind, dtype=F64)
+        )
+
+    scene = random_scene(2, 4)
+    scene["current_state"], scene["ref_line"] = scene["current_state"].clone(), scene["ref_line"].clone()
+    reused = build()
+    reused.objective.update(_inputs(scene, WEIGHTS, terms))
+    reused.objective.error()  # caches filled from tensors that do not require grad
+    for name in ("current_state", "ref_line"):
+        scene[name].requires_grad_(True)
+    scene["controls"] = scene["controls"] + 0.01  # a new point
+    grads = []
+    for built in (reused, build()):
+        built.objective.update(_inputs(scene, WEIGHTS, terms))
+        err = built.objective.error().square().sum()
+        grads.append(torch.autograd.grad(err, (scene["current_state"], scene["ref_line"]), allow_unused=True))
+    for a, b in zip(*grads):
+        assert a is not None and b.abs().sum() > 0
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=0)
+    assert bool((grads[0][0][:, 0, 5] != 0).all())  # the ego length (the safety term's prepared reach)
+
+
 def test_lateral_offset_from_the_prepared_table_is_bit_for_bit():
     """`reference.lateral_offset` with the ref line's `lateral_table` (made once per solve) and without it:
     the same values; signed left positive (a known answer on a straight line)."""
@@ -257,6 +294,10 @@ def test_lateral_offset_from_the_prepared_table_is_bit_for_bit():
     rows = nearest_index(points, ref)
     plain = lateral_offset(points, ref, rows)
     assert torch.equal(lateral_offset(points, ref, rows, lateral_table(ref)), plain)
+    at = torch.gather(ref, 1, rows[..., None].expand(-1, -1, 5))  # the formula, written out
+    dx, dy, yaw = points[..., 0] - at[..., 0], points[..., 1] - at[..., 1], at[..., 2]
+    formula = torch.sign(dy * torch.cos(yaw) - dx * torch.sin(yaw)) * torch.sqrt(dx * dx + dy * dy + 1e-12)
+    assert torch.equal(plain, formula)
     assert bool((plain > 0).any() and (plain < 0).any())
     line = torch.zeros(1, 1200, 5, dtype=F64)
     line[..., 0] = torch.arange(1200, dtype=F64) * 0.1  # along +x, yaw 0
