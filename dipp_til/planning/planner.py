@@ -137,7 +137,8 @@ class MotionPlanner(nn.Module):
         weights: torch.Tensor,
     ) -> PlannerOutput:
         """init_controls (B, 50, 2) [m/s², rad]; predictions (B, 10, 50, 3) neighbour x, y, θ;
-        ref_line (B, 1200, 5); current_state (B, 11, 8); weights (1|B, K) in term order."""
+        ref_line (B, 1200, 5); current_state (B, 11, 8); weights (1|B, K) in term order. A scene tensor
+        (predictions, ref_line, current_state) of batch 1 is shared by the B control sequences."""
         if weights.ndim != 2 or weights.shape[-1] != self.num_terms:
             raise ValueError(
                 f"weights must be (1|B, {self.num_terms}) for terms {self.term_names}, "
@@ -176,8 +177,7 @@ class MotionPlanner(nn.Module):
             raise ValueError(
                 f"planner inputs: unknown {unknown}, missing {missing}; expected {built.input_names}"
             )
-        feed = {n: inputs[n] for n in built.input_names}
-        self._check_shapes(feed)
+        feed = self._batched({n: inputs[n] for n in built.input_names})
         if (
             torch.is_grad_enabled()
             or torch.is_inference_mode_enabled()
@@ -231,13 +231,21 @@ class MotionPlanner(nn.Module):
         return output.cost.mean() / self.objective_dim
 
     @staticmethod
-    def _check_shapes(feed: Mapping[str, torch.Tensor]) -> None:
+    def _batched(feed: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """`feed` with its scene tensors checked against `AUX_SHAPES` and those of batch 1 (one scene shared
+        by the B control sequences) expanded to the controls' batch B (a view: gradients sum over B)."""
         batch = feed[CONTROLS].shape[0]
+        out = dict(feed)
         for name, shape in AUX_SHAPES.items():
-            if name in feed and (feed[name].shape[1:] != shape or feed[name].shape[0] not in (1, batch)):
+            if name not in feed:
+                continue
+            if feed[name].shape[1:] != shape or feed[name].shape[0] not in (1, batch):
                 raise ValueError(
                     f"{name} must be (B, {', '.join(map(str, shape))}), got {tuple(feed[name].shape)}"
                 )
+            if feed[name].shape[0] != batch:
+                out[name] = feed[name].expand(batch, *shape)
+        return out
 
 
 def _wrapped_solver_failure(exc: RuntimeError) -> bool:

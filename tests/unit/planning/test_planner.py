@@ -145,6 +145,28 @@ def test_strict_input_names():
         planner.solve({**inputs, "current_state": scene["current_state"][:, :5]})
 
 
+@pytest.mark.parametrize("jacobians", ["fused", "analytic", "autodiff"])
+@pytest.mark.parametrize("name", ["predictions", "ref_line", "current_state"])
+def test_a_scene_tensor_of_batch_one_is_shared_by_every_control_sequence(name, jacobians):
+    """A scene tensor of batch 1 next to B control sequences: the plans of that scene repeated B times,
+    and its gradient the sum over them (float64)."""
+    scene = _scene(batch=3, seed=2, dtype=torch.float64)
+    scene[name] = scene[name][:1]
+    planner = MotionPlanner(config=PlannerConfig(jacobians=jacobians))
+    plans, grads = [], []
+    for shared in (True, False):
+        tensor = scene[name] if shared else scene[name].repeat(3, *[1] * (scene[name].dim() - 1))
+        tensor = tensor.clone().requires_grad_(True)
+        args = {**scene, name: tensor}
+        out = planner(args["controls"], *_args(args), WEIGHTS.double())
+        (out.trajectory[..., :2].square().mean() + planner.plan_cost(out)).backward()
+        plans.append(out.controls)
+        grads.append(tensor.grad.sum(dim=0, keepdim=True))
+    torch.testing.assert_close(plans[0], plans[1], rtol=1e-9, atol=1e-9)
+    assert grads[1].abs().sum() > 0
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-9, atol=1e-9 * grads[1].abs().max().item())
+
+
 def test_duplicate_terms_rejected():
     with pytest.raises(ValueError, match="unique names"):
         MotionPlanner([SpeedTerm(), SpeedTerm()])
