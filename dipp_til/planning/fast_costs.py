@@ -23,7 +23,7 @@ with theseus_import_quiet():
 
 
 class PreparedCache:
-    """A term's `prepare(aux)` constants, recomputed only when an aux tensor changes (identity, version).
+    """A term's `prepare(aux)` constants, recomputed when an aux tensor changes (identity, `tensor_state`).
 
     `prepare` runs with autograd where an aux tensor requires grad (whatever the caller's mode, so that
     one preparation serves a solve's no-grad error evaluations and its differentiated linearisations):

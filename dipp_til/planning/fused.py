@@ -323,7 +323,7 @@ class FusedTermsCost(th.CostFunction):
 
     @staticmethod
     def _point_key(u: torch.Tensor, aux: dict[str, torch.Tensor]) -> tuple:
-        """What a point depends on: the controls and aux tensors (identity, version) and the grad mode."""
+        """What a point depends on: controls and aux tensors (identity, `tensor_state`), the grad mode."""
         grad = torch.is_grad_enabled() or u.requires_grad
         return (u, tensor_state(u), grad, *((t, tensor_state(t)) for t in aux.values()))
 

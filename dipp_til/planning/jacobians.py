@@ -59,9 +59,9 @@ class RolloutLinearization:
 
     Holds, for the current control tensor: the rollout, its Jacobian (computed lazily, only when a
     cost's `jacobians()` asks) and the nearest ref-line rows of the rollout at given step sets (so
-    lane_xy and lane_theta share one search). Keyed on the identity and in-place version of the control
-    and current-state tensors and on the grad mode: a Gauss-Newton step produces a new control tensor,
-    so each iteration recomputes exactly once, and `error()` after a step shares the rollout with the
+    lane_xy and lane_theta share one search). Keyed on the identity and `tensor_state` (in-place version,
+    requires_grad) of the control and current-state tensors and on the grad mode: a Gauss-Newton step
+    produces a new control tensor, so each iteration recomputes exactly once, and `error()` after a step shares the rollout with the
     next `jacobians()`. Holds strong references to the keyed tensors so their ids cannot be reused
     while cached; `clear()` after a solve.
     """
