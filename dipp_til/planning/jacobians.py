@@ -61,9 +61,9 @@ class RolloutLinearization:
     cost's `jacobians()` asks) and the nearest ref-line rows of the rollout at given step sets (so
     lane_xy and lane_theta share one search). Keyed on the identity and `tensor_state` (in-place version,
     requires_grad) of the control and current-state tensors and on the grad mode: a Gauss-Newton step
-    produces a new control tensor, so each iteration recomputes exactly once, and `error()` after a step shares the rollout with the
-    next `jacobians()`. Holds strong references to the keyed tensors so their ids cannot be reused
-    while cached; `clear()` after a solve.
+    produces a new control tensor, so each iteration recomputes exactly once, and `error()` after a step
+    shares the rollout with the next `jacobians()`. Holds strong references to the keyed tensors so their
+    ids cannot be reused while cached; `clear()` after a solve.
     """
 
     def __init__(self) -> None:
