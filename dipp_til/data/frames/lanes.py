@@ -4,7 +4,8 @@
    (start = first such point); pedestrians every lane whose polyline is within r_ped (start 0);
    thresholds grow (+3.5 m / +10°, or +5 m) until something is found (at most `lane_search_max_tries`);
 2. DFS over exit lanes until more than `dfs_min_points` points are accumulated (work bounded per agent,
-   `SearchBudget`: far above real maps, so hostile lane graphs cannot hang or exhaust memory);
+   `SearchBudget`: far above real maps, so hostile lane graphs cannot hang or exhaust memory; searches
+   from the same lane and distance are remembered per map, `cached_search`);
 3. non-pedestrians add the left/right neighbour lanes covering the current index (start = closest
    point) and their DFS sequences;
 4. overlapping sequences are removed; the first 6 are kept, concatenated (≤ 300 points) and resampled
@@ -172,6 +173,40 @@ def depth_first_search(
     return found
 
 
+@dataclass(frozen=True)
+class _Search:
+    """A finished `depth_first_search` that no budget check stopped: its paths and the work it took."""
+
+    paths: tuple[tuple[int, ...], ...]
+    nodes: int
+    sequences: int
+
+
+def cached_search(
+    lane_id: int, m: MapData, dist: int, threshold: int, budget: SearchBudget
+) -> list[list[int]]:
+    """`depth_first_search(lane_id, m, dist, threshold, budget=budget)`, remembered per map (agents and
+    frames of one scenario start many searches at the same lane and distance).
+
+    A search is remembered only when the budget was never spent during it (both counts still > 0 after
+    it). Such a search of N nodes and S sequences makes every budget check with ≤ N − 1 nodes and ≤ S − 1
+    sequences used (each passing check enters a lane, and each entered lane ends at least one sequence),
+    so from any budget of ≥ N nodes and ≥ S sequences it runs the same way: the remembered paths are
+    returned and the budget charged N and S, as the search itself would. Otherwise it is searched."""
+    key = (lane_id, dist, threshold)
+    done = m.search_memo.get(key)
+    if done is not None and budget.nodes >= done.nodes and budget.sequences >= done.sequences:
+        budget.nodes -= done.nodes
+        budget.sequences -= done.sequences
+        return [list(path) for path in done.paths]
+    nodes, sequences = budget.nodes, budget.sequences
+    found = depth_first_search(lane_id, m, dist, threshold, budget=budget)
+    if budget.nodes > 0 and budget.sequences > 0:
+        used = (nodes - budget.nodes, sequences - budget.sequences)
+        m.search_memo[key] = _Search(tuple(map(tuple, found)), *used)
+    return found
+
+
 def remove_overlapping(seqs: list[list[int]]) -> list[list[int]]:
     """Drop every j overlapping a not-yet-dropped i (i, j in list order); keeps order.
 
@@ -204,7 +239,7 @@ def lane_sequences(
             if budget.exhausted:
                 break
             dist = len(m.lanes[lane_id].points) - start
-            found += depth_first_search(lane_id, m, dist, cfg.dfs_min_points, budget=budget)
+            found += cached_search(lane_id, m, dist, cfg.dfs_min_points, budget)
         return found
 
     seqs = search(starts)

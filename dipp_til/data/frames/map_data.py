@@ -243,8 +243,10 @@ def _fill_boundaries(table: np.ndarray, lookups: list[_Lookup], roads: RoadLines
         group = [lookups[k] for k in ks]
         points = np.concatenate([table[g.first : g.end, :2] for g in group])  # lane centre points
         rows = _nearest_rows(points, roads[road_id][0])
-        for k, part in zip(ks, np.split(rows, np.cumsum([g.end - g.first for g in group])[:-1])):
-            nearest[k] = part
+        at = 0
+        for k, g in zip(ks, group):
+            nearest[k] = rows[at : at + g.end - g.first]
+            at += g.end - g.first
     for g, rows in zip(lookups, nearest):
         table[g.first : g.end, g.xy_col : g.xy_col + 3] = rows
         table[g.first : g.end, g.type_col] = g.boundary_type
@@ -270,6 +272,8 @@ class MapData:
     segment_boxes: np.ndarray = field(init=False)  # (S, 4) [xmin, ymin, xmax, ymax] of each lane segment
     _features: np.ndarray | None = field(default=None, init=False, repr=False)  # `feature_table`
     _built: set[int] = field(default_factory=set, init=False, repr=False)  # lanes with their rows built
+    # (lane id, dist, threshold) → finished lane-sequence search (`lanes.cached_search`)
+    search_memo: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.lane_ids = np.array(list(self.lanes), dtype=np.int64)

@@ -188,3 +188,46 @@ def test_frames_finish_with_a_cyclic_lane_pair_next_to_a_neighbour():
     frame = next(f for f in scenario_frames(sc, CFG, "sdc") if f.t == 20)
     assert frame.skip_reason is None
     assert (frame.arrays["map_lanes"][1, :, 0, 0] != 0).sum() >= 2  # lane 2's and the loop's sequences
+
+
+def test_remembered_searches_equal_fresh_ones_whatever_budget_is_left(monkeypatch):
+    """`cached_search` on one map, call after call with budgets large and small (random lane graphs with
+    cycles): the paths and the budget left equal a fresh `depth_first_search`'s; only searches that no
+    budget check stopped are remembered, and a remembered one is not searched again when the budget left
+    covers its work."""
+    from types import SimpleNamespace
+
+    from dipp_til.data.frames import lanes
+
+    budgets = ((4096, 512), (40, 512), (4096, 7), (3, 1), (4096, 512), (12, 3), (4096, 512))
+    searched = []
+    search = lanes.depth_first_search
+    monkeypatch.setattr(lanes, "depth_first_search", lambda *a, **k: searched.append(a[0]) or search(*a, **k))
+    hits = 0
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        n = 12
+        exits = {k: tuple(int(j) for j in rng.integers(0, n, rng.integers(0, 4))) for k in range(n)}
+        sizes = {k: int(rng.integers(0, 30)) for k in range(n)}
+        m = SimpleNamespace(lane_graph=(exits, sizes), search_memo={})
+        for start in range(n):
+            unbounded = lanes.SearchBudget()
+            full = search(start, m, 5, 60, budget=unbounded)
+            for nodes, seqs in budgets:
+                cached, fresh = lanes.SearchBudget(nodes, seqs), lanes.SearchBudget(nodes, seqs)
+                searched.clear()
+                before = m.search_memo.get((start, 5, 60))
+                got = lanes.cached_search(start, m, 5, 60, cached)
+                assert got == search(start, m, 5, 60, budget=fresh)
+                assert (cached.nodes, cached.sequences) == (fresh.nodes, fresh.sequences)
+                done = m.search_memo.get((start, 5, 60))
+                if fresh.nodes > 0 and fresh.sequences > 0:  # not stopped: remembered
+                    assert done is not None
+                if done is not None:  # only ever the unstopped search
+                    assert [list(p) for p in done.paths] == full
+                    assert (done.nodes, done.sequences) == (4096 - unbounded.nodes, 512 - unbounded.sequences)
+                if before is not None and nodes >= before.nodes and seqs >= before.sequences:
+                    assert not searched  # answered from memory
+                    hits += 1
+        assert m.search_memo
+    assert hits > 100
