@@ -2,9 +2,10 @@
 
 A worker is one process on one core doing what `python -m dipp_til.data process` does per file: read the
 TFRecord (framing + CRCs), parse each `Scenario`, extract its frames (`frames.scenario_frames`: tracks,
-map, route once per scenario, then each frame), write each frame (`process_io.write_frame`: compressed
-`.npz`, atomic). Inputs: the real WOMD samples (`../shared/data/womd`, `--ego auto`; skipped when absent)
-and synthetic scenarios (`python -m dipp_til.data synth`, seed 0, `--ego sdc`).
+map, route once per scenario, then each frame; given the record bytes where the version takes them),
+write each frame (`process_io.write_frame`: compressed `.npz`, atomic). Inputs: the real WOMD samples
+(`../shared/data/womd`, `--ego auto`; skipped when absent) and synthetic scenarios
+(`python -m dipp_til.data synth`, seed 0, `--ego sdc`).
 
 "before" is the code at `BEFORE_REV` (the commit before the processing speed-ups), checked out by
 `git worktree add --detach` into a temporary folder for this run and removed afterwards; "after" is this
@@ -27,6 +28,7 @@ The frames written by both versions are compared array by array (bytes of every 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import logging
 import os
@@ -62,6 +64,8 @@ def _process_file(path: str, ego: str, out: Path) -> dict[str, Any]:
     from dipp_til.data.womd import parse_scenario
 
     cfg = DataConfig()
+    # as `process` does: the extractor gets the record bytes too, where its version takes them
+    takes_data = "data" in inspect.signature(scenario_frames).parameters
     cpu, wall = dict.fromkeys(STAGES, 0.0), dict.fromkeys(STAGES, 0.0)
     frames = scenarios = 0
     c, w = time.process_time(), time.perf_counter()
@@ -82,7 +86,8 @@ def _process_file(path: str, ego: str, out: Path) -> dict[str, Any]:
         scenario = parse_scenario(item[1])
         scenarios += 1
         tick("parse")
-        for fr in scenario_frames(scenario, config=cfg, ego=ego):
+        extra = {"data": item[1]} if takes_data else {}
+        for fr in scenario_frames(scenario, config=cfg, ego=ego, **extra):
             tick("extract")
             if fr.arrays is not None:
                 process_io.write_frame(out / f"{fr.frame_id}.npz", fr.arrays)

@@ -95,10 +95,11 @@ def _write(target: Path, arrays, summary: FileSummary) -> None:
             summary.errors.append(f"cannot write frame {target.name}: {exc}")
 
 
-def _process_scenario(scenario, task: FileTask, frames_fn, summary: FileSummary) -> None:
+def _process_scenario(scenario, data: bytes, task: FileTask, frames_fn, summary: FileSummary) -> None:
+    """The frames of one scenario parsed from record bytes `data` (which the extractor decodes from)."""
     out, skipped = Path(task.out_dir), Counter(summary.frames_skipped)
     try:
-        for frame in frames_fn(scenario, config=task.config, ego=task.ego):
+        for frame in frames_fn(scenario, config=task.config, ego=task.ego, data=data):
             if frame.arrays is None:
                 skipped[str(frame.skip_reason)] += 1
                 continue
@@ -145,7 +146,7 @@ def process_file(task: FileTask) -> FileSummary:
                 logger.warning("%s: record at byte %d skipped: %s", task.path, offset, rejection[1])
                 summary.rejected.append({"offset": offset, "reason": rejection[0], "detail": rejection[1]})
                 continue
-            _process_scenario(scenario, task, frames_fn, summary)
+            _process_scenario(scenario, item, task, frames_fn, summary)
     except OSError as exc:
         logger.error("cannot read %s: %s", task.path, exc)
         summary.errors.append(f"unreadable file: {exc}")

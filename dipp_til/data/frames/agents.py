@@ -14,7 +14,7 @@ from operator import attrgetter
 import numpy as np
 
 from dipp_til.config import DataConfig
-from dipp_til.data.frames.wire import track_states
+from dipp_til.data.frames.wire import ScenarioWire, track_states
 from dipp_til.types import DT, ObjectType
 
 logger = logging.getLogger(__name__)
@@ -33,9 +33,12 @@ class Tracks:
     types: np.ndarray
 
     @classmethod
-    def from_scenario(cls, scenario) -> Tracks:
+    def from_scenario(cls, scenario, wire: ScenarioWire | None = None) -> Tracks:
+        """`wire`: the scenario's parts cut from its record bytes (`ScenarioWire`), if at hand."""
         t_max = max((len(tr.states) for tr in scenario.tracks), default=0)
-        states, valid = track_states(scenario.tracks, t_max, _fill_from_api)
+        states, valid = track_states(
+            scenario.tracks, t_max, _fill_from_api, None if wire is None else wire.tracks
+        )
         types = np.array([tr.object_type for tr in scenario.tracks], dtype=np.int64)
         return cls(states, valid, types)
 

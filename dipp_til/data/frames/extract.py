@@ -31,6 +31,7 @@ from dipp_til.data.frames.crosswalks import agents_crosswalks
 from dipp_til.data.frames.lanes import frame_lanes
 from dipp_til.data.frames.map_data import MapData
 from dipp_til.data.frames.route import Route, RouteError
+from dipp_til.data.frames.wire import ScenarioWire
 from dipp_til.types import FRAME_SHAPES, ObjectType
 
 logger = logging.getLogger(__name__)
@@ -70,12 +71,13 @@ class _Context:
     route_error: str | None
 
 
-def _context(scenario, cfg: DataConfig, ego_mode: str) -> _Context | str:
-    tracks = Tracks.from_scenario(scenario)
+def _context(scenario, cfg: DataConfig, ego_mode: str, data: bytes | None = None) -> _Context | str:
+    wire = ScenarioWire.of(scenario, data) if data is not None else None
+    tracks = Tracks.from_scenario(scenario, wire)
     ego = choose_ego(tracks, int(scenario.sdc_track_index), ego_mode, cfg)
     if ego is None:
         return NO_SDC
-    m = MapData.from_scenario(scenario)
+    m = MapData.from_scenario(scenario, wire)
     xyh = tracks.states[ego, :, :3]
     valid = tracks.valid[ego] & np.isfinite(xyh).all(axis=1)
     try:
@@ -149,9 +151,11 @@ def _normalise(ego, neighbors, lanes, cws, ref_line, gt, pose, num_nbrs: int) ->
     return arrays
 
 
-def scenario_context(scenario, config: DataConfig = DataConfig(), ego: str = "sdc") -> _Context | str:
+def scenario_context(
+    scenario, config: DataConfig = DataConfig(), ego: str = "sdc", data: bytes | None = None
+) -> _Context | str:
     """The per-scenario state of `scenario_frames` (map, tracks, ego, logged route), or a skip reason."""
-    return _context(scenario, config, ego)
+    return _context(scenario, config, ego, data)
 
 
 def frame_at(ctx: _Context, t: int, config: DataConfig = DataConfig()) -> dict[str, np.ndarray] | str:
@@ -173,10 +177,14 @@ def _error_reason(exc: Exception) -> str:
     return f"error:{type(exc).__name__}"
 
 
-def scenario_frames(scenario, config: DataConfig = DataConfig(), ego: str = "sdc") -> Iterator[FrameResult]:
+def scenario_frames(
+    scenario, config: DataConfig = DataConfig(), ego: str = "sdc", data: bytes | None = None
+) -> Iterator[FrameResult]:
     """Yield one `FrameResult` per current step of a `Scenario`; never raises on bad data.
 
     ego: "sdc" (the scenario's SDC) or "auto" (a moving vehicle when the SDC barely moves).
+    data: the record bytes the scenario was parsed from, if at hand: its tracks and polylines are then
+    decoded from them (`wire.ScenarioWire`) instead of from a serialisation (the same frames, faster).
     A scenario too short for any frame yields one skipped result at t = first_step ("too_short").
     An unexpected exception becomes the skip reason "error:<ExceptionName>" (logged with traceback).
     """
@@ -189,7 +197,7 @@ def scenario_frames(scenario, config: DataConfig = DataConfig(), ego: str = "sdc
         yield FrameResult(f"{sid}_{config.first_step}", config.first_step, None, TOO_SHORT)
         return
     try:
-        ctx = _context(scenario, config, ego)
+        ctx = _context(scenario, config, ego, data)
     except Exception as exc:  # noqa: BLE001 — a broken scenario must not stop processing
         logger.warning(
             "scenario %s: %s while building the map/tracks", sid, _error_reason(exc), exc_info=True

@@ -28,7 +28,7 @@ from dipp_til.data.frames.geometry import (
     resample_indices,
     with_headings,
 )
-from dipp_til.data.frames.wire import polylines_xy
+from dipp_til.data.frames.wire import ScenarioWire, polylines_xy
 from dipp_til.types import NUM_MAP_POINTS, LaneCol
 
 MPH_TO_MS = 1.0 / 2.237  # upstream's conversion factor
@@ -346,23 +346,29 @@ class MapData:
         return cand[keep], d[keep]
 
     @classmethod
-    def from_scenario(cls, scenario) -> MapData:
-        """Build from a `dipp_til.data.schema.Scenario`."""
+    def from_scenario(cls, scenario, wire: ScenarioWire | None = None) -> MapData:
+        """Build from a `dipp_til.data.schema.Scenario`; `wire`: its parts cut from its record bytes
+        (`ScenarioWire`), if at hand."""
         raw_lanes, roads, crosswalks, stop_lanes = {}, {}, [], set()
-        for feature in scenario.map_features:
+        lane_bytes, road_bytes, crosswalk_bytes = {}, {}, []  # each part's `wire` bytes (or None)
+        parts = wire.features if wire is not None else [None] * len(scenario.map_features)
+        for feature, part in zip(scenario.map_features, parts, strict=True):
             kind = feature.WhichOneof("feature_data")
             if kind == "lane":
-                raw_lanes[feature.id] = feature.lane
+                raw_lanes[feature.id], lane_bytes[feature.id] = feature.lane, part
             elif kind in ("road_line", "road_edge"):
-                roads[feature.id] = getattr(feature, kind)
+                roads[feature.id], road_bytes[feature.id] = getattr(feature, kind), part
             elif kind == "crosswalk":
                 crosswalks.append(feature.crosswalk)
+                crosswalk_bytes.append(part)
             elif kind == "stop_sign":
                 stop_lanes.update(int(lane) for lane in feature.stop_sign.lane)
-        polygons = polylines_xy(crosswalks, 1, "polygon")
-        road_xy = polylines_xy(list(roads.values()), 2, "polyline")
+        polygons = polylines_xy(crosswalks, 1, "polygon", crosswalk_bytes)
+        road_xy = polylines_xy(list(roads.values()), 2, "polyline", list(road_bytes.values()))
         roads = RoadLines({k: (xy, int(r.type)) for (k, r), xy in zip(roads.items(), road_xy)})
-        points = many_with_headings(polylines_xy(list(raw_lanes.values()), 8, "polyline"))
+        points = many_with_headings(
+            polylines_xy(list(raw_lanes.values()), 8, "polyline", list(lane_bytes.values()))
+        )
         lanes = {lid: Lane(lid, pts, raw, raw_lanes) for (lid, raw), pts in zip(raw_lanes.items(), points)}
         polylines = [densify_polygon(p) for p in polygons]
         cw = (

@@ -16,7 +16,7 @@ little-endian doubles and floats (protobuf hands floats out widened to double, a
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Container, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +65,86 @@ def field_offset(buf: bytes, field: int) -> int | None:
     except (IndexError, ValueError):
         return None
     return None
+
+
+def payload_spans(
+    buf: bytes, fields: Container[int], lo: int = 0, hi: int | None = None
+) -> dict[int, list[tuple[int, int]]] | None:
+    """[start, end) of the payload of every top-level length-delimited occurrence of each of `fields` in
+    the message bytes buf[lo:hi], in wire order; None when those bytes do not walk as fields up to hi
+    exactly (malformed, or a group / unknown wire type)."""
+    pos, end = lo, len(buf) if hi is None else hi
+    out: dict[int, list[tuple[int, int]]] = {f: [] for f in fields}  # type: ignore[attr-defined]
+    try:
+        while pos < end:
+            key = buf[pos]
+            key, pos = (key, pos + 1) if key < 0x80 else _varint(buf, pos)
+            wire = key & 7
+            if wire == WIRE_LEN:
+                size = buf[pos]
+                size, pos = (size, pos + 1) if size < 0x80 else _varint(buf, pos)
+                spans = out.get(key >> 3)
+                if spans is not None:
+                    spans.append((pos, pos + size))
+                pos += size
+            elif wire == WIRE_VARINT:
+                _, pos = _varint(buf, pos)
+            elif wire == WIRE_FIXED64:
+                pos += 8
+            elif wire == WIRE_FIXED32:
+                pos += 4
+            else:
+                return None
+    except (IndexError, ValueError):
+        return None
+    return out if pos == end else None
+
+
+@dataclass
+class ScenarioWire:
+    """Serialised sub-messages of a parsed `Scenario` cut from the record bytes it was parsed from, so that
+    `track_states` and `polylines_xy` decode them without serialising them again (one `SerializeToString`
+    per track and map feature was most of the decoding's cost).
+
+    `tracks`: the bytes of each track (as `scenario.tracks`), or None; `features`: per map feature the
+    bytes of its set `feature_data` member, or None where a feature must be serialised instead. A part is
+    cut only where it is exactly what the parser read into that message: the record walks as fields, the
+    repeated fields hold as many occurrences as the parsed scenario has, and the feature's member is the
+    one occurrence of any `feature_data` field in it (a repeated or replaced member is merged or reset by
+    the parser, and is then serialised)."""
+
+    tracks: list[bytes] | None
+    features: list[bytes | None]
+
+    @classmethod
+    def of(cls, scenario, data: bytes) -> ScenarioWire:
+        fields = scenario.DESCRIPTOR.fields_by_name
+        track_no, feature_no = fields["tracks"].number, fields["map_features"].number
+        top = payload_spans(data, (track_no, feature_no))
+        none = cls(None, [None] * len(scenario.map_features))
+        if top is None:
+            return none
+        tracks = top[track_no]
+        tracks_bytes = [data[a:b] for a, b in tracks] if len(tracks) == len(scenario.tracks) else None
+        spans = top[feature_no]
+        if len(spans) != len(scenario.map_features):
+            return cls(tracks_bytes, none.features)
+        member = {f.name: f.number for f in _feature_oneof(scenario).fields}
+        numbers = tuple(member.values())
+        features: list[bytes | None] = []
+        for (a, b), feature in zip(spans, scenario.map_features):
+            kind = feature.WhichOneof("feature_data")
+            inner = payload_spans(data, numbers, a, b) if kind is not None else None
+            one = None
+            if inner is not None and sum(map(len, inner.values())) == 1 and len(inner[member[kind]]) == 1:
+                start, end = inner[member[kind]][0]
+                one = data[start:end]
+            features.append(one)
+        return cls(tracks_bytes, features)
+
+
+def _feature_oneof(scenario):
+    return scenario.DESCRIPTOR.fields_by_name["map_features"].message_type.oneofs_by_name["feature_data"]
 
 
 @dataclass
@@ -248,13 +328,23 @@ def _points_api(polyline) -> np.ndarray:
     return np.array([(p.x, p.y) for p in polyline], dtype=np.float64)
 
 
-def polylines_xy(messages: Sequence, field: int, name: str) -> list[np.ndarray]:
-    """(n_i, 2) float64 x, y of the repeated MapPoint field `name` (number `field`) of each message."""
+def _serialised(messages: Sequence, wire: Sequence[bytes | None] | None) -> list[bytes]:
+    """Each message's bytes: `wire`'s where given (the bytes it was parsed from), else serialised."""
+    if wire is None:
+        return [msg.SerializeToString() for msg in messages]
+    return [b if b is not None else msg.SerializeToString() for msg, b in zip(messages, wire, strict=True)]
+
+
+def polylines_xy(
+    messages: Sequence, field: int, name: str, wire: Sequence[bytes | None] | None = None
+) -> list[np.ndarray]:
+    """(n_i, 2) float64 x, y of the repeated MapPoint field `name` (number `field`) of each message;
+    `wire`: the bytes each message was parsed from where known (None entries are serialised)."""
     if not messages:
         return []
     lines = [getattr(msg, name) for msg in messages]
     counts = [len(line) for line in lines]
-    e = decode_entries([msg.SerializeToString() for msg in messages], field, counts, _POINT)
+    e = decode_entries(_serialised(messages, wire), field, counts, _POINT)
     xy = np.column_stack([e.values(1, "<f8"), e.values(2, "<f8")])
     ends = np.cumsum(np.bincount(e.owner, minlength=len(messages))).tolist()
     return [
@@ -277,8 +367,11 @@ _STATE = {
 _COLUMNS = ((2, "<f8"), (3, "<f8"), (8, "<f4"), (9, "<f4"), (10, "<f4"), (5, "<f4"), (6, "<f4"), (7, "<f4"))
 
 
-def track_states(tracks: Sequence, num_steps: int, api_fill) -> tuple[np.ndarray, np.ndarray]:
-    """states (N, num_steps, 8) float64 (zeros where invalid) and valid (N, num_steps) of repeated Tracks.
+def track_states(
+    tracks: Sequence, num_steps: int, api_fill, wire: Sequence[bytes] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """states (N, num_steps, 8) float64 (zeros where invalid) and valid (N, num_steps) of repeated Tracks;
+    `wire`: the bytes each track was parsed from, if known (else they are serialised).
 
     Tracks whose states do not decode here are filled by `api_fill(i, track, states, valid)`."""
     n = len(tracks)
@@ -287,7 +380,7 @@ def track_states(tracks: Sequence, num_steps: int, api_fill) -> tuple[np.ndarray
     if n == 0:
         return states, valid
     counts = [len(tr.states) for tr in tracks]
-    e = decode_entries([tr.SerializeToString() for tr in tracks], 3, counts, _STATE)
+    e = decode_entries(_serialised(tracks, wire), 3, counts, _STATE)
     for index, rows, offsets in e.groups:  # per byte layout; invalid states stay zero unread
         if 11 not in offsets:
             continue

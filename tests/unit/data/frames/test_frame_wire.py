@@ -151,3 +151,98 @@ def test_remove_overlapping_equals_pairwise_rule():
                 if i not in redundant and i != j and _overlaps(seqs[i], seqs[j]):
                     redundant.add(j)
         assert lanes.remove_overlapping(seqs) == [s for k, s in enumerate(seqs) if k not in redundant]
+
+
+def _field(number: int, payload: bytes) -> bytes:
+    """One length-delimited field (tag and length < 2^14)."""
+    size = (
+        bytes([len(payload)])
+        if len(payload) < 0x80
+        else bytes([len(payload) & 0x7F | 0x80, len(payload) >> 7])
+    )
+    return bytes([number << 3 | wire.WIRE_LEN]) + size + payload
+
+
+def _assert_same_parts(sc, data: bytes) -> wire.ScenarioWire:
+    """Tracks and map built from the record bytes equal those built by serialising (bit for bit)."""
+    from dipp_til.data.frames.map_data import MapData
+
+    parts = wire.ScenarioWire.of(sc, data)
+    fast, ref = agents.Tracks.from_scenario(sc, parts), agents.Tracks.from_scenario(sc)
+    assert fast.states.tobytes() == ref.states.tobytes()
+    np.testing.assert_array_equal(fast.valid, ref.valid)
+    m_fast, m_ref = MapData.from_scenario(sc, parts), MapData.from_scenario(sc)
+    assert list(m_fast.lanes) == list(m_ref.lanes)
+    assert m_fast.all_points.tobytes() == m_ref.all_points.tobytes()
+    assert {k: m_fast.roads.raw(k)[0].tobytes() for k in m_ref.roads} == {
+        k: m_ref.roads.raw(k)[0].tobytes() for k in m_ref.roads
+    }
+    assert [p.tobytes() for p in m_fast.crosswalk_polygons] == [p.tobytes() for p in m_ref.crosswalk_polygons]
+    return parts
+
+
+@pytest.mark.parametrize("sc", _cases(), ids=lambda sc: sc.scenario_id)
+def test_parts_cut_from_the_record_bytes_decode_as_serialised_ones(sc):
+    data = sc.SerializeToString()
+    parts = _assert_same_parts(sc, data)
+    assert parts.tracks == [tr.SerializeToString() for tr in sc.tracks]  # cut exactly at the tracks
+    kinds = [f.WhichOneof("feature_data") for f in sc.map_features]
+    assert parts.features == [getattr(f, k).SerializeToString() for f, k in zip(sc.map_features, kinds)]
+
+
+def test_record_bytes_with_merged_replaced_or_interleaved_parts():
+    """The parser merges a repeated `lane`, resets a `feature_data` member that another one replaced, and
+    keeps repeated tracks in wire order whatever lies between them: a feature whose member occurs more
+    than once is serialised instead of cut, and what is cut decodes as the parsed scenario."""
+    base = grid_scenario(num_steps=31, seed=4, vehicles=3, pedestrians=1)
+    lane_a, lane_b, road = schema.LaneCenter(), schema.LaneCenter(), schema.RoadLine(type=6)
+    for k in range(5):
+        lane_a.polyline.add(x=float(k), y=1.0)
+        lane_b.polyline.add(x=float(k), y=-7.0)  # as many points as lane_a: a count cannot tell them apart
+        road.polyline.add(x=float(k), y=3.0)
+    ident = bytes([1 << 3]) + bytes([101])  # id = 101 (varint)
+    merged = ident + _field(3, lane_a.SerializeToString()) + _field(3, lane_b.SerializeToString())
+    replaced = (
+        ident[:1] + bytes([102]) + _field(3, lane_a.SerializeToString()) + _field(4, road.SerializeToString())
+    )
+    replaced += _field(3, lane_b.SerializeToString())  # lane, road line, lane: the lane is lane_b alone
+    tracks = [_field(2, tr.SerializeToString()) for tr in base.tracks]
+    rest = schema.Scenario()
+    rest.CopyFrom(base)
+    del rest.tracks[:]
+    data = (
+        tracks[0] + _field(8, merged) + rest.SerializeToString() + _field(8, replaced) + b"".join(tracks[1:])
+    )
+    sc = schema.Scenario.FromString(data)
+    assert len(sc.tracks) == len(base.tracks) and sc.tracks[0] == base.tracks[0]
+    assert len(sc.map_features[0].lane.polyline) == 10  # merged: lane_a's points then lane_b's
+    assert sc.map_features[-1].lane == lane_b
+    parts = _assert_same_parts(sc, data)
+    assert parts.tracks == [t[2:] if t[1] < 0x80 else t[3:] for t in tracks]
+    assert parts.features[0] is None and parts.features[-1] is None  # serialised instead
+    assert all(f is not None for f in parts.features[1:-1])
+
+
+def test_record_bytes_that_do_not_walk_cut_nothing():
+    sc = grid_scenario(num_steps=31, seed=5, vehicles=2, pedestrians=0)
+    data = sc.SerializeToString()
+    for bad in (data[:-3], data + bytes([0x0B]), data + bytes([0x12, 0x7F])):  # truncated, group, past end
+        parts = wire.ScenarioWire.of(sc, bad)
+        assert parts.tracks is None and parts.features == [None] * len(sc.map_features)
+    assert wire.payload_spans(bytes([0x12, 0x02, 0x08, 0x01, 0x12, 0x00]), (2,)) == {2: [(2, 4), (6, 6)]}
+    assert wire.payload_spans(bytes([0x12, 0x02, 0x08, 0x01]), (2,), 2, 4) == {2: []}  # inside: a varint
+
+
+def test_given_bytes_are_decoded_instead_of_a_serialisation():
+    """`polylines_xy` / `track_states` read the bytes they are handed (None: serialise that message)."""
+    a, b = schema.LaneCenter(), schema.LaneCenter()
+    for k in range(3):
+        a.polyline.add(x=float(k), y=1.0)
+        b.polyline.add(x=float(k), y=2.0)
+    got = wire.polylines_xy([a, a], 8, "polyline", [b.SerializeToString(), None])
+    assert got[0][:, 1].tolist() == [2.0] * 3 and got[1][:, 1].tolist() == [1.0] * 3
+    sc = grid_scenario(num_steps=21, seed=6, vehicles=2, pedestrians=0)
+    first, second = (tr.SerializeToString() for tr in sc.tracks[:2])
+    states, _ = wire.track_states(sc.tracks[:2], 21, agents._fill_from_api, [second, first])
+    ref, _ = wire.track_states(sc.tracks[:2], 21, agents._fill_from_api)
+    assert states[0].tobytes() == ref[1].tobytes() and states[1].tobytes() == ref[0].tobytes()
