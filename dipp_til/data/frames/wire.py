@@ -1,8 +1,9 @@
 """Exact vectorised decoding of repeated sub-messages of fixed-size scalar fields from protobuf wire bytes.
 
 Reading a track's 91–201 `ObjectState`s or a polyline's `MapPoint`s attribute by attribute costs ~1 µs
-per field through the protobuf API and dominated a scenario's set-up. Here each message is serialised
-once (protobuf's own encoder, in C) and every entry of one repeated field is decoded with numpy.
+per field through the protobuf API and dominated a scenario's set-up. Here each message's bytes are cut
+from the record the scenario was parsed from (`ScenarioWire`), or else serialised once (protobuf's own
+encoder, in C), and every entry of one repeated field is decoded with numpy.
 
 Exactness: entries are found as a protobuf parser finds them: from the field's first tag on a top-level
 field boundary of the message, each entry starts where the previous one ends (the chain of one-byte
@@ -134,13 +135,40 @@ class ScenarioWire:
         features: list[bytes | None] = []
         for (a, b), feature in zip(spans, scenario.map_features):
             kind = feature.WhichOneof("feature_data")
-            inner = payload_spans(data, numbers, a, b) if kind is not None else None
-            one = None
-            if inner is not None and sum(map(len, inner.values())) == 1 and len(inner[member[kind]]) == 1:
-                start, end = inner[member[kind]][0]
-                one = data[start:end]
-            features.append(one)
+            span = None if kind is None else _id_and_member(data, a, b, member[kind])
+            if span is None and kind is not None:  # any other layout: walk every field
+                inner = payload_spans(data, numbers, a, b)
+                if inner is not None and sum(map(len, inner.values())) == 1 and len(inner[member[kind]]) == 1:
+                    span = inner[member[kind]][0]
+            features.append(None if span is None else data[span[0] : span[1]])
         return cls(tracks_bytes, features)
+
+
+def _id_and_member(data: bytes, a: int, b: int, number: int) -> tuple[int, int] | None:
+    """The payload span of a map feature data[a:b] laid out as serialisers write one: field `number`
+    (length-delimited) and an optional `id` varint (field 1) before or after it, nothing else; else None."""
+    if number >= 16:  # two-byte tags: not this layout
+        return None
+    try:
+        pos = _skip_id(data, a)
+        if data[pos] != (number << 3 | WIRE_LEN):
+            return None
+        size, start = _varint(data, pos + 1)
+        end = start + size
+        after = _skip_id(data, end) if pos == a and end < b else end  # no id before it: one may follow
+    except (IndexError, ValueError):
+        return None
+    return (start, end) if after == b else None
+
+
+def _skip_id(data: bytes, pos: int) -> int:
+    """Position after an `id` field (tag 0x08 and its varint) at pos, or pos when there is none."""
+    if data[pos] != 0x08:
+        return pos
+    pos += 1
+    while data[pos] & 0x80:
+        pos += 1
+    return pos + 1
 
 
 def _feature_oneof(scenario):

@@ -210,17 +210,18 @@ def test_record_bytes_with_merged_replaced_or_interleaved_parts():
     rest = schema.Scenario()
     rest.CopyFrom(base)
     del rest.tracks[:]
-    data = (
-        tracks[0] + _field(8, merged) + rest.SerializeToString() + _field(8, replaced) + b"".join(tracks[1:])
-    )
+    reordered = _field(3, lane_a.SerializeToString()) + ident[:1] + bytes([103])  # the id after the lane
+    data = tracks[0] + _field(8, merged) + rest.SerializeToString() + _field(8, replaced)
+    data += b"".join(tracks[1:]) + _field(8, reordered)
     sc = schema.Scenario.FromString(data)
     assert len(sc.tracks) == len(base.tracks) and sc.tracks[0] == base.tracks[0]
     assert len(sc.map_features[0].lane.polyline) == 10  # merged: lane_a's points then lane_b's
-    assert sc.map_features[-1].lane == lane_b
+    assert sc.map_features[-2].lane == lane_b and sc.map_features[-1].id == 103
     parts = _assert_same_parts(sc, data)
     assert parts.tracks == [t[2:] if t[1] < 0x80 else t[3:] for t in tracks]
-    assert parts.features[0] is None and parts.features[-1] is None  # serialised instead
-    assert all(f is not None for f in parts.features[1:-1])
+    assert parts.features[0] is None and parts.features[-2] is None  # serialised instead
+    assert all(f is not None for f in parts.features[1:-2])
+    assert parts.features[-1] == lane_a.SerializeToString()  # another layout: cut after walking it
 
 
 def test_record_bytes_that_do_not_walk_cut_nothing():
