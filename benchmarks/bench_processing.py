@@ -65,7 +65,7 @@ def _process_file(path: str, ego: str, out: Path) -> dict[str, Any]:
 
     cfg = DataConfig()
     # as `process` does: the extractor gets the record bytes too, where its version takes them
-    takes_data = "data" in inspect.signature(scenario_frames).parameters
+    takes_record = "record" in inspect.signature(scenario_frames).parameters
     cpu, wall = dict.fromkeys(STAGES, 0.0), dict.fromkeys(STAGES, 0.0)
     frames = scenarios = 0
     c, w = time.process_time(), time.perf_counter()
@@ -86,7 +86,7 @@ def _process_file(path: str, ego: str, out: Path) -> dict[str, Any]:
         scenario = parse_scenario(item[1])
         scenarios += 1
         tick("parse")
-        extra = {"data": item[1]} if takes_data else {}
+        extra = {"record": item[1]} if takes_record else {}
         for fr in scenario_frames(scenario, config=cfg, ego=ego, **extra):
             tick("extract")
             if fr.arrays is not None:

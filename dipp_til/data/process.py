@@ -95,11 +95,11 @@ def _write(target: Path, arrays, summary: FileSummary) -> None:
             summary.errors.append(f"cannot write frame {target.name}: {exc}")
 
 
-def _process_scenario(scenario, data: bytes, task: FileTask, frames_fn, summary: FileSummary) -> None:
-    """The frames of one scenario parsed from record bytes `data` (which the extractor decodes from)."""
+def _process_scenario(scenario, record: bytes, task: FileTask, frames_fn, summary: FileSummary) -> None:
+    """The frames of one scenario parsed from `record` (bytes the extractor decodes its parts from)."""
     out, skipped = Path(task.out_dir), Counter(summary.frames_skipped)
     try:
-        for frame in frames_fn(scenario, config=task.config, ego=task.ego, data=data):
+        for frame in frames_fn(scenario, config=task.config, ego=task.ego, record=record):
             if frame.arrays is None:
                 skipped[str(frame.skip_reason)] += 1
                 continue

@@ -71,8 +71,8 @@ class _Context:
     route_error: str | None
 
 
-def _context(scenario, cfg: DataConfig, ego_mode: str, data: bytes | None = None) -> _Context | str:
-    wire = ScenarioWire.of(scenario, data) if data is not None else None
+def _context(scenario, cfg: DataConfig, ego_mode: str, record: bytes | None = None) -> _Context | str:
+    wire = ScenarioWire.of(scenario, record) if record is not None else None
     tracks = Tracks.from_scenario(scenario, wire)
     ego = choose_ego(tracks, int(scenario.sdc_track_index), ego_mode, cfg)
     if ego is None:
@@ -152,10 +152,11 @@ def _normalise(ego, neighbors, lanes, cws, ref_line, gt, pose, num_nbrs: int) ->
 
 
 def scenario_context(
-    scenario, config: DataConfig = DataConfig(), ego: str = "sdc", data: bytes | None = None
+    scenario, config: DataConfig = DataConfig(), ego: str = "sdc", record: bytes | None = None
 ) -> _Context | str:
     """The per-scenario state of `scenario_frames` (map, tracks, ego, logged route), or a skip reason."""
-    return _context(scenario, config, ego, data)
+    _check_record(record)
+    return _context(scenario, config, ego, record)
 
 
 def frame_at(ctx: _Context, t: int, config: DataConfig = DataConfig()) -> dict[str, np.ndarray] | str:
@@ -173,23 +174,28 @@ def with_ego_history(ctx: _Context, t: int, ego_history: np.ndarray) -> _Context
     return replace(ctx, tracks=Tracks(states, valid, ctx.tracks.types))
 
 
+def _check_record(record) -> None:
+    if record is not None and not isinstance(record, (bytes, bytearray, memoryview)):
+        raise TypeError(f"record must be the scenario's record bytes or None, got {type(record).__name__}")
+
+
 def _error_reason(exc: Exception) -> str:
     return f"error:{type(exc).__name__}"
 
 
 def scenario_frames(
-    scenario, config: DataConfig = DataConfig(), ego: str = "sdc", data: bytes | None = None
+    scenario, config: DataConfig = DataConfig(), ego: str = "sdc", record: bytes | None = None
 ) -> Iterator[FrameResult]:
     """Yield one `FrameResult` per current step of a `Scenario`; never raises on bad data.
 
     ego: "sdc" (the scenario's SDC) or "auto" (a moving vehicle when the SDC barely moves).
-    data: the record bytes the scenario was parsed from, if at hand: its tracks and polylines are then
-    decoded from them (`wire.ScenarioWire`) instead of from a serialisation (the same frames, faster).
-    A scenario too short for any frame yields one skipped result at t = first_step ("too_short").
-    An unexpected exception becomes the skip reason "error:<ExceptionName>" (logged with traceback).
+    record: the record bytes the scenario was parsed from (unmodified since), if at hand: its tracks and
+    polylines are then decoded from them (`wire.ScenarioWire`) instead of from a serialisation (the same
+    frames, faster). Other bytes with as many tracks and features would be decoded as they are.
     """
     if ego not in ("sdc", "auto"):
         raise ValueError(f"ego must be 'sdc' or 'auto', got {ego!r}")
+    _check_record(record)
     sid = scenario.scenario_id
     num_steps = max((len(tr.states) for tr in scenario.tracks), default=0)
     steps = frame_steps(num_steps, config)
@@ -197,7 +203,7 @@ def scenario_frames(
         yield FrameResult(f"{sid}_{config.first_step}", config.first_step, None, TOO_SHORT)
         return
     try:
-        ctx = _context(scenario, config, ego, data)
+        ctx = _context(scenario, config, ego, record)
     except Exception as exc:  # noqa: BLE001 — a broken scenario must not stop processing
         logger.warning(
             "scenario %s: %s while building the map/tracks", sid, _error_reason(exc), exc_info=True

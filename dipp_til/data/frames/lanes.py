@@ -34,6 +34,10 @@ MAX_DFS_DEPTH = 64  # guards against zero-length lane cycles (upstream would rec
 # so the result there is upstream's; past them the search stops expanding (first paths kept, in order).
 MAX_SEARCH_NODES = 4096  # lane visits
 MAX_SEARCH_SEQUENCES = 512  # sequences returned before overlap removal (which is quadratic in them)
+# What one map remembers of its searches (`cached_search`): real maps stay far below (the two samples:
+# 31 searches of ≤ 60 lanes in all), hostile ones cannot hold more than a few MB.
+MEMO_MAX_SEARCHES = 2048
+MEMO_MAX_LANES = 1024  # lanes over all paths of one remembered search
 
 
 @dataclass
@@ -188,11 +192,12 @@ def cached_search(
     """`depth_first_search(lane_id, m, dist, threshold, budget=budget)`, remembered per map (agents and
     frames of one scenario start many searches at the same lane and distance).
 
-    A search is remembered only when the budget was never spent during it (both counts still > 0 after
-    it). Such a search of N nodes and S sequences makes every budget check with ≤ N − 1 nodes and ≤ S − 1
-    sequences used (each passing check enters a lane, and each entered lane ends at least one sequence),
-    so from any budget of ≥ N nodes and ≥ S sequences it runs the same way: the remembered paths are
-    returned and the budget charged N and S, as the search itself would. Otherwise it is searched."""
+    A search is remembered (within `MEMO_MAX_SEARCHES` / `MEMO_MAX_LANES`) only when the budget was never
+    spent during it (both counts still > 0 after it). Such a search of N nodes and S sequences makes every
+    budget check with ≤ N − 1 nodes and ≤ S − 1 sequences used (each passing check enters a lane, and each
+    entered lane ends at least one sequence), so from any budget of ≥ N nodes and ≥ S sequences it runs the
+    same way: the remembered paths are returned and the budget charged N and S, as the search itself
+    would. Otherwise it is searched."""
     key = (lane_id, dist, threshold)
     done = m.search_memo.get(key)
     if done is not None and budget.nodes >= done.nodes and budget.sequences >= done.sequences:
@@ -201,9 +206,10 @@ def cached_search(
         return [list(path) for path in done.paths]
     nodes, sequences = budget.nodes, budget.sequences
     found = depth_first_search(lane_id, m, dist, threshold, budget=budget)
-    if budget.nodes > 0 and budget.sequences > 0:
-        used = (nodes - budget.nodes, sequences - budget.sequences)
-        m.search_memo[key] = _Search(tuple(map(tuple, found)), *used)
+    if budget.nodes > 0 and budget.sequences > 0 and len(m.search_memo) < MEMO_MAX_SEARCHES:
+        if sum(map(len, found)) <= MEMO_MAX_LANES:
+            used = (nodes - budget.nodes, sequences - budget.sequences)
+            m.search_memo[key] = _Search(tuple(map(tuple, found)), *used)
     return found
 
 

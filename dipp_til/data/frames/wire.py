@@ -52,20 +52,25 @@ def field_offset(buf: bytes, field: int) -> int | None:
             number, wire = key >> 3, key & 7
             if number == field and wire == WIRE_LEN:
                 return start
-            if wire == WIRE_VARINT:
-                _, pos = _varint(buf, pos)
-            elif wire == WIRE_FIXED64:
-                pos += 8
-            elif wire == WIRE_FIXED32:
-                pos += 4
-            elif wire == WIRE_LEN:
+            if wire == WIRE_LEN:
                 size, pos = _varint(buf, pos)
                 pos += size
             else:
-                return None
+                pos = _skip_scalar(buf, pos, wire)
     except (IndexError, ValueError):
         return None
     return None
+
+
+def _skip_scalar(buf: bytes, pos: int, wire: int) -> int:
+    """Position after the varint / 64-bit / 32-bit value at pos; ValueError for another wire type."""
+    if wire == WIRE_VARINT:
+        return _varint(buf, pos)[1]
+    if wire == WIRE_FIXED64:
+        return pos + 8
+    if wire == WIRE_FIXED32:
+        return pos + 4
+    raise ValueError(f"wire type {wire}")
 
 
 def payload_spans(
@@ -88,14 +93,8 @@ def payload_spans(
                 if spans is not None:
                     spans.append((pos, pos + size))
                 pos += size
-            elif wire == WIRE_VARINT:
-                _, pos = _varint(buf, pos)
-            elif wire == WIRE_FIXED64:
-                pos += 8
-            elif wire == WIRE_FIXED32:
-                pos += 4
             else:
-                return None
+                pos = _skip_scalar(buf, pos, wire)
     except (IndexError, ValueError):
         return None
     return out if pos == end else None

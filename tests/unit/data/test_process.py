@@ -22,9 +22,8 @@ Frame = namedtuple("Frame", "frame_id t arrays skip_reason")
 STEPS = (20, 30, 40)  # the fake yields frames at 20 and 30 and skips 40 ("no_lane_near_ego")
 
 
-def fake_frames(scenario, config=None, ego="sdc", data=None):
-    if data is not None:  # `process` hands the extractor the record bytes the scenario was parsed from
-        assert womd.parse_scenario(data) == scenario
+def fake_frames(scenario, config=None, ego="sdc", record=None):
+    assert womd.parse_scenario(record) == scenario  # `process` hands over the bytes it parsed
     for t in STEPS:
         fid = f"{scenario.scenario_id}_{t}"
         if t == 40:
@@ -90,8 +89,8 @@ def test_interrupted_run_then_resume(inputs: Path, tmp_path: Path, monkeypatch) 
     out = tmp_path / "out"
     written = []
 
-    def dying(scenario, config=None, ego="sdc", data=None):
-        for fr in fake_frames(scenario):
+    def dying(scenario, config=None, ego="sdc", record=None):
+        for fr in fake_frames(scenario, record=record):
             if len(written) == 3:
                 raise KeyboardInterrupt  # the run is killed part-way through file a
             written.append(fr.frame_id)
@@ -154,10 +153,10 @@ def test_glob_and_parallel_workers(inputs: Path, tmp_path: Path) -> None:
 
 
 def test_failing_scenario_is_counted(inputs: Path, tmp_path: Path, monkeypatch) -> None:
-    def flaky(scenario, config=None, ego="sdc", data=None):
+    def flaky(scenario, config=None, ego="sdc", record=None):
         if scenario.scenario_id == "b1":
             raise RuntimeError("boom")
-        yield from fake_frames(scenario)
+        yield from fake_frames(scenario, record=record)
 
     monkeypatch.setattr(process, "_frames_fn", lambda: flaky)
     rc, rep = run(inputs, tmp_path / "out")
@@ -167,7 +166,9 @@ def test_failing_scenario_is_counted(inputs: Path, tmp_path: Path, monkeypatch) 
 
 
 def test_nothing_written_is_failure(inputs: Path, tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setattr(process, "_frames_fn", lambda: lambda s, config=None, ego="sdc", data=None: iter([]))
+    monkeypatch.setattr(
+        process, "_frames_fn", lambda: lambda s, config=None, ego="sdc", record=None: iter([])
+    )
     assert run(inputs, tmp_path / "out")[0] == 1
 
 
@@ -224,10 +225,10 @@ def test_write_frame_rejects_contract_violations(tmp_path: Path) -> None:
 
 
 def test_dead_worker_fails_only_its_file(inputs: Path, tmp_path: Path, monkeypatch) -> None:
-    def killer(scenario, config=None, ego="sdc", data=None):
+    def killer(scenario, config=None, ego="sdc", record=None):
         if scenario.scenario_id == "b1":
             os._exit(3)  # e.g. the kernel's OOM killer
-        yield from fake_frames(scenario)
+        yield from fake_frames(scenario, record=record)
 
     monkeypatch.setattr(process, "_frames_fn", lambda: killer)
     out = tmp_path / "out"

@@ -21,7 +21,7 @@ from dipp_til.types import FRAME_SHAPES
 STEPS = (20, 30)
 
 
-def fake_frames(scenario, config=None, ego="sdc", data=None):
+def fake_frames(scenario, config=None, ego="sdc", record=None):
     from collections import namedtuple
 
     frame = namedtuple("Frame", "frame_id t arrays skip_reason")

@@ -210,18 +210,19 @@ def test_remembered_searches_equal_fresh_ones_whatever_budget_is_left(monkeypatc
         exits = {k: tuple(int(j) for j in rng.integers(0, n, rng.integers(0, 4))) for k in range(n)}
         sizes = {k: int(rng.integers(0, 30)) for k in range(n)}
         m = SimpleNamespace(lane_graph=(exits, sizes), search_memo={})
-        for start in range(n):
+        for start, (dist, threshold) in ((s, k) for s in range(n) for k in ((5, 60), (17, 60), (5, 30))):
             unbounded = lanes.SearchBudget()
-            full = search(start, m, 5, 60, budget=unbounded)
+            full = search(start, m, dist, threshold, budget=unbounded)
             for nodes, seqs in budgets:
                 cached, fresh = lanes.SearchBudget(nodes, seqs), lanes.SearchBudget(nodes, seqs)
                 searched.clear()
-                before = m.search_memo.get((start, 5, 60))
-                got = lanes.cached_search(start, m, 5, 60, cached)
-                assert got == search(start, m, 5, 60, budget=fresh)
+                before = m.search_memo.get((start, dist, threshold))
+                got = lanes.cached_search(start, m, dist, threshold, cached)
+                assert got == search(start, m, dist, threshold, budget=fresh)
                 assert (cached.nodes, cached.sequences) == (fresh.nodes, fresh.sequences)
-                done = m.search_memo.get((start, 5, 60))
-                if fresh.nodes > 0 and fresh.sequences > 0:  # not stopped: remembered
+                done = m.search_memo.get((start, dist, threshold))
+                small = sum(map(len, full)) <= lanes.MEMO_MAX_LANES
+                if fresh.nodes > 0 and fresh.sequences > 0 and small:  # not stopped: remembered
                     assert done is not None
                 if done is not None:  # only ever the unstopped search
                     assert [list(p) for p in done.paths] == full
@@ -230,4 +231,25 @@ def test_remembered_searches_equal_fresh_ones_whatever_budget_is_left(monkeypatc
                     assert not searched  # answered from memory
                     hits += 1
         assert m.search_memo
+        for (start, dist, threshold), done in m.search_memo.items():  # each key its own search
+            assert [list(p) for p in done.paths] == search(start, m, dist, threshold)
     assert hits > 100
+
+
+def test_what_a_map_remembers_is_bounded(monkeypatch):
+    """At most MEMO_MAX_SEARCHES searches, each of at most MEMO_MAX_LANES lanes over its paths."""
+    from types import SimpleNamespace
+
+    from dipp_til.data.frames import lanes
+
+    monkeypatch.setattr(lanes, "MEMO_MAX_SEARCHES", 5)
+    monkeypatch.setattr(lanes, "MEMO_MAX_LANES", 6)
+    exits = {k: (k + 1, k + 2) if k < 8 else () for k in range(10)}  # 1 + 2 + … paths: sizes grow
+    m = SimpleNamespace(lane_graph=(exits, dict.fromkeys(range(10), 1)), search_memo={})
+    for start in range(10):
+        for dist in range(3):
+            got = lanes.cached_search(start, m, dist, 100, lanes.SearchBudget())
+            assert got == depth_first_search(start, m, dist, 100)
+    assert 0 < len(m.search_memo) <= 5
+    assert all(sum(map(len, d.paths)) <= 6 for d in m.search_memo.values())
+    assert any(sum(map(len, depth_first_search(k, m, 0, 100))) > 6 for k in range(10))  # some too large

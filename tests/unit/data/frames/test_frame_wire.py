@@ -247,3 +247,107 @@ def test_given_bytes_are_decoded_instead_of_a_serialisation():
     states, _ = wire.track_states(sc.tracks[:2], 21, agents._fill_from_api, [second, first])
     ref, _ = wire.track_states(sc.tracks[:2], 21, agents._fill_from_api)
     assert states[0].tobytes() == ref[1].tobytes() and states[1].tobytes() == ref[0].tobytes()
+
+
+def _frames(sc, record=None):
+    from dipp_til.config import DataConfig
+    from dipp_til.data.frames import scenario_frames
+
+    out = []
+    for fr in scenario_frames(sc, DataConfig(), "auto", record=record):
+        arrays = None if fr.arrays is None else {k: v.tobytes() for k, v in fr.arrays.items()}
+        out.append((fr.frame_id, fr.skip_reason, arrays))
+    return out
+
+
+def test_frames_from_the_record_bytes_equal_frames_without_them(monkeypatch):
+    """`scenario_frames(record=...)` end to end: the same frames, byte for byte (grid scenarios, and the
+    real samples when present), the parts cut from the record; a record of another type is refused."""
+    from dipp_til.data.frames import extract
+    from dipp_til.data.tfrecord import read_records
+
+    cuts = []
+    cut = wire.ScenarioWire.of
+    monkeypatch.setattr(
+        extract.ScenarioWire, "of", lambda sc, record: cuts.append(len(record)) or cut(sc, record)
+    )
+
+    records = [
+        grid_scenario(num_steps=91, seed=s, vehicles=6, pedestrians=2).SerializeToString() for s in (1, 2)
+    ]
+    for path in sorted(WOMD_DIR.glob("*.tfrecord")):
+        records += [item for _, item in read_records(path)]
+    for record in records:
+        sc = schema.Scenario.FromString(record)
+        cuts.clear()
+        frames = _frames(sc, record)
+        assert cuts == [len(record)]  # the parts were cut from this record
+        assert frames == _frames(sc) and any(arrays for _, _, arrays in frames)
+        parts = wire.ScenarioWire.of(sc, record)
+        assert parts.tracks is not None and all(f is not None for f in parts.features)
+        assert _frames(sc, memoryview(record)) == frames
+    with pytest.raises(TypeError):
+        next(iter(_frames(sc, record="not bytes")))
+
+
+def _state_bytes(rng, state: dict) -> bytes:
+    """An ObjectState's fields in random order, some sent twice (an earlier value first: the last wins),
+    an unknown field now and then, `valid` sometimes as 2 (true)."""
+    numbers = {"center_x": (2, "<f8"), "center_y": (3, "<f8"), "center_z": (4, "<f8"), "length": (5, "<f4"),
+               "width": (6, "<f4"), "height": (7, "<f4"), "heading": (8, "<f4"), "velocity_x": (9, "<f4"),
+               "velocity_y": (10, "<f4")}  # fmt: skip
+    parts = []
+    for name, value in state.items():
+        if name == "valid":
+            parts.append(bytes([0x58, 2 if value and rng.random() < 0.1 else int(value)]))
+            continue
+        number, dtype = numbers[name]
+        wire_type = 1 if dtype == "<f8" else 5
+        one = bytes([number << 3 | wire_type]) + np.array(value, dtype=dtype).tobytes()
+        if rng.random() < 0.1:  # sent twice, an earlier value first
+            parts.append(bytes([number << 3 | wire_type]) + np.array(value + 1.0, dtype=dtype).tobytes())
+        parts.append(one)
+    if rng.random() < 0.05:
+        parts.append(bytes([0x78, 0x05]))  # unknown field 15
+    order = rng.permutation(len(parts))
+    return b"".join(parts[i] for i in order)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_hand_encoded_records_decode_as_the_parser_reads_them(seed):
+    """Records encoded by hand, not by protobuf's serialiser (the bytes `process` now decodes): shuffled
+    fields, repeated scalars, unknown fields, `valid` as 2, track ids before and after the states, lanes
+    before and after their ids. Tracks and map from the record equal the protobuf API's reading."""
+    from dipp_til.data.frames.map_data import MapData
+
+    rng = np.random.default_rng(seed)
+    record = b""
+    for k in range(6):
+        states = []
+        for _ in range(int(rng.integers(0, 12))):
+            state = {"valid": bool(rng.random() < 0.7)}
+            if state["valid"] or rng.random() < 0.5:
+                for name in ("center_x", "center_y", "center_z", "length", "heading", "velocity_x"):
+                    if rng.random() < 0.9:
+                        state[name] = float(np.round(rng.normal(0, 50), 3))
+            states.append(_field(3, _state_bytes(rng, state)))
+        head = bytes([0x08, k, 0x10, 1])  # id, object type
+        record += _field(2, head + b"".join(states) if rng.random() < 0.5 else b"".join(states) + head)
+    for k in range(5):
+        points = b"".join(
+            _field(8, bytes([0x09]) + np.float64(x).tobytes() + bytes([0x11]) + np.float64(y).tobytes())
+            for x, y in rng.normal(0, 20, (int(rng.integers(0, 8)), 2))
+        )
+        ident = bytes([0x08, 100 + k])
+        record += _field(8, ident + _field(3, points) if k % 2 else _field(3, points) + ident)
+    sc = schema.Scenario.FromString(record)
+    assert len(sc.tracks) == 6 and len(sc.map_features) == 5
+    parts = wire.ScenarioWire.of(sc, record)
+    assert parts.tracks is not None and all(f is not None for f in parts.features)
+    fast = agents.Tracks.from_scenario(sc, parts)
+    states, valid = _api_tracks(sc)
+    assert fast.states.tobytes() == states.tobytes()
+    np.testing.assert_array_equal(fast.valid, valid)
+    lanes_ = MapData.from_scenario(sc, parts).lanes
+    for feature in sc.map_features:
+        assert lanes_[feature.id].points[:, :2].tobytes() == wire._points_api(feature.lane.polyline).tobytes()
