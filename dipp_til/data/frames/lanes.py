@@ -35,7 +35,7 @@ MAX_DFS_DEPTH = 64  # guards against zero-length lane cycles (upstream would rec
 MAX_SEARCH_NODES = 4096  # lane visits
 MAX_SEARCH_SEQUENCES = 512  # sequences returned before overlap removal (which is quadratic in them)
 # What one map remembers of its searches (`cached_search`): real maps stay far below (the two samples:
-# 31 searches of ≤ 60 lanes in all), hostile ones cannot hold more than a few MB.
+# 103 and 31 searches of at most 68 lanes each, 1047 in all), hostile ones cannot hold more than a few MB.
 MEMO_MAX_SEARCHES = 2048
 MEMO_MAX_LANES = 1024  # lanes over all paths of one remembered search
 
