@@ -13,10 +13,11 @@ tree. Each measurement runs in a fresh subprocess whose PYTHONPATH puts that cod
 reports which `dipp_til` it imported) and processes every input once untimed (warm-up: imports and
 first-call costs, which a worker on a 500-scenario shard pays once) and then `passes` times timed
 (`PASSES`; the real samples are only 6 frames, a few tens of ms, per pass); before and after alternate
-`repeats` times on the same machine and, per version and input, the repeat with the least CPU time is
-kept. Workers run with the glibc malloc settings of the entry points (`dipp_til.allocator`, exported
-as environment variables before the workers start, so both versions get them; `keep_freed_memory` in
-the result), as `process` workers do. Times are process
+`repeats` times (`REPEATS`) on the same machine and, per version and input, the repeat with the least CPU
+time is kept; the table also gives the range of the before / after ratios of the repeats, each pair run
+back to back (how far the machine's speed moved). Workers run with the glibc malloc settings of the
+entry points (`dipp_til.allocator`, exported as environment variables before the workers start, so both
+versions get them; `keep_freed_memory` in the result), as `process` workers do. Times are process
 CPU seconds (steadier than wall-clock time on a shared machine; wall seconds and the load average are
 reported too); peak memory is the worker's peak RSS
 (`ru_maxrss`, including the interpreter and imports) and its growth over the RSS before the first file.
@@ -50,6 +51,7 @@ WOMD_DIR = ROOT / ".." / "shared" / "data" / "womd"
 BEFORE_REV = "5aa94e2"  # main before the processing speed-ups
 STAGES = ("read", "parse", "extract", "write")
 PASSES = 8  # timed passes over the inputs per measurement (the real samples are 6 frames per pass)
+REPEATS = 5  # interleaved before / after measurements (the machine's speed moves ±10 % within minutes)
 
 
 # --- worker (runs in a subprocess with the version's code first on PYTHONPATH) ---------------------
@@ -218,6 +220,12 @@ def _summary(report: dict[str, Any], source: str) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def paired_speedups(before: list[dict[str, Any]], after: list[dict[str, Any]], source: str) -> list[float]:
+    """before / after CPU time of one source per repeat: each pair ran back to back, so the spread of these
+    shows how far the machine's speed moved during the run (the table's ratio is of the least times)."""
+    return [_summary(b, source)["cpu_s"] / _summary(a, source)["cpu_s"] for b, a in zip(before, after)]
+
+
 def format_table(result: dict[str, Any]) -> str:
     """The before/after table (frames/s per worker from CPU time, per-stage ms per frame, memory)."""
     rows = ["| input | version | frames | frames/s per worker (CPU) | wall | "
@@ -233,7 +241,9 @@ def format_table(result: dict[str, Any]) -> str:
             rows.append(f"| {source} | {version} | {s['frames']} | {s['frames_per_s_per_worker_cpu']:.1f} | "
                         f"{s['frames_per_s_per_worker_wall']:.1f} | {ms} | {rss:.0f} |")  # fmt: skip
         if "speedup_cpu" in entry:
-            rows.append(f"| {source} | after / before | | {entry['speedup_cpu']:.2f}× | | | | | | |")
+            paired = sorted(entry.get("paired_speedups_cpu", []))
+            spread = f" (per repeat {paired[0]:.2f}–{paired[-1]:.2f}×)" if paired else ""
+            rows.append(f"| {source} | after / before | | {entry['speedup_cpu']:.2f}×{spread} | | | | | | |")
     same = result.get("outputs", {})
     rows.append(f"\noutputs identical: {same.get('identical')} ({same.get('arrays_compared', 0)} arrays of "
                 f"{same.get('frames', 0)} frames); load average {result['load_average_before']} → "
@@ -247,7 +257,7 @@ def _load() -> list[float]:
 
 def run(quick: bool = False, before_rev: str = BEFORE_REV, before_root: str | None = None) -> dict[str, Any]:
     """Before/after per source (womd, synthetic) from one run; JSON-serialisable, with "table"."""
-    repeats = 2 if quick else 3
+    repeats = 2 if quick else REPEATS
     passes = 2 if quick else PASSES
     # `python -m dipp_til.data process` runs with the entry points' glibc malloc settings; they are
     # exported as environment variables, which both versions' workers read at start-up.
@@ -282,6 +292,7 @@ def run(quick: bool = False, before_rev: str = BEFORE_REV, before_root: str | No
                      for v, rs in reps.items()}  # fmt: skip
             if "before" in entry and entry["before"]["cpu_s"] > 0:
                 entry["speedup_cpu"] = entry["before"]["cpu_s"] / entry["after"]["cpu_s"]
+                entry["paired_speedups_cpu"] = paired_speedups(reps["before"], reps["after"], source)
             result["sources"][source] = entry
         result["memory"] = {v: {k: r[k] for k in ("peak_rss_mb", "rss_growth_mb")} for v, r in best.items()}
         sizes = {v: [p.stat().st_size for p in (tmp / v).glob("*.npz")] for v in versions}
