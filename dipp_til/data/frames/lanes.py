@@ -206,10 +206,10 @@ def cached_search(
         return [list(path) for path in done.paths]
     nodes, sequences = budget.nodes, budget.sequences
     found = depth_first_search(lane_id, m, dist, threshold, budget=budget)
-    if budget.nodes > 0 and budget.sequences > 0 and len(m.search_memo) < MEMO_MAX_SEARCHES:
-        if sum(map(len, found)) <= MEMO_MAX_LANES:
-            used = (nodes - budget.nodes, sequences - budget.sequences)
-            m.search_memo[key] = _Search(tuple(map(tuple, found)), *used)
+    unstopped = budget.nodes > 0 and budget.sequences > 0
+    if unstopped and len(m.search_memo) < MEMO_MAX_SEARCHES and sum(map(len, found)) <= MEMO_MAX_LANES:
+        used = (nodes - budget.nodes, sequences - budget.sequences)
+        m.search_memo[key] = _Search(tuple(map(tuple, found)), *used)
     return found
 
 

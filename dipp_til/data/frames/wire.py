@@ -106,15 +106,15 @@ class ScenarioWire:
     `track_states` and `polylines_xy` decode them without serialising them again (one `SerializeToString`
     per track and map feature was most of the decoding's cost).
 
-    `tracks`: the bytes of each track (as `scenario.tracks`), or None; `features`: per map feature the
-    bytes of its set `feature_data` member, or None where a feature must be serialised instead. A part is
-    cut only where it is exactly what the parser read into that message: the record walks as fields, the
-    repeated fields hold as many occurrences as the parsed scenario has, and the feature's member is the
-    one occurrence of any `feature_data` field in it (a repeated or replaced member is merged or reset by
-    the parser, and is then serialised)."""
+    `tracks`: the bytes of each track (views of the record, as `scenario.tracks`), or None; `features`:
+    per map feature the bytes of its set `feature_data` member, or None where a feature must be serialised
+    instead. A part is cut only where it is exactly what the parser read into that message: the record
+    walks as fields, the repeated fields hold as many occurrences as the parsed scenario has, and the
+    feature's member is the one occurrence of any `feature_data` field in it (a repeated or replaced
+    member is merged or reset by the parser, and is then serialised)."""
 
-    tracks: list[bytes] | None
-    features: list[bytes | None]
+    tracks: list[memoryview] | None
+    features: list[memoryview | None]
 
     @classmethod
     def of(cls, scenario, data: bytes) -> ScenarioWire:
@@ -125,7 +125,8 @@ class ScenarioWire:
         if top is None:
             return none
         tracks = top[track_no]
-        tracks_bytes = [data[a:b] for a, b in tracks] if len(tracks) == len(scenario.tracks) else None
+        view = memoryview(data)  # parts are views of the record: `decode_entries` joins them once
+        tracks_bytes = [view[a:b] for a, b in tracks] if len(tracks) == len(scenario.tracks) else None
         spans = top[feature_no]
         if len(spans) != len(scenario.map_features):
             return cls(tracks_bytes, none.features)
@@ -139,7 +140,7 @@ class ScenarioWire:
                 inner = payload_spans(data, numbers, a, b)
                 if inner is not None and sum(map(len, inner.values())) == 1 and len(inner[member[kind]]) == 1:
                     span = inner[member[kind]][0]
-            features.append(None if span is None else data[span[0] : span[1]])
+            features.append(None if span is None else view[span[0] : span[1]])
         return cls(tracks_bytes, features)
 
 
@@ -355,7 +356,7 @@ def _points_api(polyline) -> np.ndarray:
     return np.array([(p.x, p.y) for p in polyline], dtype=np.float64)
 
 
-def _serialised(messages: Sequence, wire: Sequence[bytes | None] | None) -> list[bytes]:
+def _serialised(messages: Sequence, wire: Sequence[bytes | memoryview | None] | None) -> list:
     """Each message's bytes: `wire`'s where given (the bytes it was parsed from), else serialised."""
     if wire is None:
         return [msg.SerializeToString() for msg in messages]
@@ -363,7 +364,7 @@ def _serialised(messages: Sequence, wire: Sequence[bytes | None] | None) -> list
 
 
 def polylines_xy(
-    messages: Sequence, field: int, name: str, wire: Sequence[bytes | None] | None = None
+    messages: Sequence, field: int, name: str, wire: Sequence[bytes | memoryview | None] | None = None
 ) -> list[np.ndarray]:
     """(n_i, 2) float64 x, y of the repeated MapPoint field `name` (number `field`) of each message;
     `wire`: the bytes each message was parsed from where known (None entries are serialised)."""
@@ -395,7 +396,7 @@ _COLUMNS = ((2, "<f8"), (3, "<f8"), (8, "<f4"), (9, "<f4"), (10, "<f4"), (5, "<f
 
 
 def track_states(
-    tracks: Sequence, num_steps: int, api_fill, wire: Sequence[bytes] | None = None
+    tracks: Sequence, num_steps: int, api_fill, wire: Sequence[bytes | memoryview] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """states (N, num_steps, 8) float64 (zeros where invalid) and valid (N, num_steps) of repeated Tracks;
     `wire`: the bytes each track was parsed from, if known (else they are serialised).
