@@ -12,7 +12,8 @@ For each batch size (1, 32, 128) and mode: train = forward + backward (2 GN iter
 test = solve (50 iterations, no grad). Reports min wall / CPU seconds over interleaved rounds (at least
 `--repeats`; cheap cases get more, up to 40, until the case's timed calls took `--min-seconds`: at B = 1 a
 train call is ~10 ms and three samples of it are mostly noise), each
-variant's ratio to the reference (goals: train ≤ 0.15, test ≤ 0.08), the maximum absolute
+variant's ratio to the reference (goals: train ≤ 0.15, test ≤ 0.08; the ratio of the minima, and the
+median and range of the rounds' paired CPU ratios: how far the machine's speed moved), the maximum absolute
 difference of its solution from the reference's and the 1-minute load average around each case (the
 machine may be shared: CPU-time ratios are the robust figure there). With `--float64`, each float32
 solution's (the reference's included) max abs error against the reference solved in float64: where
@@ -59,8 +60,9 @@ def _timed(
     `repeats`, and more (up to `max_rounds`) until the timed calls of all variants together took
     `min_seconds` of wall time, so that cheap calls (B = 1) get as many samples as their noise needs.
 
-    Returns (min wall s, min CPU s of this process, last result, warm-up wall s, rounds) per name; minima are
-    the robust statistic on a shared machine, interleaving keeps the variants under the same load.
+    Returns (min wall s, min CPU s of this process, last result, warm-up wall s, rounds, CPU s of every round)
+    per name; minima are the robust statistic on a shared machine, interleaving keeps the variants under the
+    same load (and pairs them round by round: `paired_ratios`).
     """
     results, first = {}, {}
     for name, fn in fns.items():
@@ -80,7 +82,20 @@ def _timed(
             cpu[name].append(time.process_time() - c0)
             spent += wall[name][-1]
         rounds += 1
-    return {n: min(v) for n, v in wall.items()}, {n: min(v) for n, v in cpu.items()}, results, first, rounds
+    minima = {n: min(v) for n, v in wall.items()}, {n: min(v) for n, v in cpu.items()}
+    return (*minima, results, first, rounds, cpu)
+
+
+def paired_ratios(times: Sequence[float], reference: Sequence[float]) -> dict[str, float]:
+    """Median, least and greatest of the per-round ratios times[r] / reference[r] (the two calls of a round
+    run back to back, so each ratio is measured at one moment's machine speed; their spread shows how far
+    the speed moved between a variant's call and the reference's, which the ratio of the minima hides)."""
+    if len(times) != len(reference) or not times:
+        raise ValueError(f"need as many rounds of both, got {len(times)} and {len(reference)}")
+    ratios = sorted(t / r for t, r in zip(times, reference))
+    mid = len(ratios) // 2
+    median = ratios[mid] if len(ratios) % 2 else (ratios[mid - 1] + ratios[mid]) / 2
+    return {"median": median, "low": ratios[0], "high": ratios[-1]}
 
 
 def planner_config(variant: str) -> PlannerConfig:
@@ -134,7 +149,7 @@ def _case(
     make = train_step if mode == "train" else solve_call
     fns = {v: make(MotionPlanner(config=planner_config(v), mode=mode), scene, weights) for v in variants}
     load_before = os.getloadavg()[0]
-    wall, cpu, solutions, first, rounds = _timed(fns, repeats, warmup, min_seconds)
+    wall, cpu, solutions, first, rounds, per_round = _timed(fns, repeats, warmup, min_seconds)
     case: dict = {
         "mode": mode,
         "batch": batch,
@@ -148,6 +163,7 @@ def _case(
         if v != REFERENCE and REFERENCE in variants:
             case[f"{v}_ratio"] = wall[v] / wall[REFERENCE]
             case[f"{v}_cpu_ratio"] = cpu[v] / cpu[REFERENCE]
+            case[f"{v}_cpu_ratio_per_round"] = paired_ratios(per_round[v], per_round[REFERENCE])
             case[f"{v}_max_abs_diff"] = (solutions[v] - solutions[REFERENCE]).abs().max().item()
         log.info("planner %s B=%d %s: %.4f s wall, %.4f s cpu", mode, batch, v, wall[v], cpu[v])
     if float64:  # every float32 solution, the reference's included, against the float64 reference's
@@ -173,7 +189,8 @@ LABELS = {
 
 
 def table(cases: Sequence[dict], variants: Sequence[str]) -> str:
-    """Markdown before/after table of one run: CPU (wall) s per call, CPU (wall) ratio to the reference."""
+    """Markdown before/after table of one run: CPU (wall) s per call, CPU (wall) ratio of the minima to the
+    reference's, and the median (range) of the rounds' paired CPU ratios."""
     labels = " | ".join(LABELS.get(v, v) for v in variants)
     head = f"| mode | B | rounds | {labels} | goal | load 1 min |"
     lines = [head, "|" + "---|" * (len(variants) + 5)]
@@ -181,7 +198,13 @@ def table(cases: Sequence[dict], variants: Sequence[str]) -> str:
         cells = []
         for v in variants:
             ratio = c.get(f"{v}_cpu_ratio")
-            extra = "" if ratio is None else f": {ratio:.3f}× ({c[f'{v}_ratio']:.3f}×)"
+            extra = ""
+            if ratio is not None:
+                pr = c[f"{v}_cpu_ratio_per_round"]
+                extra = (
+                    f": {ratio:.3f}× ({c[f'{v}_ratio']:.3f}×); per round {pr['median']:.3f}× "
+                    f"({pr['low']:.3f}–{pr['high']:.3f}×)"
+                )
             cells.append(f"{c[f'{v}_cpu_s']:.4f} ({c[f'{v}_s']:.4f}) s" + extra)
         load = "–".join(f"{x:.1f}" for x in c["load_avg_1min"])
         lines.append(
@@ -223,19 +246,27 @@ def run(
         "threads": threads or old_threads,
         "repeats": repeats,
         "min_seconds": min_seconds,
-        "statistic": "min over interleaved rounds (at least `repeats`; more while under `min_seconds`)",
+        "statistic": "min over interleaved rounds (at least `repeats`; more while under `min_seconds`); "
+        "per round: the median and range of the rounds' paired CPU ratios",
         "goals": GOALS,
         "cases": cases,
         "table": table(cases, variants),
         "goal_met": _goal_met(cases, variants, "ratio"),
         "goal_met_cpu": _goal_met(cases, variants, "cpu_ratio"),
+        "goal_met_per_round": _goal_met(cases, variants, "cpu_ratio_per_round"),
     }
 
 
 def _goal_met(cases: Sequence[dict], variants: Sequence[str], ratio: str) -> dict[str, bool]:
-    """Per variant measured against the reference: whether every case meets its mode's goal."""
+    """Per variant measured against the reference: whether every case meets its mode's goal (by the median of
+    the paired per-round ratios for "cpu_ratio_per_round")."""
+
+    def value(case: dict, v: str) -> float:
+        got = case[f"{v}_{ratio}"]
+        return got["median"] if isinstance(got, dict) else got
+
     return {
-        v: all(c[f"{v}_{ratio}"] <= GOALS[c["mode"]] for c in cases)
+        v: all(value(c, v) <= GOALS[c["mode"]] for c in cases)
         for v in variants
         if cases and all(f"{v}_{ratio}" in c for c in cases)
     }
