@@ -135,8 +135,9 @@ class PlannerConfig(ConfigBase):
     )
     compile: bool = option(
         False,
-        "fused only: run its two per-point tensor kernels through torch.compile (inductor; on a CPU it "
-        "needs a C++ compiler, and each planner, mode and input shape compiles on first use)",
+        "fused only: run its tensor kernels (two per point, the terms' constants once per solve) through "
+        "torch.compile (inductor; on a CPU it needs a C++ compiler, and each planner, mode and input shape "
+        "compiles on first use)",
     )
     cost_terms: tuple[str, ...] = option(
         DEFAULT_COST_TERMS,

@@ -8,7 +8,8 @@ rollout between `error()` and `jacobians()` and the nearest ref-row searches bet
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from typing import Any, TypeVar
 
 import torch
 
@@ -21,6 +22,8 @@ from dipp_til.warning_filters import theseus_import_quiet
 with theseus_import_quiet():
     import theseus as th
 
+T = TypeVar("T")
+
 
 class PreparedCache:
     """A term's `prepare(aux)` constants, recomputed when an aux tensor changes (identity, `tensor_state`).
@@ -28,17 +31,24 @@ class PreparedCache:
     `prepare` runs with autograd where an aux tensor requires grad (whatever the caller's mode, so that
     one preparation serves a solve's no-grad error evaluations and its differentiated linearisations):
     constants that depend on such a tensor carry its gradient, as the residual computed without them
-    does; others are made from detached tensors (see `RolloutTerm.prepare`)."""
+    does; others are made from detached tensors (see `RolloutTerm.prepare`). `build(aux, fn)` is the same
+    for any function of the aux tensors (the fused path prepares all its terms in one call)."""
 
     def __init__(self) -> None:
         self._key: list | None = None
-        self._value: dict[str, torch.Tensor] = {}
+        self._value: Any = {}
 
     def get(self, term: RolloutTerm, aux: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return self.build(aux, term.prepare)
+
+    def build(self, aux: Mapping[str, torch.Tensor], fn: Callable[[Mapping[str, torch.Tensor]], T]) -> T:
+        """`fn(aux)`, remembered until an aux tensor changes; with autograd where one requires grad (a
+        constant of tensors that do not requires none either way: the same values as per-term calls)."""
         key = [(t, tensor_state(t)) for t in aux.values()]
-        if self._key is None or any(a is not b or va != vb for (a, va), (b, vb) in zip(self._key, key)):
+        stale = self._key is None or len(key) != len(self._key)
+        if stale or any(a is not b or va != vb for (a, va), (b, vb) in zip(self._key, key)):  # type: ignore[arg-type]
             with torch.set_grad_enabled(any(t.requires_grad for t in aux.values())):
-                self._value = term.prepare(aux)
+                self._value = fn(aux)
             self._key = key
         return self._value
 

@@ -12,9 +12,10 @@ rows from `torch.func.jacrev` of their residual. `fused_solver.py` feeds these t
 solvers.
 
 `compile_kernels` (`PlannerConfig.compile`) runs the two per-point tensor kernels, the residuals with
-their rollout gradients (`_point_parts`) and the rollout terms' normal equations, through `torch.compile`:
-the same operations in fewer, fused calls, which pays where per-operation overhead dominates (B = 1, and
-forward + backward). The pruned nearest-row search stays eager between two graphs; for few points
+their rollout gradients (`_point_parts`) and the rollout terms' normal equations, and the per-solve one,
+the terms' `prepare` constants (`_prepare_terms`), through `torch.compile`: the same operations in fewer,
+fused calls, which pays where per-operation overhead dominates (B = 1, and forward + backward). The pruned
+nearest-row search stays eager between two graphs (`nearest.search_eagerly_when_traced`); for few points
 (`nearest.dense_is_faster`) the search is dense (the same rows): eager by `nearest.DenseSearch` from the
 line's contiguous columns, compiled inside the kernel's graph. Everything else (caches, Theseus) is
 unchanged.
@@ -36,7 +37,7 @@ from dipp_til.planning.costs.base import NEAREST_INDEX, CostTerm, LinearControlT
 from dipp_til.planning.fast_costs import PreparedCache
 from dipp_til.planning.kinematics import RolloutStart
 from dipp_til.planning.names import AUX_NAMES, CONTROLS, CURRENT_STATE, REF_LINE
-from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster
+from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster, search_eagerly_when_traced
 from dipp_til.planning.objective import AUX_SHAPES, BuiltObjective, check_terms, weight_name
 from dipp_til.planning.reference import nearest_index
 from dipp_til.planning.rollout_rows import RolloutRows
@@ -150,7 +151,7 @@ class FusedTermsCost(th.CostFunction):
             if nonlinear
             else None
         )
-        self._prepared = {k: PreparedCache() for k in self._rollout}
+        self._prepared = PreparedCache()  # the rollout terms' `prepare` constants of the solve
         self._setup_nearest()
         self._point: _Point | None = None
         self._key: tuple | None = None
@@ -160,9 +161,11 @@ class FusedTermsCost(th.CostFunction):
         self._start: tuple[tuple, RolloutStart] | None = None
         # The two pure tensor kernels of a point, eager or through `torch.compile` (`compile_kernels`).
         self.compile_kernels = compile_kernels
-        self._search_index = torch.compiler.disable(_search_index) if compile_kernels else _search_index
-        kernels = (self._point_parts, RolloutRows.normal_equations)
-        self._point_kernel, self._rollout_kernel = map(_compiled, kernels) if compile_kernels else kernels
+        if compile_kernels:
+            search_eagerly_when_traced()  # the pruned searches, the kernels' own and the terms' `prepare`
+        kernels = (self._point_parts, RolloutRows.normal_equations, self._prepare_terms)
+        compiled = map(_compiled, kernels) if compile_kernels else kernels
+        self._point_kernel, self._rollout_kernel, self._prepare_kernel = compiled
 
     def _setup_nearest(self) -> None:
         """One search for the union of the rollout terms' `nearest_steps`; each term reads its columns."""
@@ -213,11 +216,13 @@ class FusedTermsCost(th.CostFunction):
         self.evaluations += 1
         return self._point
 
+    def _prepare_terms(self, aux: dict[str, torch.Tensor]) -> dict[int, dict[str, torch.Tensor]]:
+        """Each rollout term's `prepare` constants (by term index): once per solve, one kernel for all."""
+        terms = {k: self.terms[k] for k in self._rollout}
+        return {k: t.prepare({n: aux[n] for n in t.aux_names}) for k, t in terms.items()}  # type: ignore[attr-defined]
+
     def _compute(self, u: torch.Tensor, aux: dict[str, torch.Tensor]) -> _Point:
-        prepared = {}
-        for k in self._rollout:  # constants of the solve (cached), outside the kernel
-            term_aux = {n: aux[n] for n in self.terms[k].aux_names}
-            prepared[k] = self._prepared[k].get(self.terms[k], term_aux)  # type: ignore[arg-type]
+        prepared = self._prepared.build(aux, self._prepare_kernel)  # constants of the solve (cached)
         # Compiled, few points: the kernel searches densely in its graph (the same rows, faster there);
         # eager, the search object holds the line's contiguous columns for the dense search too.
         search = None
@@ -271,7 +276,7 @@ class FusedTermsCost(th.CostFunction):
         if self._union_steps.numel():
             points = traj[:, _on(self._union_steps, u), :2].detach()
             ref = aux[REF_LINE].detach()
-            index = nearest_index(points, ref) if search is None else self._search_index(search, points)
+            index = nearest_index(points, ref) if search is None else search.index(points)
         steps, grads = [], []
         for k in self._rollout:
             term = self.terms[k]
@@ -406,8 +411,7 @@ class FusedTermsCost(th.CostFunction):
     def clear_cache(self) -> None:
         self._point, self._key, self._blocked, self._steps, self._start = None, None, None, None, None
         self.weight.clear_cache()  # type: ignore[attr-defined]
-        for cache in self._prepared.values():
-            cache.clear()
+        self._prepared.clear()
 
     def to(self, *args, **kwargs) -> None:
         super().to(*args, **kwargs)
@@ -425,10 +429,6 @@ class FusedTermsCost(th.CostFunction):
             name=new_name or self.name,
             compile_kernels=self.compile_kernels,
         )
-
-
-def _search_index(search: BlockedSearch | DenseSearch, points: torch.Tensor) -> torch.Tensor:
-    return search.index(points)
 
 
 # A warning of the first (compiling) call: inductor imports a deprecated torch.jit helper. (The constant

@@ -85,6 +85,11 @@ class BlockedSearch:
             self.fallbacks = 0  # points searched densely since construction
 
     def index(self, points: torch.Tensor) -> torch.Tensor:
+        if _EAGER_INDEX is not None and torch.compiler.is_compiling():
+            return _EAGER_INDEX(self, points)  # traced: run eagerly, between two graphs
+        return self._index(points)
+
+    def _index(self, points: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             points = points.detach()
             if not self.usable or points.shape[0] != self.ref.shape[0]:
@@ -131,3 +136,17 @@ class BlockedSearch:
         dx = points[:, 0:1] - self.x[owner]
         dy = points[:, 1:2] - self.y[owner]
         return dx.mul_(dx).add_(dy.mul_(dy)).argmin(dim=-1)
+
+
+# `BlockedSearch._index` as `torch.compiler.disable` makes it, once `search_eagerly_when_traced()` ran: where
+# `torch.compile` traces a search (the fused planner's compiled kernels), it then runs eagerly between two
+# graphs instead of being split at its data-dependent sizes into many small ones.
+_EAGER_INDEX = None
+
+
+def search_eagerly_when_traced() -> None:
+    """Let traced calls of `BlockedSearch.index` run eagerly (this imports the compiler: call it only where
+    compiling)."""
+    global _EAGER_INDEX
+    if _EAGER_INDEX is None:
+        _EAGER_INDEX = torch.compiler.disable(BlockedSearch._index)

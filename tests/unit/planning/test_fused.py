@@ -22,6 +22,7 @@ from dipp_til.planning.fused_solver import (
 )
 from dipp_til.planning.jacobians import rollout_jacobian
 from dipp_til.planning.kinematics import RolloutStart, bicycle_rollout
+from dipp_til.planning.names import CURRENT_STATE, PREDICTIONS, REF_LINE
 from dipp_til.planning.nearest import BlockedSearch, DenseSearch, dense_is_faster
 from dipp_til.planning.objective import CONTROLS, build_objective, weight_name
 from dipp_til.planning.reference import lateral_offset, lateral_table, nearest_index, pairwise_sq_dist
@@ -517,9 +518,9 @@ def _have_cxx_compiler() -> bool:
 
 @pytest.mark.skipif(not _have_cxx_compiler(), reason="torch.compile on the CPU needs a C++ compiler")
 def test_compiled_kernels_equal_the_eager_fused_path():
-    """`PlannerConfig.compile`: solutions and gradients equal the eager fused path's (float32). Train at
-    B = 1 (29 points: the dense search inside the kernel), test at B = 4 (116 points: the pruned search
-    between two graphs, `nearest.dense_is_faster`)."""
+    """`PlannerConfig.compile`: solutions and gradients equal the eager fused path's (float32), and so do
+    the terms' per-solve constants. Train at B = 1 (29 points: the dense search inside the kernel), test at
+    B = 4 (116 points: the pruned search between two graphs, `nearest.dense_is_faster`)."""
     from torch._dynamo.utils import counters
 
     (cost,) = build_fused_objective(default_terms()).objective.cost_functions.values()
@@ -536,18 +537,30 @@ def test_compiled_kernels_equal_the_eager_fused_path():
 
     scene = {k: v.float() for k, v in random_scene(4, 7).items()}
     scene["controls"] = scene["controls"] * 0.5
+    configs = (PlannerConfig(compile=True), PlannerConfig())
+    planners = [MotionPlanner(config=cfg, mode="test") for cfg in configs]
+    names = ("controls", "predictions", "ref_line", "current_state")
     with torch.no_grad():
-        outs = [
-            MotionPlanner(config=cfg, mode="test")(
-                scene["controls"],
-                scene["predictions"],
-                scene["ref_line"],
-                scene["current_state"],
-                WEIGHTS.float(),
-            )
-            for cfg in (PlannerConfig(compile=True), PlannerConfig())
-        ]
+        outs = [p(*(scene[n] for n in names), WEIGHTS.float()) for p in planners]
     torch.testing.assert_close(outs[0].controls, outs[1].controls, rtol=0, atol=1e-4)
+    # The terms' per-solve constants from the compiled kernel (the neighbours' pruned search, 400 points,
+    # eager between its graphs) equal the eager ones: rows and masks exactly, the rest to float32 rounding.
+    (cost,) = next(iter(planners[0]._built.values()))[0].objective.cost_functions.values()
+    by_name = dict(zip((PREDICTIONS, REF_LINE, CURRENT_STATE), (scene[n] for n in names[1:])))
+    aux = {n: by_name[n] for n in cost._aux_names}  # as the solve passes them
+    assert not dense_is_faster(4 * 10 * len(KEY_STEPS))
+    graphs = counters["stats"]["unique_graphs"]
+    with torch.inference_mode():  # as the no-grad solve ran
+        compiled_prepared, eager_prepared = cost._prepare_kernel(aux), cost._prepare_terms(aux)
+    assert counters["stats"]["unique_graphs"] == graphs  # compiled in the solve, reused here
+    assert getattr(cost._prepare_kernel, "__wrapped__", None) == cost._prepare_terms  # through torch.compile
+    assert compiled_prepared.keys() == eager_prepared.keys() and any(compiled_prepared.values())
+    for k, constants in eager_prepared.items():
+        for name, value in constants.items():
+            if value.is_floating_point():
+                torch.testing.assert_close(compiled_prepared[k][name], value, rtol=0, atol=1e-5)
+            else:
+                assert torch.equal(compiled_prepared[k][name], value), name
 
 
 def test_compile_is_an_option_of_the_fused_path_only():
@@ -600,10 +613,8 @@ def test_rollout_steps_are_concatenated_once_per_solve():
     assert cost.evaluations == 2 and cost._point.steps is first
     controls = inputs[CONTROLS].view(2, -1, 2)
     traj = bicycle_rollout(controls, scene["current_state"][:, 0])
-    expected = [
-        terms[k].traj_residual_grad(traj, {**cost._aux(), **cost._prepared[k].get(terms[k], cost._aux())})[1]
-        for k in cost._rollout
-    ]
+    prepared = cost._prepare_terms(cost._aux())
+    expected = [terms[k].traj_residual_grad(traj, {**cost._aux(), **prepared[k]})[1] for k in cost._rollout]
     assert torch.equal(first, torch.cat(expected))
     cost.clear_cache()
     cost.error()
@@ -651,3 +662,28 @@ def test_trajectory_at_only_for_the_current_point():
     assert cost.trajectory_at(u) is None
     cost.clear_cache()
     assert cost.trajectory_at(u) is None
+
+
+def test_prepared_cache_builds_once_per_aux_tensors_with_grad_where_one_requires_it():
+    """`PreparedCache.build`: the function runs again only when an aux tensor changes (another tensor, an
+    in-place change, requires_grad switched on), with autograd where an aux tensor requires grad."""
+    calls = []
+
+    def fn(aux):
+        calls.append(torch.is_grad_enabled())
+        return {"sum": aux["a"] * 2 + aux["b"]}
+
+    cache = PreparedCache()
+    a, b = torch.ones(3), torch.zeros(3)
+    with torch.no_grad():
+        first = cache.build({"a": a, "b": b}, fn)
+        assert cache.build({"a": a, "b": b}, fn) is first and calls == [False]
+        b.add_(1.0)  # in place: a new version
+        assert torch.equal(cache.build({"a": a, "b": b}, fn)["sum"], torch.full((3,), 3.0))
+        a.requires_grad_(True)
+        grad = cache.build({"a": a, "b": b}, fn)["sum"]  # built with grad although the caller has none
+    assert calls == [False, False, True] and grad.requires_grad
+    assert cache.build({"a": a, "b": b.clone()}, fn) is not grad and len(calls) == 4
+    cache.clear()
+    cache.build({"a": a, "b": b}, fn)
+    assert len(calls) == 5
