@@ -42,11 +42,12 @@ class PreparedCache:
         return self.build(aux, term.prepare)
 
     def build(self, aux: Mapping[str, torch.Tensor], fn: Callable[[Mapping[str, torch.Tensor]], T]) -> T:
-        """`fn(aux)`, remembered until an aux tensor changes; with autograd where one requires grad (a
-        constant of tensors that do not requires none either way: the same values as per-term calls)."""
+        """`fn(aux)`, remembered until an aux tensor changes; with autograd where one requires grad. A
+        constant made only from tensors that do not require grad has no graph either way, so one call for
+        several terms gives the values of one call per term."""
         key = [(t, tensor_state(t)) for t in aux.values()]
         stale = self._key is None or len(key) != len(self._key)
-        if stale or any(a is not b or va != vb for (a, va), (b, vb) in zip(self._key, key)):  # type: ignore[arg-type]
+        if stale or any(a is not b or va != vb for (a, va), (b, vb) in zip(self._key, key)):
             with torch.set_grad_enabled(any(t.requires_grad for t in aux.values())):
                 self._value = fn(aux)
             self._key = key

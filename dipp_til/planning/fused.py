@@ -159,7 +159,8 @@ class FusedTermsCost(th.CostFunction):
         self._blocked: tuple[tuple, BlockedSearch | DenseSearch] | None = None
         self._steps: tuple[tuple[torch.Tensor, ...], torch.Tensor] | None = None
         self._start: tuple[tuple, RolloutStart] | None = None
-        # The two pure tensor kernels of a point, eager or through `torch.compile` (`compile_kernels`).
+        # The pure tensor kernels, eager or through `torch.compile` (`compile_kernels`): two per point, one
+        # per solve (the terms' `prepare` constants).
         self.compile_kernels = compile_kernels
         if compile_kernels:
             search_eagerly_when_traced()  # the pruned searches, the kernels' own and the terms' `prepare`
