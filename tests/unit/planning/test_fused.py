@@ -681,9 +681,10 @@ def test_prepared_cache_builds_once_per_aux_tensors_with_grad_where_one_requires
         b.add_(1.0)  # in place: a new version
         assert torch.equal(cache.build({"a": a, "b": b}, fn)["sum"], torch.full((3,), 3.0))
         a.requires_grad_(True)
-        grad = cache.build({"a": a, "b": b}, fn)["sum"]  # built with grad although the caller has none
-    assert calls == [False, False, True] and grad.requires_grad
-    assert cache.build({"a": a, "b": b.clone()}, fn) is not grad and len(calls) == 4
+        with_grad = cache.build({"a": a, "b": b}, fn)  # built with grad although the caller has none
+    assert calls == [False, False, True] and with_grad["sum"].requires_grad
+    assert cache.build({"a": a, "b": b}, fn) is with_grad and len(calls) == 3
+    assert cache.build({"a": a, "b": b.clone()}, fn) is not with_grad and len(calls) == 4
     cache.clear()
     cache.build({"a": a, "b": b}, fn)
     assert len(calls) == 5
