@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import os
+import statistics
 import time
 from collections.abc import Callable, Sequence
 
@@ -92,10 +93,8 @@ def paired_ratios(times: Sequence[float], reference: Sequence[float]) -> dict[st
     the speed moved between a variant's call and the reference's, which the ratio of the minima hides)."""
     if len(times) != len(reference) or not times:
         raise ValueError(f"need as many rounds of both, got {len(times)} and {len(reference)}")
-    ratios = sorted(t / r for t, r in zip(times, reference))
-    mid = len(ratios) // 2
-    median = ratios[mid] if len(ratios) % 2 else (ratios[mid - 1] + ratios[mid]) / 2
-    return {"median": median, "low": ratios[0], "high": ratios[-1]}
+    ratios = [t / r for t, r in zip(times, reference)]
+    return {"median": statistics.median(ratios), "low": min(ratios), "high": max(ratios)}
 
 
 def planner_config(variant: str) -> PlannerConfig:

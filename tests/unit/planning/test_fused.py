@@ -548,7 +548,7 @@ def test_compiled_kernels_equal_the_eager_fused_path():
     (cost,) = next(iter(planners[0]._built.values()))[0].objective.cost_functions.values()
     by_name = dict(zip((PREDICTIONS, REF_LINE, CURRENT_STATE), (scene[n] for n in names[1:])))
     aux = {n: by_name[n] for n in cost._aux_names}  # as the solve passes them
-    assert not dense_is_faster(4 * 10 * len(KEY_STEPS))
+    assert not dense_is_faster(scene["predictions"].shape[:2].numel() * len(KEY_STEPS))  # neighbours' points
     graphs = counters["stats"]["unique_graphs"]
     with torch.inference_mode():  # as the no-grad solve ran
         compiled_prepared, eager_prepared = cost._prepare_kernel(aux), cost._prepare_terms(aux)
