@@ -132,7 +132,7 @@ class ScenarioWire:
             return cls(tracks_bytes, none.features)
         member = {f.name: f.number for f in _feature_oneof(scenario).fields}
         numbers = tuple(member.values())
-        features: list[bytes | None] = []
+        features: list[memoryview | None] = []
         for (a, b), feature in zip(spans, scenario.map_features):
             kind = feature.WhichOneof("feature_data")
             span = None if kind is None else _id_and_member(data, a, b, member[kind])
