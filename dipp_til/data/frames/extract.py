@@ -192,6 +192,8 @@ def scenario_frames(
     record: the record bytes the scenario was parsed from (unmodified since), if at hand: its tracks and
     polylines are then decoded from them (`wire.ScenarioWire`) instead of from a serialisation (the same
     frames, faster). Other bytes with as many tracks and features would be decoded as they are.
+    A scenario too short for any frame yields one skipped result at t = first_step ("too_short").
+    An unexpected exception becomes the skip reason "error:<ExceptionName>" (logged with traceback).
     """
     if ego not in ("sdc", "auto"):
         raise ValueError(f"ego must be 'sdc' or 'auto', got {ego!r}")
